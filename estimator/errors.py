@@ -1,0 +1,34 @@
+"""The one error type for bad input at the project's boundaries.
+
+Every reader (reports CSV, parameters TOML, manifests, recordings) raises
+:class:`InputError`; the command line prints ``str(err)`` as one line and exits 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(ValueError):
+    """Bad input, located: ``file:line: field: reason`` (parts that are unknown are left out)."""
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        reason: str,
+        *,
+        line: int | None = None,
+        field: str | None = None,
+    ) -> None:
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.field = field
+        self.reason = reason
+        super().__init__(self._format())
+
+    def _format(self) -> str:
+        where = self.path or "<input>"
+        if self.line is not None:
+            where = f"{where}:{self.line}"
+        what = f"{self.field}: {self.reason}" if self.field else self.reason
+        return f"{where}: {what}"

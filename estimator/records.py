@@ -1,0 +1,86 @@
+"""Records that cross package boundaries: small frozen values and plain arrays.
+
+Sensors are numbered 1, 2, 3 as on the robot (DESIGN.md); arrays indexed by sensor use
+``sensor - 1``. Counts are raw, as the mouse gave them (evdev REL_X / REL_Y: REL_Y grows
+towards the user for ordinary mice; the parameters' ``flip_y`` turns them into a
+right-handed sensor frame, see :mod:`estimator.kinematics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SENSOR_IDS: tuple[int, int, int] = (1, 2, 3)
+N_SENSORS = 3
+
+
+@dataclass(frozen=True, slots=True)
+class Report:
+    """One report of one mouse: the counts it accumulated since its previous report.
+
+    ``t_s`` is the report's time on a monotonic clock (kernel timestamp for evdev).
+    """
+
+    t_s: float
+    sensor: int
+    dx: int
+    dy: int
+
+
+@dataclass(frozen=True, slots=True)
+class SensorStatus:
+    """A change in a sensor's availability (unplugged, back, reports lost).
+
+    ``connected`` False means the sensor gives no data from ``t_s`` on until a status with
+    ``connected`` True; ``dropped`` counts reports the source knows it lost (SYN_DROPPED).
+    """
+
+    t_s: float
+    sensor: int
+    connected: bool
+    dropped: int = 0
+    reason: str = ""
+
+
+SourceItem = Report | SensorStatus
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """Counts of the three sensors over one fixed-period frame ``(t_start_s, t_end_s]``.
+
+    ``counts``: shape (3, 2), float, raw count units (as the mouse reports, before flip_y);
+    a report's integer counts are spread over the frames its poll window overlaps, so a
+    frame's counts are fractional but their sum over frames equals the reports' sum.
+    ``present``: shape (3,), bool, False where the sensor was disconnected during the frame
+    (its counts are then zero and carry no information).
+    ``n_reports``: shape (3,), reports that contributed to the frame.
+    """
+
+    t_start_s: float
+    t_end_s: float
+    counts: np.ndarray
+    present: np.ndarray
+    n_reports: np.ndarray = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
+
+    @property
+    def dt_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+    @property
+    def moving(self) -> bool:
+        """True when any sensor saw any motion in this frame."""
+        return bool(np.any(self.counts != 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSample:
+    """An estimated or true pose in the field frame at ``t_s``: mm, rad (CCW positive)."""
+
+    t_s: float
+    x_mm: float
+    y_mm: float
+    phi_rad: float
+    covariance: np.ndarray | None = None  # (3, 3) over (x_mm, y_mm, phi_rad) when known

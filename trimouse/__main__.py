@@ -1,0 +1,5 @@
+import sys
+
+from trimouse.cli import main
+
+sys.exit(main())
