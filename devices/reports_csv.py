@@ -1,0 +1,152 @@
+"""Reports CSV (INTERFACES.md section 1): one row per report of one mouse.
+
+::
+
+    # comment lines start with '#'
+    t,sensor,dx,dy[,extra columns ignored]
+
+Read as a stream (constant memory). Every bad row is refused with ``file:line: field:
+reason``: a missing column, a non-integer count, a sensor outside 1-3, a time that goes
+backwards, NaN or infinite time, a count beyond +-32767. A header with no rows is valid;
+an empty file (no header) is not.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from devices.source import SourceBase
+from estimator.atomic import atomic_write
+from estimator.errors import InputError
+from estimator.records import Report, SensorStatus, SourceItem
+
+REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
+MAX_COUNT = 32767
+
+
+def _parse_int(text: str, path: Path, line: int, field: str) -> int:
+    stripped = text.strip()
+    try:
+        value = int(stripped)
+    except ValueError:
+        raise InputError(
+            path, f"not an integer count: {stripped!r}", line=line, field=field
+        ) from None
+    if abs(value) > MAX_COUNT:
+        raise InputError(path, f"count {value} beyond +-{MAX_COUNT}", line=line, field=field)
+    return value
+
+
+class ReportsCsvSource(SourceBase):
+    """A reports CSV file as a :class:`devices.source.ReportSource` (streamed, validated)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._handle = None
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        path = self.path
+        try:
+            handle = open(path, encoding="utf-8", newline="")  # noqa: SIM115 - closed in close()
+        except FileNotFoundError:
+            raise InputError(path, "no such file") from None
+        except OSError as err:
+            raise InputError(path, f"cannot read ({err.strerror})") from None
+        self._handle = handle
+        try:
+            yield from self._rows(handle, path)
+        finally:
+            self.close()
+
+    @staticmethod
+    def _rows(handle: Iterable[str], path: Path) -> Iterator[Report]:
+        columns: dict[str, int] | None = None
+        width = 0
+        last_t = -math.inf
+        line_number = 0
+        try:
+            for line_number, raw in enumerate(handle, start=1):
+                line = raw.strip()
+                if not line or line.startswith("#"):
+                    continue
+                cells = line.split(",")
+                if columns is None:
+                    names = [c.strip() for c in cells]
+                    missing = [c for c in REQUIRED_COLUMNS if c not in names]
+                    if missing:
+                        raise InputError(
+                            path,
+                            f"header lacks column(s) {', '.join(missing)} (found: {line!r})",
+                            line=line_number,
+                            field="header",
+                        )
+                    columns = {name: names.index(name) for name in REQUIRED_COLUMNS}
+                    width = max(columns.values()) + 1
+                    continue
+                if len(cells) < width:
+                    present = len(cells)
+                    lacking = [n for n, i in columns.items() if i >= present]
+                    raise InputError(
+                        path,
+                        f"row has {present} column(s), missing {', '.join(lacking)}",
+                        line=line_number,
+                        field=lacking[0],
+                    )
+                t_text = cells[columns["t"]].strip()
+                try:
+                    t = float(t_text)
+                except ValueError:
+                    raise InputError(
+                        path, f"not a number: {t_text!r}", line=line_number, field="t"
+                    ) from None
+                if not math.isfinite(t):
+                    raise InputError(
+                        path, f"time must be finite, got {t_text}", line=line_number, field="t"
+                    )
+                if t < last_t:
+                    raise InputError(
+                        path,
+                        f"time goes backwards ({t!r} after {last_t!r})",
+                        line=line_number,
+                        field="t",
+                    )
+                last_t = t
+                sensor_text = cells[columns["sensor"]].strip()
+                if sensor_text not in ("1", "2", "3"):
+                    raise InputError(
+                        path,
+                        f"sensor must be 1, 2 or 3, got {sensor_text!r}",
+                        line=line_number,
+                        field="sensor",
+                    )
+                dx = _parse_int(cells[columns["dx"]], path, line_number, "dx")
+                dy = _parse_int(cells[columns["dy"]], path, line_number, "dy")
+                yield Report(t, int(sensor_text), dx, dy)
+        except UnicodeDecodeError:
+            raise InputError(path, "not a text file", line=line_number + 1) from None
+        if columns is None:
+            raise InputError(path, "empty file: no header 't,sensor,dx,dy'", line=1, field="header")
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+
+def write_reports_csv(path: str | Path, items: Iterable[SourceItem], *, comment: str = "") -> int:
+    """Write reports (status items are kept as comments) atomically; returns the row count."""
+    rows = 0
+    with atomic_write(path) as handle:
+        for line in comment.splitlines():
+            handle.write(f"# {line}\n")
+        handle.write("t,sensor,dx,dy\n")
+        for item in items:
+            if isinstance(item, Report):
+                handle.write(f"{item.t_s!r},{item.sensor},{item.dx},{item.dy}\n")
+                rows += 1
+            elif isinstance(item, SensorStatus):
+                state = "connected" if item.connected else "disconnected"
+                handle.write(f"# {item.t_s!r} sensor {item.sensor} {state} {item.reason}\n")
+    return rows

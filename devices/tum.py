@@ -1,0 +1,76 @@
+"""TUM trajectories (INTERFACES.md section 4): ``timestamp tx ty tz qx qy qz qw``.
+
+Metres in the file (the format's convention, readable by evo unchanged), z = 0, the
+heading as a unit quaternion about z. In memory: mm and radians, like the rest of
+trimouse. An optional covariance sidecar is not part of TUM; see ``write_tum``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from estimator.atomic import atomic_write
+from estimator.errors import InputError
+from estimator.records import PoseSample
+
+MM_PER_M = 1000.0
+
+
+def tum_line(sample: PoseSample) -> str:
+    half = 0.5 * sample.phi_rad
+    return (
+        f"{sample.t_s:.9f} {sample.x_mm / MM_PER_M:.9f} {sample.y_mm / MM_PER_M:.9f} 0 "
+        f"0 0 {math.sin(half):.12f} {math.cos(half):.12f}\n"
+    )
+
+
+def write_tum(path: str | Path, samples: Iterable[PoseSample], *, comment: str = "") -> int:
+    """Write poses atomically; returns the number of rows."""
+    rows = 0
+    with atomic_write(path) as handle:
+        for line in comment.splitlines():
+            handle.write(f"# {line}\n")
+        for sample in samples:
+            handle.write(tum_line(sample))
+            rows += 1
+    return rows
+
+
+def read_tum(path: str | Path) -> np.ndarray:
+    """Read a TUM file: array (N, 4) of (t_s, x_mm, y_mm, phi_rad).
+
+    The heading is unwrapped along the file (continuous, so turns add up), from the
+    quaternion's rotation about z.
+    """
+    path = Path(path)
+    rows = []
+    try:
+        handle = open(path, encoding="utf-8")  # noqa: SIM115
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    with handle:
+        for number, line in enumerate(handle, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            cells = text.split()
+            if len(cells) != 8:
+                raise InputError(path, f"expected 8 columns, got {len(cells)}", line=number)
+            try:
+                t, tx, ty, _tz, qx, qy, qz, qw = (float(c) for c in cells)
+            except ValueError:
+                raise InputError(path, "not a number", line=number) from None
+            if not all(math.isfinite(v) for v in (t, tx, ty, qz, qw)):
+                raise InputError(path, "not finite", line=number)
+            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+            if not 0.99 < norm < 1.01:
+                raise InputError(path, f"quaternion not unit (norm {norm:.4f})", line=number)
+            rows.append((t, tx * MM_PER_M, ty * MM_PER_M, 2.0 * math.atan2(qz, qw)))
+    out = np.array(rows, dtype=float).reshape(-1, 4)
+    if len(out):
+        out[:, 3] = np.unwrap(out[:, 3])
+    return out

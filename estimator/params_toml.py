@@ -1,0 +1,297 @@
+"""The parameters TOML (INTERFACES.md section 2): load, validate, save.
+
+Validation refuses, naming the file and key: unknown keys (a typo must not pass
+silently), a count of ``[[sensor]]`` tables other than three, non-positive or non-finite
+resolutions, NaN or infinite values, wrong types. Angles are degrees in the file and
+radians in :class:`estimator.params.SensorParams`. Uncertainties may stand beside values
+as ``<key>_std``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import fields
+from pathlib import Path
+
+from estimator.atomic import atomic_write
+from estimator.config import EstimatorConfig
+from estimator.errors import InputError
+from estimator.params import RobotParams, SensorParams
+from estimator.records import N_SENSORS
+
+_SENSOR_FLOATS = ("x_mm", "y_mm", "orientation_deg", "res_x_mm", "res_y_mm")
+_SENSOR_KEYS = frozenset(
+    _SENSOR_FLOATS + tuple(f"{k}_std" for k in _SENSOR_FLOATS) + ("flip_y", "device")
+)
+_REQUIRED = frozenset(_SENSOR_FLOATS)
+_ROBOT_KEYS = frozenset({"name"})
+_TOP_KEYS = frozenset({"robot", "sensor", "estimator"})
+
+
+def _line_of(text: str, needle: str, start_line: int = 1) -> int | None:
+    """Best-effort line number of the first line at or after start_line defining ``needle``."""
+    for number, line in enumerate(text.splitlines(), start=1):
+        if number >= start_line and line.strip().startswith(needle):
+            return number
+    return None
+
+
+class _Locator:
+    """Finds line numbers for keys in a TOML text (tomllib gives none)."""
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+        self.sensor_lines = [
+            n for n, line in enumerate(text.splitlines(), 1) if line.strip() == "[[sensor]]"
+        ]
+        self.estimator_line = _line_of(text, "[estimator]")
+        self.robot_line = _line_of(text, "[robot]")
+
+    def sensor_key(self, index: int, key: str) -> int | None:
+        if index < len(self.sensor_lines):
+            found = _line_of(self.text, key, self.sensor_lines[index])
+            return found if found is not None else self.sensor_lines[index]
+        return None
+
+    def table_key(self, table_line: int | None, key: str) -> int | None:
+        if table_line is None:
+            return _line_of(self.text, key)
+        return _line_of(self.text, key, table_line) or table_line
+
+
+def _finite_float(value: object, path: Path, line: int | None, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(path, f"expected a number, got {value!r}", line=line, field=key)
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputError(path, f"must be finite, got {value!r}", line=line, field=key)
+    return number
+
+
+def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> SensorParams:
+    name = f"sensor[{index + 1}]"
+    for key in table:
+        if key not in _SENSOR_KEYS:
+            raise InputError(
+                path, "unknown key", line=where.sensor_key(index, key), field=f"{name}.{key}"
+            )
+    for key in sorted(_REQUIRED - table.keys()):
+        raise InputError(
+            path, "missing", line=where.sensor_key(index, "[[sensor]]"), field=f"{name}.{key}"
+        )
+    values: dict[str, float] = {}
+    for key in _SENSOR_FLOATS:
+        values[key] = _finite_float(table[key], path, where.sensor_key(index, key), f"{name}.{key}")
+        std_key = f"{key}_std"
+        if std_key in table:
+            std = _finite_float(
+                table[std_key], path, where.sensor_key(index, std_key), f"{name}.{std_key}"
+            )
+            if std < 0.0:
+                raise InputError(
+                    path,
+                    "must not be negative",
+                    line=where.sensor_key(index, std_key),
+                    field=f"{name}.{std_key}",
+                )
+            values[std_key] = std
+    for key in ("res_x_mm", "res_y_mm"):
+        if values[key] <= 0.0:
+            raise InputError(
+                path,
+                f"resolution must be positive, got {values[key]}",
+                line=where.sensor_key(index, key),
+                field=f"{name}.{key}",
+            )
+    flip_y = table.get("flip_y", True)
+    if not isinstance(flip_y, bool):
+        raise InputError(
+            path,
+            "expected true or false",
+            line=where.sensor_key(index, "flip_y"),
+            field=f"{name}.flip_y",
+        )
+    device = table.get("device")
+    if device is not None and not isinstance(device, str):
+        raise InputError(
+            path,
+            "expected a string",
+            line=where.sensor_key(index, "device"),
+            field=f"{name}.device",
+        )
+    orientation_std = values.get("orientation_deg_std")
+    return SensorParams(
+        x_mm=values["x_mm"],
+        y_mm=values["y_mm"],
+        orientation_rad=math.radians(values["orientation_deg"]),
+        res_x_mm=values["res_x_mm"],
+        res_y_mm=values["res_y_mm"],
+        flip_y=flip_y,
+        device=device,
+        x_mm_std=values.get("x_mm_std"),
+        y_mm_std=values.get("y_mm_std"),
+        orientation_rad_std=None if orientation_std is None else math.radians(orientation_std),
+        res_x_mm_std=values.get("res_x_mm_std"),
+        res_y_mm_std=values.get("res_y_mm_std"),
+    )
+
+
+def _parse_estimator(table: dict, path: Path, where: _Locator) -> EstimatorConfig:
+    known = {f.name: f for f in fields(EstimatorConfig)}
+    values: dict[str, object] = {}
+    for key, value in table.items():
+        line = where.table_key(where.estimator_line, key)
+        if key not in known:
+            raise InputError(path, "unknown key", line=line, field=f"estimator.{key}")
+        default = known[key].default
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise InputError(
+                    path, "expected true or false", line=line, field=f"estimator.{key}"
+                )
+            values[key] = value
+        elif isinstance(default, int | float):
+            number = _finite_float(value, path, line, f"estimator.{key}")
+            if number < 0.0:
+                raise InputError(
+                    path, f"must not be negative, got {number}", line=line, field=f"estimator.{key}"
+                )
+            values[key] = type(default)(number) if isinstance(default, float) else int(number)
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise InputError(path, "expected a string", line=line, field=f"estimator.{key}")
+            values[key] = value
+        else:
+            values[key] = value
+    try:
+        return EstimatorConfig(**values)
+    except (TypeError, ValueError) as err:
+        raise InputError(path, str(err), line=where.estimator_line, field="estimator") from None
+
+
+def parse_params(text: str, path: str | Path = "<string>") -> RobotParams:
+    """Parse a parameters TOML text; raises :class:`InputError` naming file, line and key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        line = getattr(err, "lineno", None)
+        raise InputError(path, f"not valid TOML ({err})", line=line) from None
+    where = _Locator(text)
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise InputError(
+                path,
+                "unknown key",
+                line=_line_of(text, key) or _line_of(text, f"[{key}"),
+                field=key,
+            )
+    robot = data.get("robot", {})
+    if not isinstance(robot, dict):
+        raise InputError(path, "expected a table", line=where.robot_line, field="robot")
+    for key in robot:
+        if key not in _ROBOT_KEYS:
+            raise InputError(
+                path,
+                "unknown key",
+                line=where.table_key(where.robot_line, key),
+                field=f"robot.{key}",
+            )
+    name = robot.get("name", "")
+    if not isinstance(name, str):
+        raise InputError(
+            path,
+            "expected a string",
+            line=where.table_key(where.robot_line, "name"),
+            field="robot.name",
+        )
+    sensors = data.get("sensor", [])
+    if not isinstance(sensors, list) or len(sensors) != N_SENSORS:
+        count = len(sensors) if isinstance(sensors, list) else 0
+        line = where.sensor_lines[N_SENSORS] if count > N_SENSORS else None
+        raise InputError(
+            path, f"expected exactly 3 [[sensor]] tables, found {count}", line=line, field="sensor"
+        )
+    parsed = tuple(_parse_sensor(table, i, path, where) for i, table in enumerate(sensors))
+    estimator_table = data.get("estimator", {})
+    if not isinstance(estimator_table, dict):
+        raise InputError(path, "expected a table", line=where.estimator_line, field="estimator")
+    estimator = _parse_estimator(estimator_table, path, where)
+    return RobotParams(sensors=parsed, estimator=estimator, name=name)  # type: ignore[arg-type]
+
+
+def load_params(path: str | Path) -> RobotParams:
+    """Read and validate a parameters TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read ({err})") from None
+    return parse_params(text, path)
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)  # shortest exact round trip
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{escaped}"'
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} to TOML")
+
+
+def params_to_toml(params: RobotParams, *, comment: str = "") -> str:
+    """The TOML text of ``params``; parse_params(params_to_toml(p)) == p (angles via degrees)."""
+    lines: list[str] = []
+    if comment:
+        lines.extend(f"# {c}" for c in comment.splitlines())
+    lines.append("[robot]")
+    lines.append(f"name = {_toml_value(params.name)}")
+    for s in params.sensors:
+        lines.append("")
+        lines.append("[[sensor]]")
+        lines.append(f"x_mm = {_toml_value(float(s.x_mm))}")
+        if s.x_mm_std is not None:
+            lines.append(f"x_mm_std = {_toml_value(float(s.x_mm_std))}")
+        lines.append(f"y_mm = {_toml_value(float(s.y_mm))}")
+        if s.y_mm_std is not None:
+            lines.append(f"y_mm_std = {_toml_value(float(s.y_mm_std))}")
+        lines.append(f"orientation_deg = {_toml_value(math.degrees(s.orientation_rad))}")
+        if s.orientation_rad_std is not None:
+            lines.append(
+                f"orientation_deg_std = {_toml_value(math.degrees(s.orientation_rad_std))}"
+            )
+        lines.append(f"res_x_mm = {_toml_value(float(s.res_x_mm))}")
+        if s.res_x_mm_std is not None:
+            lines.append(f"res_x_mm_std = {_toml_value(float(s.res_x_mm_std))}")
+        lines.append(f"res_y_mm = {_toml_value(float(s.res_y_mm))}")
+        if s.res_y_mm_std is not None:
+            lines.append(f"res_y_mm_std = {_toml_value(float(s.res_y_mm_std))}")
+        lines.append(f"flip_y = {_toml_value(s.flip_y)}")
+        if s.device is not None:
+            lines.append(f"device = {_toml_value(s.device)}")
+    defaults = EstimatorConfig()
+    changed = [
+        (f.name, getattr(params.estimator, f.name))
+        for f in fields(EstimatorConfig)
+        if getattr(params.estimator, f.name) != getattr(defaults, f.name)
+    ]
+    lines.append("")
+    lines.append("[estimator]  # every key optional; defaults in the README")
+    lines.extend(f"{name} = {_toml_value(value)}" for name, value in changed)
+    return "\n".join(lines) + "\n"
+
+
+def save_params(path: str | Path, params: RobotParams, *, comment: str = "") -> None:
+    """Write ``params`` atomically (a temporary file renamed over ``path``)."""
+    text = params_to_toml(params, comment=comment)
+    with atomic_write(path) as handle:
+        handle.write(text)

@@ -1,0 +1,74 @@
+r"""SE(2): the exponential and logarithm for planar rigid motion.
+
+Symbols: a pose is (x, y, phi) of the body frame C in the field frame F, mm and rad,
+phi counter-clockwise positive. A twist is (v_x, v_y, omega) in the body frame,
+mm/s and rad/s. Over a time T with constant twist the body moves by
+
+.. math::  \exp\big((v, \omega) T\big) = \big(V(\omega T)\, v T,\ \omega T\big),\quad
+           V(\theta) = \frac{1}{\theta}\begin{pmatrix}\sin\theta & -(1-\cos\theta)\\
+           1-\cos\theta & \sin\theta\end{pmatrix}
+
+expressed in the body frame at the start of the motion (V -> I as theta -> 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_SMALL_ANGLE = 1e-6  # below this |theta|, series expansions (error ~ theta^4 relative)
+
+
+def _sinc_terms(theta: float) -> tuple[float, float]:
+    """Return (sin(theta)/theta, (1 - cos(theta))/theta), accurate near zero."""
+    if abs(theta) < _SMALL_ANGLE:
+        t2 = theta * theta
+        return 1.0 - t2 / 6.0, theta / 2.0 - theta * t2 / 24.0
+    return math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta
+
+
+def left_jacobian(theta: float) -> np.ndarray:
+    """V(theta), shape (2, 2): maps v*T to the translation of the SE(2) exponential."""
+    a, b = _sinc_terms(theta)
+    return np.array([[a, -b], [b, a]])
+
+
+def exp(twist_times_t: np.ndarray) -> np.ndarray:
+    """SE(2) exponential of (v_x T, v_y T, omega T): the body-frame increment (dx, dy, dphi).
+
+    Shape (3,) -> (3,).
+    """
+    ux, uy, theta = (float(c) for c in twist_times_t)
+    a, b = _sinc_terms(theta)
+    return np.array([a * ux - b * uy, b * ux + a * uy, theta])
+
+
+def log(increment: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp` for |dphi| < pi: (dx, dy, dphi) -> (v_x T, v_y T, omega T)."""
+    dx, dy, theta = (float(c) for c in increment)
+    a, b = _sinc_terms(theta)
+    det = a * a + b * b
+    return np.array([(a * dx + b * dy) / det, (-b * dx + a * dy) / det, theta])
+
+
+def compose(pose: np.ndarray, increment: np.ndarray) -> np.ndarray:
+    """Pose (x, y, phi) in F moved by a body-frame increment (dx, dy, dphi); phi not wrapped."""
+    x, y, phi = (float(c) for c in pose)
+    dx, dy, dphi = (float(c) for c in increment)
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([x + c * dx - s * dy, y + s * dx + c * dy, phi + dphi])
+
+
+def between(pose_a: np.ndarray, pose_b: np.ndarray) -> np.ndarray:
+    """The body-frame increment that takes pose_a to pose_b (inverse of :func:`compose`)."""
+    xa, ya, pa = (float(c) for c in pose_a)
+    xb, yb, pb = (float(c) for c in pose_b)
+    c, s = math.cos(pa), math.sin(pa)
+    ex, ey = xb - xa, yb - ya
+    return np.array([c * ex + s * ey, -s * ex + c * ey, pb - pa])
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
