@@ -31,6 +31,162 @@ class EstimatorConfig:
         "Report interval of the mice when known (e.g. 0.001 for 1 kHz mice); 0 measures "
         "it per mouse online from the smallest typical gap between reports.",
     )
+    # --- measurement noise (estimator.noise) -------------------------------------------
+    quantisation_count_rms: float = _setting(
+        0.41,
+        "count",
+        "Quantisation noise of one frame's count on a moving axis. A mouse reports the "
+        "integer part of its accumulated motion, so a frame's count is the difference of "
+        "two cumulative quantisation errors (each ~U(0,1), 0.29 rms): sqrt(2/12) = 0.41. "
+        "On an axis moving less than a count per frame the variance falls to about the "
+        "expected count |z| (a count appears in a fraction |z| of the frames).",
+    )
+    distance_noise_count2_per_count: float = _setting(
+        0.005,
+        "count^2/count",
+        "Variance added per count of motion on an axis (surface texture, height): the "
+        "part of the error proportional to the distance covered, so that summed over "
+        "frames it grows like a random walk in distance.",
+    )
+    report_jitter_s: float = _setting(
+        0.0001,
+        "s",
+        "Timestamp jitter of one mouse report (USB polling, kernel). Misplacing a report "
+        "window edge by this much moves count rate x jitter between frames: a noise whose "
+        "rms is proportional to the speed, sqrt(2) * jitter / T * |z|.",
+    )
+    asynchrony_gain: float = _setting(
+        0.3,
+        "1",
+        "Asynchrony of separate USB mice: a frame's counts of one mouse stand for a window "
+        "shifted by up to its report interval T_i relative to the others, so when the "
+        "motion changes the count error is about gain * (T_i / T) * |dz| with dz the "
+        "change of the predicted counts since the previous frame (1/sqrt(12) = 0.29 for a "
+        "shift uniform over one interval).",
+    )
+    # --- process model (estimator.ekf) --------------------------------------------------
+    accel_psd_mm2_s3: float = _setting(
+        4.0e4,
+        "mm^2/s^3",
+        "White-noise acceleration of the body velocity (v_x, v_y): its power spectral "
+        "density; the velocity's variance grows by this times dt per frame.",
+    )
+    angular_accel_psd_rad2_s3: float = _setting(
+        1.0,
+        "rad^2/s^3",
+        "White-noise angular acceleration of omega: spectral density, as accel_psd_mm2_s3.",
+    )
+    res_walk_per_sqrt_m: float = _setting(
+        0.003,
+        "1/sqrt(m)",
+        "Random walk of each log resolution state (relative change of counts per mm) per "
+        "square root of metre driven; projected onto the observable subspace (the global "
+        "scale never receives process noise).",
+    )
+    misalign_walk_rad_per_sqrt_m: float = _setting(
+        0.002,
+        "rad/sqrt(m)",
+        "Random walk of each misalignment state per square root of metre driven; "
+        "projected so that the common orientation of the three sensors stays at its prior.",
+    )
+    res_prior_std: float = _setting(
+        0.01,
+        "1",
+        "Prior standard deviation of each log resolution state (relative, 0.01 = 1 %): "
+        "the uncertainty of the given calibration.",
+    )
+    misalign_prior_std_rad: float = _setting(
+        0.005, "rad", "Prior standard deviation of each sensor's misalignment state."
+    )
+    twist_prior_std_mm_s: float = _setting(
+        5.0, "mm/s", "Prior standard deviation of v_x and v_y at the start (robot at rest)."
+    )
+    omega_prior_std_rad_s: float = _setting(
+        0.02, "rad/s", "Prior standard deviation of omega at the start."
+    )
+    # --- calibration steps (a floor change, a knocked sensor) ------------------------------
+    calib_step_window_s: float = _setting(
+        0.5,
+        "s",
+        "Window over which a sensor must be persistently isolated, with a consistent "
+        "similarity (scale, rotation) between its counts and the others' prediction, "
+        "before its isolation is read as a calibration step rather than a fault.",
+    )
+    calib_step_fraction: float = _setting(
+        0.5,
+        "1",
+        "Fraction of the moving frames of that window in which the sensor was isolated.",
+    )
+    calib_step_max_rel: float = _setting(
+        0.3,
+        "1",
+        "Largest relative resolution change (and misalignment, in rad) read as a "
+        "calibration step; beyond it (a lift-off reads as -100 %) the isolation stands.",
+    )
+    calib_step_scatter: float = _setting(
+        0.03,
+        "1",
+        "Largest scatter (median absolute deviation) of the per-frame similarity "
+        "estimates over the window for a step to be declared (random readings scatter).",
+    )
+    calib_step_res_std: float = _setting(
+        0.1,
+        "1",
+        "Standard deviation added to the stepped sensor's log resolution states when a "
+        "calibration step is declared (the covariance inflation that lets the filter learn "
+        "it in seconds).",
+    )
+    calib_step_misalign_std_rad: float = _setting(
+        0.05, "rad", "As calib_step_res_std, for the stepped sensor's misalignment."
+    )
+    # --- the gate (estimator.gate) ------------------------------------------------------
+    gate_false_alarm_prob: float = _setting(
+        1.0e-3,
+        "1/frame",
+        "False-alarm probability per fault-free frame of the parity test: its threshold is "
+        "the chi-squared quantile with 3 degrees of freedom (2 sensors present: 1).",
+    )
+    gate_isolation_prob: float = _setting(
+        1.0e-3,
+        "1/frame",
+        "Probability with which a consistent pair of sensors fails its 1-relation "
+        "leave-one-out test: the isolation threshold (chi-squared, 1 degree of freedom).",
+    )
+    gate_memory_frames: float = _setting(
+        4.0,
+        "frames",
+        "Time constant of the filtered leave-one-out test ratios (PX4-style) that break "
+        "single-frame ambiguities in isolation; detection itself is never delayed.",
+    )
+    # --- standing still -----------------------------------------------------------------
+    standstill_frames: int = _setting(
+        8,
+        "frames",
+        "All-zero frames in a row after which, when the twist estimate predicts less than "
+        "standstill_counts per sensor axis, the robot is taken as standing: twist held at "
+        "zero, pose and covariance unchanged, each further zero frame nearly free.",
+    )
+    standstill_counts: float = _setting(
+        0.05,
+        "count",
+        "Largest predicted count per axis and frame for the standstill fast path.",
+    )
+    pd_check_every_frames: int = _setting(
+        1,
+        "frames",
+        "Cholesky positive-definiteness check of P every this many updates (NaN and "
+        "diagonal checks run every update).",
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("gate_false_alarm_prob", "gate_isolation_prob"):
+            value = getattr(self, name)
+            if not 0.0 < value < 1.0:
+                raise ValueError(f"{name} must be in (0, 1), got {value}")
+        if self.frame_period_s <= 0.0:
+            raise ValueError(f"frame_period_s must be positive, got {self.frame_period_s}")
+        if self.pd_check_every_frames < 1:
+            raise ValueError("pd_check_every_frames must be at least 1")
 
 
 def describe_settings() -> list[tuple[str, object, str, str]]:

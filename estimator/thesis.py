@@ -1,0 +1,475 @@
+r"""The thesis's own algorithm (sections 6-7, Appendix I), reproduced faithfully.
+
+This is the baseline every later figure is compared with, so it is the thesis's method
+with its approximations kept, not an improved one. The OCR of the thesis garbles or drops
+most equations; each one below is either read from the OCR or, where it is unreadable,
+derived from the geometry the text and figures describe (marked *derived*).
+
+Symbols and conventions
+-----------------------
+Sensor i = 1, 2, 3 (index ``i - 1`` in arrays); nominal angle
+:math:`\theta_i = 90° + (i-1)\,120°`; thesis parameters :math:`Ra_i` (mm),
+:math:`\delta_i` (rad, **clockwise positive**), :math:`r_{x,i}, r_{y,i}` (mm/count).
+:math:`s^{R_i}_i = (s_{x,i}, s_{y,i})` are sensor i's counts in its own right-handed frame
+(raw evdev counts with ``flip_y`` applied). The calibrated sensor position in C is
+(eqs. 19, 21, 23, 36-38 and :mod:`estimator.params`)
+
+.. math:: p_1 = Ra_1(\sin\delta_1, \cos\delta_1),\quad
+          p_2 = -Ra_2(\cos(\tfrac{\pi}{6}-\delta_2), \sin(\tfrac{\pi}{6}-\delta_2)),\quad
+          p_3 = Ra_3(\cos(\tfrac{\pi}{6}+\delta_3), -\sin(\tfrac{\pi}{6}+\delta_3))
+
+(the OCR drops the minus signs of p_2's second and p_3's second component; they follow
+from sensor 2 at 210° and sensor 3 at 330°).
+
+The thesis's rotation :math:`\varphi` is **clockwise positive**: eqs. 22/24 give
+:math:`\varphi = \pi/6 - \tan^{-1}(y'/x') - \delta`, which *decreases* when the sensor's new
+position turns counter-clockwise. Our field frame F is CCW positive (DESIGN.md), so the
+output heading is :math:`\phi = -\varphi`. Eq. 18's matrix
+:math:`[[\cos\varphi, \sin\varphi], [-\sin\varphi, \cos\varphi]]` is then exactly our
+:math:`R(\phi)` (body to field): the thesis is self-consistent and eq. 18 maps unchanged.
+
+The algorithm, one iteration (one frame) at a time
+--------------------------------------------------
+Eqs. 11-16 (*derived*; 11-13 are missing from the OCR): the coordinate-change matrix
+:math:`A_i` takes sensor i's frame into C; it is the rotation by the sensor's x-axis angle
+:math:`\psi_i = \theta_i - 90° - \delta_i`, i.e. :math:`A_1` is the clockwise rotation by
+:math:`\delta_1`, :math:`A_2 = R(120° - \delta_2)`, :math:`A_3 = R(240° - \delta_3)`.
+The sensor's displacement in C is
+
+.. math:: d_i = A_i\,\mathrm{diag}(r_{x,i}, r_{y,i})\, s^{R_i}_i .
+
+The OCR of eq. 17 (and 19, 36-38) prints the resolutions multiplying the components
+*after* :math:`A_i`, :math:`\mathrm{diag}(r_{x,i}, r_{y,i})\,A_i\, s^{R_i}_i`. That is only
+consistent with the thesis's own calibration (eqs. 2-3 measure :math:`r_{x,i}, r_{y,i}`
+along the sensor's own axes) when :math:`r_{x,i} = r_{y,i}`; the default
+(:attr:`ResolutionAxes.SENSOR`) applies them on the sensor's axes, the literal print is
+available as :attr:`ResolutionAxes.BODY` (see ``tests/test_thesis.py`` for its size).
+
+Eq. 17: the centre's displacement is the mean :math:`x_c = \tfrac13\sum_i d_i` (exact only
+when the reference point is the sensors' centroid).
+
+Eqs. 19, 21, 23: each sensor's new position, seen from the new centre, in the previous
+frame C-1: :math:`q_i = p_i + d_i - x_c`.
+
+Eqs. 20, 22, 24 (20 is missing from the OCR, *derived* like 22/24; 22/24 read):
+
+.. math:: \varphi_{t,1} = \tan^{-1}(x'_1/y'_1) - \delta_1,\quad
+          \varphi_{t,2} = \tfrac{\pi}{6} - \tan^{-1}(y'_2/x'_2) - \delta_2,\quad
+          \varphi_{t,3} = -\tfrac{\pi}{6} - \tan^{-1}(y'_3/x'_3) - \delta_3
+
+with the principal-value :math:`\tan^{-1}` as printed (not atan2; they agree while each
+sensor stays within ±90° of its reference direction in one frame, i.e. always). Sensor 1
+uses x'/y' because its y'/x' would cross the branch at x' = 0, its nominal position.
+A zero denominator gives ±π/2, like the thesis's constant in eqs. 43/48/53.
+
+Eq. 25 (*derived*: "the mean value at each iteration"):
+:math:`\varphi_t = \tfrac13\sum_i \varphi_{t,i}`.
+
+Eq. 18 (read; the subscript of the matrix is garbled): the field position moves by
+:math:`x^F_t = x^F_{t-1} + [[\cos\varphi, \sin\varphi], [-\sin\varphi, \cos\varphi]]\,x_c`
+with :math:`\varphi = \varphi_{t-1}`, the heading of the previous iteration, because
+:math:`x_c` is expressed in C-1 (the frame at the start of the step).
+
+Eq. 26: :math:`\varphi = \sum_t \varphi_t`.
+
+The heading per frame is :math:`\tan^{-1}(\omega T)`, not :math:`\omega T`, on a rotation
+about the centroid (a mouse integrates its arc along its own turning axes, so
+:math:`q_i = p_i + \omega T J p_i`): the departure is :math:`(\omega T)^3/3` per frame.
+The translation is the first-order :math:`x_c = vT` instead of :math:`V(\omega T)vT`: a
+departure of about :math:`\tfrac12\,\omega T\,|v| T` per frame. With the reference point
+off the centroid by :math:`\bar c`, :math:`x_c` gains :math:`\omega T J\bar c` (the thesis
+tracks the centroid). ``tests/test_thesis.py`` measures all three.
+
+Appendix I: the distance gate (:attr:`Gate.DISTANCE`)
+-----------------------------------------------------
+Eqs. 27-32: with :math:`\gamma_{12} = 2\pi/3 + \delta_1 - \delta_2` (and cyclically) the
+angle at the centre between two sensors, :math:`Ra_1\cos\alpha_1 = Ra_2\cos(\gamma_{12}-
+\alpha_1)` (eq. 27) gives :math:`\tan\alpha_1 = (Ra_1/Ra_2 - \cos\gamma_{12})/
+\sin\gamma_{12}` (eqs. 28-29, *derived* from the garbled lines), and
+:math:`\mathrm{distance}_1 = Ra_1\sin\alpha_1 + Ra_2\sin(\gamma_{12}-\alpha_1)` (eq. 30;
+31, 32 for distance 2 = sensors 2-3 and distance 3 = sensors 3-1). This equals
+:math:`|p_1 - p_2|` exactly (tested); :func:`sensor_distances_mm` uses the thesis's form.
+
+Eqs. 36-41: after each iteration the new sensor positions :math:`n_i = p_i + d_i` (in C-1;
+each iteration restarts from the calibrated positions) give :math:`d_{12}, d_{23}, d_{13}`,
+compared with distances 1, 2, 3 at ±0.5 mm. Sensor 1 is faulty when distances 1 and 3 are
+both off, sensor 2 when 1 and 2, sensor 3 when 2 and 3.
+
+Eqs. 42-56 (mostly garbled, *derived*): the failed sensor k's new position is rebuilt from
+the two good ones. :math:`\beta_k` (eqs. 42, 47, 52) is the direction of the good sensors'
+edge; :math:`\theta_k` (eqs. 44, 49, 54) adds the calibrated triangle's interior angle at
+the known sensor (eqs. 33-35: a, b, c); the new position is the known sensor's plus the
+known distance along :math:`\theta_k` (eqs. 45, 50, 55), and the corrected displacement is
+:math:`d_k = n_k'' - p_k` (eqs. 46, 51, 56). The known sensor is the one the text names:
+sensor 3 for sensor 1, sensor 1 for sensors 2 and 3 (eq. 55 prints "distance 2", i.e.
+sensor 2's side; both give the same point when the good pair keeps its distance). This
+module computes the same construction with vectors: the edge's unit vector rotated by the
+signed interior angle (taken from the calibrated positions, exactly the angles of eqs.
+33-35). It equals the :math:`\tan^{-1}` form whenever :math:`|\beta_k| < 90°`, i.e. for any
+rotation below 90° in one frame, and needs no special case for eqs. 43/48/53. The position
+algorithm then runs with the corrected displacement.
+
+Cases the thesis leaves open, and what this module does:
+
+- Exactly one distance off: no sensor has both of its distances off, the thesis's rule
+  names none, the data is used as is (``ACCEPT``, ``detail["mismatched"]`` lists it).
+- All three off (two or more sensors failing): the thesis says it "is not possible to know
+  which one gives the correct data" and gives no action. Default
+  (:attr:`UnresolvedFaults.USE`): use the data as is (``ACCEPT``,
+  ``detail["faulty"] = "several"``); :attr:`UnresolvedFaults.SKIP`: no motion this frame
+  (``COAST``).
+- A sensor not ``present`` (disconnected): the thesis has no notion of it. With the gate it
+  is the failed sensor, rebuilt from the other two (``ISOLATE``, ``detail["absent"]``),
+  provided their own distance holds; two absent is unresolved. Without the gate its counts
+  are zero.
+- A frame with no counts at all and every sensor present is ``IDLE``: the increment is
+  exactly zero (the algorithm would give zero up to the rounding of
+  :math:`\tan^{-1}(\tan\delta) - \delta`), and costs almost nothing.
+
+The ±0.5 mm tolerance is per iteration (per frame), so what it means depends on the frame
+period T: a faulty sensor that errs by less than 0.5 mm per frame passes every frame (at
+1 kHz frames that is 500 mm/s of spurious motion; at the thesis's 400 frames/s, 200 mm/s),
+and longer frames let more distance-proportional noise and model error into one test.
+Even a clean rotation changes :math:`|n_i - n_j|` by :math:`D(\sqrt{1+(\omega T)^2}-1)
+\approx D(\omega T)^2/2` (the sensors integrate along their turning axes): with
+D = 104 mm (Ra = 60 mm) false alarms start at :math:`\omega T \approx 0.098` rad per frame.
+
+:attr:`Gate.PARITY` is not a thesis gate: asking for it raises :class:`ValueError`
+("the thesis method supports --gate distance|none"); the command line maps its default
+gate for ``--method thesis``. :attr:`Gate.NONE` runs eqs. 11-26 with no check and returns
+no gate record.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from estimator.methods import Decision, Gate, GateRecord, StepResult
+from estimator.params import NOMINAL_ANGLE_RAD, RobotParams, ThesisView, to_thesis_view
+from estimator.records import N_SENSORS, Frame, PoseSample
+
+DISTANCE_TOLERANCE_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
+GATE_NAME = "distance"
+
+# Distances in the thesis's numbering: distance 1 = sensors 1-2, 2 = sensors 2-3, 3 = 3-1
+# (eqs. 30-32), as 0-based sensor pairs.
+DISTANCE_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (2, 0))
+# The two distances (0-based) that involve each sensor (0-based): section 7.
+_DISTANCES_OF_SENSOR: tuple[frozenset[int], ...] = (
+    frozenset({0, 2}),
+    frozenset({0, 1}),
+    frozenset({1, 2}),
+)
+# For a failed sensor k: (known sensor a, other good sensor b), 0-based (Appendix I text).
+_CORRECTION_FROM: tuple[tuple[int, int], ...] = ((2, 1), (0, 2), (0, 1))
+_HALF_PI = 0.5 * math.pi
+_PI_6 = math.pi / 6.0
+
+
+class ResolutionAxes(enum.Enum):
+    """Where eq. 17 applies the resolutions (see the module docstring)."""
+
+    SENSOR = "sensor"  # d_i = A_i diag(r) s_i: the resolutions on the sensor's own axes
+    BODY = "body"  # d_i = diag(r) A_i s_i: the OCR's literal print of eqs. 17, 19, 36-38
+
+
+class UnresolvedFaults(enum.Enum):
+    """What the distance gate does when it cannot name one faulty sensor."""
+
+    USE = "use"  # the data as is (the thesis gives no other action)
+    SKIP = "skip"  # no motion this frame (decision COAST)
+
+
+class ThesisIncrement(NamedTuple):
+    """One iteration's result, before accumulation.
+
+    ``dx_mm, dy_mm``: the centre's displacement :math:`x_c` in C-1 (eq. 17);
+    ``dphi_rad``: the rotation, CCW positive (minus eq. 25's :math:`\\varphi_t`);
+    ``decision``, ``sensor`` (1-3 or None), ``statistic`` (max |distance change|, mm),
+    ``distance_change_mm`` (3 values: distances 1, 2, 3; empty without the gate),
+    ``detail``: what the gate record's detail carries.
+    """
+
+    dx_mm: float
+    dy_mm: float
+    dphi_rad: float
+    decision: Decision
+    sensor: int | None
+    statistic: float
+    distance_change_mm: tuple[float, ...]
+    detail: dict
+
+
+def _atan_ratio(num: float, den: float) -> float:
+    """The thesis's principal-value tan^-1(num / den); ±pi/2 when den == 0."""
+    if den == 0.0:
+        return math.copysign(_HALF_PI, num)
+    return math.atan(num / den)
+
+
+def sensor_distances_mm(view: ThesisView) -> tuple[float, float, float]:
+    """Eqs. 27-32: distances 1 (sensors 1-2), 2 (2-3), 3 (3-1) from the calibration, mm.
+
+    .. math:: \\tan\\alpha = \\frac{Ra_i/Ra_j - \\cos\\gamma}{\\sin\\gamma},\\quad
+              \\mathrm{distance} = Ra_i\\sin\\alpha + Ra_j\\sin(\\gamma - \\alpha),\\quad
+              \\gamma = \\tfrac{2\\pi}{3} + \\delta_i - \\delta_j
+
+    Equal to :math:`|p_i - p_j|` exactly (the thesis's form is kept).
+    """
+    out = []
+    for i, j in DISTANCE_PAIRS:
+        ra_i, ra_j = view.sensors[i].radius_mm, view.sensors[j].radius_mm
+        gamma = 2.0 * math.pi / 3.0 + view.sensors[i].delta_rad - view.sensors[j].delta_rad
+        alpha = math.atan((ra_i / ra_j - math.cos(gamma)) / math.sin(gamma))
+        out.append(ra_i * math.sin(alpha) + ra_j * math.sin(gamma - alpha))
+    return (out[0], out[1], out[2])
+
+
+class ThesisOdometry:
+    """The thesis's dead reckoning, frame by frame (a :class:`FrameEstimator`).
+
+    Parameters
+    ----------
+    params : RobotParams
+        Converted to the thesis view (Ra, delta, rx, ry). When a sensor's axes are not
+        tangential/radial (``ThesisView.exact`` False) its :math:`A_i` uses the sensor's
+        actual axis angle (delta plus the view's remainder) while positions and the
+        reference angles of eqs. 20-24 use the position's delta; with an exact view these
+        are the thesis's twelve parameters and nothing else.
+    gate : Gate
+        ``Gate.DISTANCE`` (Appendix I) or ``Gate.NONE``; ``Gate.PARITY`` raises ValueError.
+    start_time_s : float
+        Time of the initial pose (the origin, heading 0).
+    distance_tolerance_mm : float
+        The gate's margin per iteration (thesis: 0.5 mm).
+    resolution_axes : ResolutionAxes
+        Where eq. 17 applies the resolutions (module docstring).
+    unresolved : UnresolvedFaults
+        What to do when two or more sensors fail.
+    """
+
+    def __init__(
+        self,
+        params: RobotParams,
+        *,
+        gate: Gate = Gate.DISTANCE,
+        start_time_s: float = 0.0,
+        distance_tolerance_mm: float = DISTANCE_TOLERANCE_MM,
+        resolution_axes: ResolutionAxes = ResolutionAxes.SENSOR,
+        unresolved: UnresolvedFaults = UnresolvedFaults.USE,
+    ) -> None:
+        if gate is Gate.PARITY:
+            raise ValueError(
+                "the thesis method supports --gate distance|none (parity is not a thesis gate)"
+            )
+        if gate not in (Gate.DISTANCE, Gate.NONE):
+            raise ValueError(f"unknown gate {gate!r}")
+        if not (distance_tolerance_mm > 0.0 and math.isfinite(distance_tolerance_mm)):
+            raise ValueError(f"distance tolerance must be positive, got {distance_tolerance_mm}")
+        self.gate = gate
+        self.distance_tolerance_mm = float(distance_tolerance_mm)
+        self.resolution_axes = resolution_axes
+        self.unresolved = unresolved
+        self.view = to_thesis_view(params)
+
+        ra = [s.radius_mm for s in self.view.sensors]
+        delta = [s.delta_rad for s in self.view.sensors]
+        self._delta = tuple(delta)
+        # Calibrated positions (eqs. 19/21/23): Ra (cos(theta - delta), sin(theta - delta)).
+        self._px = tuple(ra[i] * math.cos(NOMINAL_ANGLE_RAD[i] - delta[i]) for i in range(3))
+        self._py = tuple(ra[i] * math.sin(NOMINAL_ANGLE_RAD[i] - delta[i]) for i in range(3))
+        # A_i = R(psi_i), psi_i = theta_i - 90 deg - delta_i (+ remainder if not exact).
+        psi = [
+            NOMINAL_ANGLE_RAD[i] - _HALF_PI - delta[i] + self.view.axis_remainder_rad[i]
+            for i in range(3)
+        ]
+        self._cos_a = tuple(math.cos(p) for p in psi)
+        self._sin_a = tuple(math.sin(p) for p in psi)
+        self._rx = tuple(s.res_x_mm for s in self.view.sensors)
+        self._ry = tuple(s.res_y_mm for s in self.view.sensors)
+        self._ysign = tuple(float(v) for v in params.y_signs())
+        self.distances_mm = sensor_distances_mm(self.view)
+        # Correction (eqs. 42-56): for failed k, known a and other b: the known distance
+        # |p_k - p_a| and the signed interior angle at a from edge a->b to edge a->k.
+        corr = []
+        for k, (a, b) in enumerate(_CORRECTION_FROM):
+            ex, ey = self._px[b] - self._px[a], self._py[b] - self._py[a]
+            kx, ky = self._px[k] - self._px[a], self._py[k] - self._py[a]
+            angle = math.atan2(ex * ky - ey * kx, ex * kx + ey * ky)
+            length = self.distances_mm[_pair_index(a, k)]
+            corr.append((length * math.cos(angle), length * math.sin(angle)))
+        self._correction = tuple(corr)
+
+        self._t_s = float(start_time_s)
+        self._x_mm = 0.0
+        self._y_mm = 0.0
+        self._varphi_rad = 0.0  # the thesis's heading, eq. 26, clockwise positive
+
+    # ------------------------------------------------------------------ state
+    @property
+    def heading_thesis_rad(self) -> float:
+        """Eq. 26's :math:`\\varphi`, clockwise positive (the output heading is its negative)."""
+        return self._varphi_rad
+
+    @property
+    def pose(self) -> PoseSample:
+        """The current pose in F: mm, rad CCW positive."""
+        return PoseSample(self._t_s, self._x_mm, self._y_mm, -self._varphi_rad)
+
+    # ------------------------------------------------------------------ one frame
+    def update(self, frame: Frame) -> StepResult:
+        """Run one iteration on ``frame`` and return the pose after it (and the gate record)."""
+        inc = self.increment(frame.counts, frame.present)
+        # Eq. 18 with the previous heading, mapped: R(phi_{t-1}) with phi = -varphi.
+        c = math.cos(self._varphi_rad)
+        s = math.sin(self._varphi_rad)
+        self._x_mm += c * inc.dx_mm + s * inc.dy_mm
+        self._y_mm += -s * inc.dx_mm + c * inc.dy_mm
+        self._varphi_rad -= inc.dphi_rad  # eq. 26
+        self._t_s = float(frame.t_end_s)
+        pose = PoseSample(self._t_s, self._x_mm, self._y_mm, -self._varphi_rad)
+        if self.gate is Gate.NONE:
+            return StepResult(pose=pose)
+        detail = dict(inc.detail)
+        if inc.distance_change_mm:
+            detail["distance_change_mm"] = list(inc.distance_change_mm)
+        record = GateRecord(
+            t_s=self._t_s,
+            gate=GATE_NAME,
+            statistic=inc.statistic,
+            threshold=self.distance_tolerance_mm,
+            decision=inc.decision,
+            sensor=inc.sensor,
+            detail=detail,
+        )
+        return StepResult(pose=pose, gate=record)
+
+    def increment(self, counts: np.ndarray, present: np.ndarray | None = None) -> ThesisIncrement:
+        """Eqs. 11-25 (and Appendix I when gated) on one frame's raw counts (3, 2)."""
+        flat = np.asarray(counts, dtype=float).reshape(-1).tolist()
+        if len(flat) != 2 * N_SENSORS:
+            raise ValueError(f"counts must have shape (3, 2), got {np.shape(counts)}")
+        absent = (
+            [] if present is None else [i for i in range(N_SENSORS) if not bool(present[i])]
+        )
+        if not absent and not any(flat):
+            return ThesisIncrement(0.0, 0.0, 0.0, Decision.IDLE, None, 0.0, (), {})
+
+        # Eqs. 11-16: each sensor's displacement in C (mm).
+        dx = [0.0, 0.0, 0.0]
+        dy = [0.0, 0.0, 0.0]
+        body_axes = self.resolution_axes is ResolutionAxes.BODY
+        for i in range(N_SENSORS):
+            if i in absent:
+                continue
+            sx = flat[2 * i]
+            sy = flat[2 * i + 1] * self._ysign[i]
+            ca, sa = self._cos_a[i], self._sin_a[i]
+            if body_axes:
+                dx[i] = self._rx[i] * (ca * sx - sa * sy)
+                dy[i] = self._ry[i] * (sa * sx + ca * sy)
+            else:
+                ex = self._rx[i] * sx
+                ey = self._ry[i] * sy
+                dx[i] = ca * ex - sa * ey
+                dy[i] = sa * ex + ca * ey
+
+        decision = Decision.ACCEPT
+        sensor: int | None = None
+        statistic = 0.0
+        changes: tuple[float, ...] = ()
+        detail: dict = {}
+        if self.gate is Gate.DISTANCE:
+            outcome = self._distance_gate(dx, dy, absent)
+            decision, sensor, statistic, changes, detail = outcome
+            if decision is Decision.COAST:
+                return ThesisIncrement(0.0, 0.0, 0.0, decision, None, statistic, changes, detail)
+
+        # Eq. 17: the centre's displacement, the mean of the three.
+        xc = (dx[0] + dx[1] + dx[2]) / 3.0
+        yc = (dy[0] + dy[1] + dy[2]) / 3.0
+        # Eqs. 19, 21, 23: new sensor positions seen from the new centre, in C-1.
+        px, py, delta = self._px, self._py, self._delta
+        q1x, q1y = px[0] + dx[0] - xc, py[0] + dy[0] - yc
+        q2x, q2y = px[1] + dx[1] - xc, py[1] + dy[1] - yc
+        q3x, q3y = px[2] + dx[2] - xc, py[2] + dy[2] - yc
+        # Eqs. 20, 22, 24 (clockwise positive) and 25 (their mean).
+        varphi1 = _atan_ratio(q1x, q1y) - delta[0]
+        varphi2 = _PI_6 - _atan_ratio(q2y, q2x) - delta[1]
+        varphi3 = -_PI_6 - _atan_ratio(q3y, q3x) - delta[2]
+        varphi_t = (varphi1 + varphi2 + varphi3) / 3.0
+        return ThesisIncrement(xc, yc, -varphi_t, decision, sensor, statistic, changes, detail)
+
+    # ------------------------------------------------------------------ Appendix I
+    def _distance_gate(
+        self, dx: list[float], dy: list[float], absent: list[int]
+    ) -> tuple[Decision, int | None, float, tuple[float, ...], dict]:
+        """Eqs. 36-56 in place on ``dx, dy``: test, name the faulty sensor, rebuild it."""
+        # Eqs. 36-38: new sensor positions in C-1.
+        nx = [self._px[i] + dx[i] for i in range(N_SENSORS)]
+        ny = [self._py[i] + dy[i] for i in range(N_SENSORS)]
+        # Eqs. 39-41 against distances 1, 2, 3.
+        changes = tuple(
+            math.hypot(nx[i] - nx[j], ny[i] - ny[j]) - self.distances_mm[k]
+            for k, (i, j) in enumerate(DISTANCE_PAIRS)
+        )
+        testable = [
+            k for k, (i, j) in enumerate(DISTANCE_PAIRS) if i not in absent and j not in absent
+        ]
+        statistic = max((abs(changes[k]) for k in testable), default=0.0)
+        off = frozenset(k for k in testable if abs(changes[k]) > self.distance_tolerance_mm)
+        detail: dict = {}
+        if absent:
+            detail["absent"] = [i + 1 for i in absent]
+
+        failed: int | None = None
+        if len(absent) == 1:
+            if not off:
+                failed = absent[0]
+        elif not absent:
+            if not off:
+                return Decision.ACCEPT, None, statistic, changes, detail
+            if len(off) == 1:
+                detail["mismatched"] = [k + 1 for k in sorted(off)]
+                return Decision.ACCEPT, None, statistic, changes, detail
+            if len(off) == 2:
+                failed = _DISTANCES_OF_SENSOR.index(off)
+        if failed is not None and self._rebuild(failed, nx, ny, dx, dy):
+            return Decision.ISOLATE, failed + 1, statistic, changes, detail
+
+        # Two or more sensors failing (or absent): the thesis cannot know which.
+        detail["faulty"] = "several"
+        if off:
+            detail["mismatched"] = [k + 1 for k in sorted(off)]
+        if self.unresolved is UnresolvedFaults.SKIP:
+            return Decision.COAST, None, statistic, changes, detail
+        return Decision.ACCEPT, None, statistic, changes, detail
+
+    def _rebuild(
+        self, k: int, nx: list[float], ny: list[float], dx: list[float], dy: list[float]
+    ) -> bool:
+        """Eqs. 42-56: sensor k's new position from the good ones, and its displacement."""
+        a, b = _CORRECTION_FROM[k]
+        ex, ey = nx[b] - nx[a], ny[b] - ny[a]
+        norm = math.hypot(ex, ey)
+        if norm == 0.0:
+            return False
+        ex, ey = ex / norm, ey / norm
+        lc, ls = self._correction[k]  # known distance times (cos, sin) of the interior angle
+        new_x = nx[a] + lc * ex - ls * ey  # eqs. 45, 50, 55
+        new_y = ny[a] + ls * ex + lc * ey
+        dx[k] = new_x - self._px[k]  # eqs. 46, 51, 56
+        dy[k] = new_y - self._py[k]
+        return True
+
+
+def _pair_index(i: int, j: int) -> int:
+    """Index (0-2) of the thesis's distance between 0-based sensors i and j."""
+    for k, pair in enumerate(DISTANCE_PAIRS):
+        if set(pair) == {i, j}:
+            return k
+    raise ValueError(f"no distance between sensors {i + 1} and {j + 1}")

@@ -1,0 +1,55 @@
+"""``trimouse params nominal --radius-mm R --cpi N --out P.toml``: the thesis's geometry."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from estimator.params import nominal, to_thesis_view
+from estimator.params_toml import load_params, params_to_toml, save_params
+
+NAME = "params"
+HELP = "write nominal parameters, or show a parameters file in both views"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="params_command", metavar="ACTION", required=True)
+    nom = sub.add_parser("nominal", help="sensors 120 deg apart on one radius, x tangential")
+    nom.add_argument("--radius-mm", type=float, required=True, metavar="MM")
+    nom.add_argument("--cpi", type=float, required=True, metavar="N", help="counts per inch")
+    nom.add_argument("--no-flip-y", action="store_true", help="raw y grows away from the user")
+    nom.add_argument("--name", default="nominal")
+    nom.add_argument("--out", metavar="P.toml", help="file to write (default: stdout)")
+    show = sub.add_parser("show", help="print a parameters file in the general and thesis views")
+    show.add_argument("file", metavar="P.toml")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.params_command == "nominal":
+        if not (args.radius_mm > 0 and math.isfinite(args.radius_mm)):
+            print("trimouse params: --radius-mm must be positive", file=sys.stderr)
+            return 2
+        if not (args.cpi > 0 and math.isfinite(args.cpi)):
+            print("trimouse params: --cpi must be positive", file=sys.stderr)
+            return 2
+        params = nominal(args.radius_mm, args.cpi, flip_y=not args.no_flip_y, name=args.name)
+        comment = f"nominal: radius {args.radius_mm} mm, {args.cpi} CPI (trimouse params nominal)"
+        if args.out:
+            save_params(args.out, params, comment=comment)
+        else:
+            sys.stdout.write(params_to_toml(params, comment=comment))
+        return 0
+    params = load_params(args.file)
+    view = to_thesis_view(params)
+    print(
+        f"{'sensor':>6} {'x_mm':>9} {'y_mm':>9} {'orient_deg':>10} {'Ra_mm':>8} "
+        f"{'delta_deg':>9} {'rx_mm':>9} {'ry_mm':>9} {'axis_rem_deg':>12}"
+    )
+    for i, (s, t) in enumerate(zip(params.sensors, view.sensors, strict=True), start=1):
+        print(
+            f"{i:>6} {s.x_mm:9.3f} {s.y_mm:9.3f} {math.degrees(s.orientation_rad):10.4f} "
+            f"{t.radius_mm:8.3f} {math.degrees(t.delta_rad):9.4f} {t.res_x_mm:9.6f} "
+            f"{t.res_y_mm:9.6f} {math.degrees(view.axis_remainder_rad[i - 1]):12.6f}"
+        )
+    return 0
