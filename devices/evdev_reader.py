@@ -726,11 +726,13 @@ class EvdevReader(SourceBase):
         self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self._sel.register(self._wake_r, selectors.EVENT_READ, None)
         try:
-            if self.tap is not None:
-                self.tap.start(self.mapping, CLOCK_MONOTONIC, self.reorder_s)
             now = time.monotonic()
             for sensor, info in sorted(present.items()):
                 self._attach(sensor, info, now, now, initial=True)
+            if self.tap is not None:  # only once every mouse is open: a refusal writes nothing
+                self.tap.start(self.mapping, CLOCK_MONOTONIC, self.reorder_s)
+                for sensor, info in sorted(self.attached.items()):
+                    self.tap.device_attached(sensor, info, now, now, True)
             for sensor in sorted(missing):
                 item = SensorStatus(now, sensor, False, 0, f"not found: {self.mapping[sensor]!r}")
                 self._status(item, now, "missing", None)
@@ -755,7 +757,7 @@ class EvdevReader(SourceBase):
         self.attached[sensor] = info
         assert self._sel is not None
         self._sel.register(fd, selectors.EVENT_READ, dev)
-        if self.tap is not None:
+        if self.tap is not None and not initial:
             self.tap.device_attached(sensor, info, now, watermark, initial)
         if not initial:
             self.stats[sensor].reconnects += 1

@@ -120,6 +120,11 @@ class Framer:
             yield from self.flush(last_t, final=True)
 
     @property
+    def now_s(self) -> float:
+        """Time of the latest item taken."""
+        return self._now_s
+
+    @property
     def report_intervals_s(self) -> tuple[float, float, float]:
         return tuple(m.value_s for m in self.meters)  # type: ignore[return-value]
 

@@ -112,8 +112,9 @@ def is_recording(path: str | Path) -> bool:
 class RecordingWriter:
     """Writes a recording; plugs into :class:`devices.evdev_reader.EvdevReader` as its tap.
 
-    The file is created at once (write it where the recording belongs: it is readable at
-    every moment, so it is not written through a temporary file).
+    The file is created by :meth:`start` (the reader calls it once every mouse is open, so a
+    refused start leaves no file). It is written in place, not through a temporary file: it
+    is readable at every moment.
     """
 
     def __init__(
@@ -126,13 +127,12 @@ class RecordingWriter:
         compression: CompressionType = CompressionType.ZSTD,
     ) -> None:
         self.path = Path(path)
-        try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        except OSError as err:
-            raise InputError(self.path, f"cannot write ({err.strerror})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
-        self._writer.start(profile=PROFILE, library=f"trimouse recording {FORMAT_VERSION}")
         self.flush_interval_s = flush_interval_s
+        self._chunk_size = chunk_size
+        self._compression = compression
+        self._fsync_interval_s = fsync_interval_s
+        self._file: Any = None
+        self._writer: Any = None
         self._last_flush = time.monotonic()
         self._dirty = False
         self._channels: dict[int, int] = {}
@@ -141,9 +141,23 @@ class RecordingWriter:
         self.messages = 0
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
-        if fsync_interval_s:
+
+    def _create(self) -> None:
+        """Create the file (at :meth:`start`, once the devices are open)."""
+        try:
+            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        except OSError as err:
+            raise InputError(self.path, f"cannot write ({err.strerror})") from None
+        self._writer = Writer(
+            self._file, chunk_size=self._chunk_size, compression=self._compression
+        )
+        self._writer.start(profile=PROFILE, library=f"trimouse recording {FORMAT_VERSION}")
+        if self._fsync_interval_s:
             self._sync_thread = threading.Thread(
-                target=self._sync_loop, args=(fsync_interval_s,), name="trimouse-fsync", daemon=True
+                target=self._sync_loop,
+                args=(self._fsync_interval_s,),
+                name="trimouse-fsync",
+                daemon=True,
             )
             self._sync_thread.start()
 
@@ -159,6 +173,7 @@ class RecordingWriter:
     def start(
         self, mapping: Mapping[int, str], clock_id: int = CLOCK_MONOTONIC, reorder_s: float = 0.002
     ) -> None:
+        self._create()
         w = self._writer
         w.add_metadata(
             "trimouse.recording",
@@ -243,6 +258,8 @@ class RecordingWriter:
         if self._finished:
             return
         self._finished = True
+        if self._writer is None:
+            return  # never started: no file
         try:
             if stats:
                 summary = {

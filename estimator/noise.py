@@ -66,6 +66,6 @@ class CountNoise:
             jit = math.sqrt(2.0) * self.jitter_s / dt_s
             var += (jit * a) ** 2
         if dz_pred is not None and self.async_gain:
-            g = self.async_gain * min(self.interval_s / dt_s, 1.0) if dt_s > 0 else 0.0
+            g = self.async_gain * self.interval_s / dt_s if dt_s > 0 else 0.0
             var += (g * dz_pred) ** 2
         return var

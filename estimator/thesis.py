@@ -316,6 +316,11 @@ class ThesisOdometry:
         return self._varphi_rad
 
     @property
+    def positions_mm(self) -> np.ndarray:
+        """The calibrated sensor positions of eqs. 19/21/23 in C, shape (3, 2), mm."""
+        return np.c_[self._px, self._py]
+
+    @property
     def pose(self) -> PoseSample:
         """The current pose in F: mm, rad CCW positive."""
         return PoseSample(self._t_s, self._x_mm, self._y_mm, -self._varphi_rad)
@@ -353,9 +358,7 @@ class ThesisOdometry:
         flat = np.asarray(counts, dtype=float).reshape(-1).tolist()
         if len(flat) != 2 * N_SENSORS:
             raise ValueError(f"counts must have shape (3, 2), got {np.shape(counts)}")
-        absent = (
-            [] if present is None else [i for i in range(N_SENSORS) if not bool(present[i])]
-        )
+        absent = [] if present is None else [i for i in range(N_SENSORS) if not bool(present[i])]
         if not absent and not any(flat):
             return ThesisIncrement(0.0, 0.0, 0.0, Decision.IDLE, None, 0.0, (), {})
 

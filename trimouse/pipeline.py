@@ -35,6 +35,15 @@ def open_log(path: str | Path) -> ReportSource:
     return ReportsCsvSource(path)
 
 
+def make_framer(params: RobotParams, source: ReportSource) -> Framer:
+    """The framer for ``source``. Report intervals: the parameters' ``report_interval_s`` if
+    set, else what the source knows of its mice, else measured from the data."""
+    config = params.estimator
+    from_source = getattr(source, "report_interval_s", (None, None, None))
+    known = [config.report_interval_s or s or None for s in from_source]
+    return Framer(config.frame_period_s, known)
+
+
 def default_gate(method: Method) -> Gate:
     """The thesis's own gate for its method; the parity gate for the others."""
     return Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
@@ -61,9 +70,7 @@ def replay_steps(
     summary: ReplaySummary | None = None,
 ) -> Iterator[StepResult]:
     """Yield one StepResult per frame of ``source`` (the estimator starts at the origin)."""
-    config = params.estimator
-    known = config.report_interval_s or None
-    framer = Framer(config.frame_period_s, [known] * 3)
+    framer = make_framer(params, source)
     estimator = None
     with source:
         for frame in framer.frames(source):

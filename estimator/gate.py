@@ -1,0 +1,225 @@
+r"""The fault gate: parity relations of the six counts, a chi-squared test, isolation.
+
+Symbols: sensor i at :math:`p_i` (mm, body frame), its frame's counts :math:`z_i` (2,),
+its counts-to-body map :math:`M_i = R(\psi_i)\,\mathrm{diag}(1/k_{x,i},\ s_i/k_{y,i})`,
+so :math:`d_i = M_i z_i` is its displacement in the body frame (mm).
+
+Rigid motion keeps every inter-sensor distance: for the pair (i, l),
+
+.. math::  r_{il} = e_{il}^\top (d_i - d_l) = 0,\qquad e_{il} = (p_i-p_l)/|p_i-p_l|
+
+for any twist (the constant-twist model gives :math:`d_i - d_l = \omega T J (p_i-p_l)`).
+The three pair relations are the rows of :math:`B = N^\top` (3, 6): a basis of the left
+null space of the twist Jacobian :math:`H_v` (:math:`B H_v = 0` for every twist and
+calibration), in mm of distance change. Relation j is the pair without sensor j, so it is
+also the leave-sensor-j-out test (4 counts, 1 relation).
+
+Test: :math:`r = Bz`, :math:`C = B\Sigma B^\top` with :math:`\Sigma` the counts'
+covariance (the full noise model of :mod:`estimator.noise`, plus, in the EKF, the
+calibration uncertainty :math:`H_c P_{cc} H_c^\top`), :math:`\chi^2 = r^\top C^{-1} r`
+against the :math:`\chi^2_3` quantile of the false-alarm probability per frame.
+
+Isolation: when the test fails, sensor j is a candidate when its leave-one-out statistic
+:math:`r_j^2 / C_{jj}` passes the :math:`\chi^2_1` isolation threshold. One candidate:
+isolate it at once (no delay). Several (one relation can be satisfied by chance): the
+filtered test ratios (an exponential memory of each leave-one-out ratio, PX4-style) choose
+the one that has been consistent; if they do not separate them clearly, coast. None: coast.
+
+The thesis's :math:`\pm 0.5` mm distance rule (:class:`DistanceGate`) uses the same
+relations: :math:`r_{il}` is the first-order change of the distance between sensors i and
+l over the frame, so the rule is :math:`|r_j| \le 0.5` mm for every pair; the sensor shared
+by the failing pairs is the faulty one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from estimator.config import EstimatorConfig
+from estimator.methods import Decision
+from estimator.records import N_SENSORS
+
+# Relation j is the pair of sensors other than j (0-based indices).
+PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))
+_CAP = 4.0  # cap of a test ratio inside the filtered ratios
+_CLEAR = 2.0  # the chosen candidate's filtered ratio must be this much below the next
+THESIS_DISTANCE_MM = 0.5
+
+
+def pair_directions(positions_mm: np.ndarray) -> np.ndarray:
+    """Unit vectors e_j (3, 2) of relation j's pair (p_i - p_l)/|p_i - p_l|."""
+    out = np.empty((len(PAIRS), 2))
+    for j, (i, l) in enumerate(PAIRS):
+        dp = positions_mm[i] - positions_mm[l]
+        norm = float(np.hypot(*dp))
+        if norm <= 0.0:
+            raise ValueError(f"sensors {i + 1} and {l + 1} coincide")
+        out[j] = dp / norm
+    return out
+
+
+_SIGNS = np.zeros((len(PAIRS), N_SENSORS))
+for _j, (_i, _l) in enumerate(PAIRS):
+    _SIGNS[_j, _i] = 1.0
+    _SIGNS[_j, _l] = -1.0
+
+
+def counts_to_body_maps(
+    counts_per_mm: np.ndarray, orientations_rad: np.ndarray, y_signs: np.ndarray
+) -> np.ndarray:
+    """M_i (3, 2, 2): raw counts of sensor i -> its displacement in the body frame, mm."""
+    c = np.cos(orientations_rad)
+    s = np.sin(orientations_rad)
+    ix = 1.0 / counts_per_mm[:, 0]
+    iy = y_signs / counts_per_mm[:, 1]
+    m = np.empty((N_SENSORS, 2, 2))
+    m[:, 0, 0] = c * ix
+    m[:, 0, 1] = -s * iy
+    m[:, 1, 0] = s * ix
+    m[:, 1, 1] = c * iy
+    return m
+
+
+def parity_matrix(directions: np.ndarray, maps: np.ndarray) -> np.ndarray:
+    r"""B = N^T (3, 6): row j maps the six counts to relation j (mm of distance change).
+
+    .. math:: B_{j,(i)} = e_j^\top M_i,\quad B_{j,(l)} = -e_j^\top M_l
+    """
+    w = np.einsum("jk,ikm->jim", directions, maps)  # (3 relations, 3 sensors, 2)
+    return (w * _SIGNS[:, :, None]).reshape(len(PAIRS), 2 * N_SENSORS)
+
+
+@dataclass(frozen=True, slots=True)
+class GateOutcome:
+    """One frame's decision: ``use`` (3,) bool the sensors to update with."""
+
+    decision: Decision
+    statistic: float
+    threshold: float
+    sensor: int | None  # the sensor left out (1-3) when isolated
+    use: np.ndarray
+    ratios: np.ndarray | None = None  # leave-one-out test ratios (3,) when tested
+
+
+class ParityGate:
+    """Chi-squared test on the parity vector, isolation by leave-one-out with memory."""
+
+    name = "parity"
+
+    def __init__(self, positions_mm: np.ndarray, config: EstimatorConfig) -> None:
+        self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
+        self.threshold3 = float(chi2.isf(config.gate_false_alarm_prob, 3))
+        self.threshold1_detect = float(chi2.isf(config.gate_false_alarm_prob, 1))
+        self.threshold1 = float(chi2.isf(config.gate_isolation_prob, 1))
+        self.memory = math.exp(-1.0 / max(config.gate_memory_frames, 1e-9))
+        self.filtered = np.zeros(len(PAIRS))
+        self._all = np.ones(N_SENSORS, dtype=bool)
+
+    def matrix(
+        self, counts_per_mm: np.ndarray, orientations_rad: np.ndarray, y_signs: np.ndarray
+    ) -> np.ndarray:
+        """The parity matrix B (3, 6) for the current calibration."""
+        return parity_matrix(
+            self.directions, counts_to_body_maps(counts_per_mm, orientations_rad, y_signs)
+        )
+
+    def test(
+        self, b: np.ndarray, z: np.ndarray, cov: np.ndarray, present: np.ndarray
+    ) -> GateOutcome:
+        """Test the counts ``z`` (6,) with covariance ``cov`` (6, 6) under parity ``b``."""
+        r = b @ z
+        c = b @ cov @ b.T
+        n_present = int(present.sum())
+        if n_present == N_SENSORS:
+            stat = float(r @ np.linalg.solve(c, r))
+            ratios = r * r / (np.diag(c) * self.threshold1)
+            lam = self.memory
+            self.filtered = lam * self.filtered + (1.0 - lam) * np.minimum(ratios, _CAP)
+            if stat <= self.threshold3:
+                return GateOutcome(Decision.ACCEPT, stat, self.threshold3, None, self._all, ratios)
+            cand = np.flatnonzero(ratios <= 1.0)
+            if cand.size == 1:
+                j = int(cand[0])
+            elif cand.size > 1:
+                f = self.filtered[cand]
+                order = np.argsort(f)
+                best, second = f[order[0]], f[order[1]]
+                if not (best < 1.0 and best * _CLEAR < second):
+                    return self._coast(stat, self.threshold3, ratios)
+                j = int(cand[order[0]])
+            else:
+                return self._coast(stat, self.threshold3, ratios)
+            use = self._all.copy()
+            use[j] = False
+            return GateOutcome(Decision.ISOLATE, stat, self.threshold3, j + 1, use, ratios)
+        if n_present == N_SENSORS - 1:
+            j = int(np.flatnonzero(~present)[0])  # relation j is the pair of the others
+            stat = float(r[j] * r[j] / c[j, j])
+            if stat <= self.threshold1_detect:
+                return GateOutcome(Decision.ACCEPT, stat, self.threshold1_detect, None, present)
+            return GateOutcome(Decision.COAST, stat, self.threshold1_detect, None, present & False)
+        return GateOutcome(Decision.ACCEPT, float("nan"), float("nan"), None, present)
+
+    def _coast(self, stat: float, thr: float, ratios: np.ndarray) -> GateOutcome:
+        return GateOutcome(
+            Decision.COAST, stat, thr, None, np.zeros(N_SENSORS, dtype=bool), ratios
+        )
+
+
+class DistanceGate:
+    """The thesis's rule on the same relations: every pair's distance change <= 0.5 mm.
+
+    ``statistic`` is the largest |distance change| (mm); the sensor shared by all failing
+    pairs is isolated; failing pairs that share none (or all three failing, which share
+    none) coast. The relations are the first-order distance change of the thesis's
+    check (the thesis compares distances recomputed after the step; the difference is
+    second order in the step).
+    """
+
+    name = "distance"
+
+    def __init__(
+        self, positions_mm: np.ndarray, config: EstimatorConfig, limit_mm: float = THESIS_DISTANCE_MM
+    ) -> None:
+        self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
+        self.limit_mm = limit_mm
+        self._all = np.ones(N_SENSORS, dtype=bool)
+
+    matrix = ParityGate.matrix
+
+    def test(
+        self, b: np.ndarray, z: np.ndarray, cov: np.ndarray, present: np.ndarray
+    ) -> GateOutcome:
+        r = np.abs(b @ z)
+        if not present.all():
+            # Only the pair of the two present sensors is meaningful.
+            j = int(np.flatnonzero(~present)[0]) if (~present).sum() == 1 else None
+            if j is None:
+                return GateOutcome(Decision.ACCEPT, float("nan"), self.limit_mm, None, present)
+            stat = float(r[j])
+            ok = stat <= self.limit_mm
+            return GateOutcome(
+                Decision.ACCEPT if ok else Decision.COAST,
+                stat,
+                self.limit_mm,
+                None,
+                present if ok else present & False,
+            )
+        stat = float(r.max())
+        fail = r > self.limit_mm
+        if not fail.any():
+            return GateOutcome(Decision.ACCEPT, stat, self.limit_mm, None, self._all)
+        if int(fail.sum()) == 2:
+            j = int(np.flatnonzero(~fail)[0])  # relations without j fail -> ... see below
+            # Relation k involves every sensor but k; the failing pairs share the sensor
+            # that is in both, i.e. the one whose own relation (pair of the others) passed.
+            use = self._all.copy()
+            use[j] = False
+            return GateOutcome(Decision.ISOLATE, stat, self.limit_mm, j + 1, use)
+        return GateOutcome(
+            Decision.COAST, stat, self.limit_mm, None, np.zeros(N_SENSORS, dtype=bool)
+        )

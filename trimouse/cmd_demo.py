@@ -1,0 +1,88 @@
+"""``trimouse demo``: the main job on the built-in simulated robot.
+
+Simulates the UMBmark 4 m square on the chosen floor, replays it through the thesis's
+algorithm and the EKF (with the robot's calibrated, i.e. true, parameters, as the thesis
+did after calibrating), prints each method's return-position error and writes a PNG of
+the true and estimated paths. The simulated run is kept in --out for ``trimouse replay``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from devices.reports_csv import write_reports_csv
+from devices.simulator import SimConfig, simulate
+from devices.tum import read_tum, write_tum
+from estimator.atomic import atomic_write
+from estimator.methods import Method
+from estimator.params_toml import save_params
+from trimouse.pipeline import default_gate, replay_to_files
+
+NAME = "demo"
+HELP = "simulate a UMBmark square, replay it with the thesis's method and the EKF, plot"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="demo", metavar="DIR", help="output folder (default demo)")
+    parser.add_argument("--surface", choices=["flat", "carpet"], default="flat")
+    parser.add_argument("--direction", choices=["cw", "ccw"], default="ccw")
+    parser.add_argument("--seed", type=int, default=1)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = f"umbmark-{args.direction}"
+    result = simulate(scenario, SimConfig.for_surface(args.surface), seed=args.seed)
+    write_reports_csv(out / "reports.csv", result.reports, comment=f"trimouse demo: {scenario}")
+    write_tum(out / "truth.tum", result.truth)
+    save_params(out / "params.toml", result.true_params, comment="true parameters (simulated)")
+    save_params(out / "params_nominal.toml", result.nominal_params)
+    true_end = result.final_pose
+    print(
+        f"simulated {scenario} on a {args.surface} floor: {result.duration_s:.1f} s, "
+        f"{sum(1 for _ in result.reports)} reports -> {out}/reports.csv"
+    )
+    print(f"{'method':<8} {'return error x':>15} {'y':>9} {'|e|':>9} {'heading':>10}")
+    paths = {}
+    for method in (Method.THESIS, Method.EKF):
+        tum = out / f"{method.value}.tum"
+        replay_to_files(
+            out / "reports.csv", result.true_params, tum, method=method, gate=default_gate(method)
+        )
+        est = read_tum(tum)
+        paths[method.value] = est
+        ex, ey = est[-1, 1] - true_end[0], est[-1, 2] - true_end[1]
+        dphi = math.degrees(est[-1, 3] - true_end[2])
+        print(
+            f"{method.value:<8} {ex:12.1f} mm {ey:6.1f} mm {math.hypot(ex, ey):6.1f} mm "
+            f"{dphi:7.2f} deg"
+        )
+    plot_paths(out / "paths.png", result.truth_array(), paths, title=f"{scenario}, {args.surface}")
+    print(f"plot: {out}/paths.png")
+    return 0
+
+
+def plot_paths(path: Path, truth: np.ndarray, estimates: dict[str, np.ndarray], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(truth[:, 1] / 1000, truth[:, 2] / 1000, "k-", lw=2.5, alpha=0.4, label="true")
+    for name, est in estimates.items():
+        ax.plot(est[:, 1] / 1000, est[:, 2] / 1000, lw=1, label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    with atomic_write(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=110)
+    plt.close(fig)

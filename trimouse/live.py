@@ -1,0 +1,265 @@
+"""The live pipeline: reader -> framer -> estimator -> outputs, with the recording in parallel.
+
+Threads and why:
+- the reader thread only moves items from the source into a queue (the source's own loop
+  must stay lean: under load a slow reader overflows the kernel's per-client buffer);
+- the recorder, when there is one, is fed by the source itself (raw events, before any
+  processing), so nothing is lost even if the estimator falls behind;
+- the main thread frames, estimates and writes outputs; it flushes frames on a timer so a
+  standing robot (silent mice) still gets frames and poses.
+
+The source's clock is CLOCK_MONOTONIC for evdev (set per fd with EVIOCSCLOCKID), which is
+``time.monotonic()`` here; a source with another clock (a paced simulation) says so with a
+``clock()`` method.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from devices.source import ReportSource, SourceBase
+from devices.tum import tum_line
+from estimator.atomic import atomic_write
+from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from estimator.params import RobotParams
+from estimator.records import Report, SensorStatus, SourceItem
+from trimouse.pipeline import make_framer
+
+_END = object()
+
+
+class PacedSource(SourceBase):
+    """Plays a finite list of items in real time (the simulated robot when no mice exist).
+
+    Its ``clock()`` runs on the items' time base, so the pipeline's timer flushes agree.
+    """
+
+    def __init__(self, items: list[SourceItem], speed: float = 1.0) -> None:
+        self.items = items
+        self.speed = speed
+        self._stop = threading.Event()
+        self._t0_items = items[0].t_s if items else 0.0
+        self._t0_wall: float | None = None
+
+    def clock(self) -> float:
+        if self._t0_wall is None:
+            return self._t0_items
+        return self._t0_items + (time.monotonic() - self._t0_wall) * self.speed
+
+    def __iter__(self):
+        self._t0_wall = time.monotonic()
+        for item in self.items:
+            delay = (item.t_s - self._t0_items) / self.speed - (time.monotonic() - self._t0_wall)
+            if delay > 0 and self._stop.wait(delay):
+                return
+            if self._stop.is_set():
+                return
+            yield item
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+@dataclass
+class LiveStatus:
+    """What the status line shows; also the run's summary."""
+
+    reports: list[int] = field(default_factory=lambda: [0, 0, 0])
+    frames: int = 0
+    isolations: list[int] = field(default_factory=lambda: [0, 0, 0])
+    coasts: int = 0
+    dropped: list[int] = field(default_factory=lambda: [0, 0, 0])
+    connected: list[bool] = field(default_factory=lambda: [True, True, True])
+    events: list[str] = field(default_factory=list)
+    last: StepResult | None = None
+
+
+def pose_json(step: StepResult) -> str:
+    pose = step.pose
+    row = {
+        "t": round(pose.t_s, 6),
+        "x_mm": round(pose.x_mm, 3),
+        "y_mm": round(pose.y_mm, 3),
+        "phi_deg": round(math.degrees(pose.phi_rad), 4),
+    }
+    if pose.covariance is not None:
+        cov = np.asarray(pose.covariance)
+        row["cov"] = [float(f"{v:.6g}") for v in cov[np.triu_indices(3)]]
+    if step.gate is not None:
+        row["gate"] = step.gate.decision.value
+        if step.gate.sensor:
+            row["sensor"] = step.gate.sensor
+    return json.dumps(row)
+
+
+class LivePipeline:
+    """Runs a source through the framer and an estimator until the source ends or stop()."""
+
+    def __init__(
+        self,
+        source: ReportSource,
+        params: RobotParams,
+        *,
+        method: Method = Method.EKF,
+        gate: Gate = Gate.PARITY,
+        self_calibration: bool = True,
+        pose_out: IO[str] | None = None,
+        pose_rate_hz: float = 10.0,
+        status_out: IO[str] | None = None,
+        status_interval_s: float = 1.0,
+        on_step: Callable[[StepResult], None] | None = None,
+    ) -> None:
+        self.source = source
+        self.params = params
+        self.method, self.gate, self.self_calibration = method, gate, self_calibration
+        self.pose_out = pose_out
+        self.pose_period_s = 1.0 / pose_rate_hz if pose_rate_hz > 0 else math.inf
+        self.status_out = status_out
+        self.status_interval_s = status_interval_s
+        self.on_step = on_step
+        self.status = LiveStatus()
+        self._queue: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._reader_error: BaseException | None = None
+        self.framer = make_framer(params, source)
+        self._clock = getattr(source, "clock", time.monotonic)
+
+    def stop(self) -> None:
+        """Ask the pipeline to end (safe from a signal handler or another thread)."""
+        self._stop.set()
+        stopper = getattr(self.source, "stop", None)
+        if stopper is not None:
+            stopper()
+
+    def _read(self) -> None:
+        try:
+            for item in self.source:
+                self._queue.put(item)
+                if self._stop.is_set():
+                    break
+        except BaseException as err:  # handed to the main thread, which re-raises it
+            self._reader_error = err
+        finally:
+            self._queue.put(_END)
+
+    def run(self, out_tum: str | Path | None = None, duration_s: float | None = None) -> LiveStatus:
+        """Run to the end; the TUM file (if any) is written whole when the run ends."""
+        if out_tum is None:
+            return self._run(None, duration_s)
+        with atomic_write(out_tum) as tum:
+            return self._run(tum, duration_s)
+
+    def _run(self, tum: IO[str] | None, duration_s: float | None) -> LiveStatus:
+        reader = threading.Thread(target=self._read, name="trimouse-reader", daemon=True)
+        estimator = None
+        next_pose = -math.inf
+        next_status = time.monotonic() + self.status_interval_s
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        started = time.monotonic()
+        timeout = self.params.estimator.frame_period_s
+        reader.start()
+        try:
+            ended = False
+            while not ended and not self._stop.is_set():
+                if duration_s is not None and time.monotonic() - started >= duration_s:
+                    break
+                try:
+                    item = self._queue.get(timeout=timeout)
+                except queue.Empty:
+                    frames = list(self.framer.flush(self._clock()))
+                else:
+                    if item is _END:
+                        ended = True
+                        frames = list(self.framer.flush(self.framer.now_s, final=True))
+                    else:
+                        self._note(item)
+                        frames = list(self.framer.push(item))
+                for frame in frames:
+                    if estimator is None:
+                        estimator = make_estimator(
+                            self.method,
+                            self.params,
+                            gate=self.gate,
+                            self_calibration=self.self_calibration,
+                            start_time_s=frame.t_start_s,
+                        )
+                    step = estimator.update(frame)
+                    self._account(step)
+                    if tum is not None:
+                        tum.write(tum_line(step.pose))
+                    if self.pose_out is not None and step.pose.t_s >= next_pose:
+                        self.pose_out.write(pose_json(step) + "\n")
+                        self.pose_out.flush()
+                        next_pose = step.pose.t_s + self.pose_period_s
+                    if self.on_step is not None:
+                        self.on_step(step)
+                now = time.monotonic()
+                if self.status_out is not None and now >= next_status:
+                    cpu = (time.process_time() - cpu0) / max(now - wall0, 1e-9)
+                    self.status_out.write(self.status_line(now - wall0, cpu) + "\n")
+                    self.status_out.flush()
+                    next_status = now + self.status_interval_s
+            if self._reader_error is not None:
+                raise self._reader_error
+        finally:
+            self.stop()
+            reader.join(timeout=2.0)
+        return self.status
+
+    def _note(self, item: SourceItem) -> None:
+        status = self.status
+        if isinstance(item, Report):
+            status.reports[item.sensor - 1] += 1
+        elif isinstance(item, SensorStatus):
+            i = item.sensor - 1
+            status.dropped[i] += item.dropped
+            if status.connected[i] != item.connected:
+                status.connected[i] = item.connected
+                word = "back" if item.connected else "lost"
+                others = sum(status.connected)
+                note = f"sensor {item.sensor} {word} at t={item.t_s:.3f} s"
+                if not item.connected:
+                    note += f" ({item.reason or 'disconnected'}); estimating on {others} mice"
+                status.events.append(note)
+                if self.status_out is not None:
+                    self.status_out.write(f"trimouse live: {note}\n")
+                    self.status_out.flush()
+
+    def _account(self, step: StepResult) -> None:
+        status = self.status
+        status.frames += 1
+        status.last = step
+        if step.gate is not None:
+            if step.gate.decision is Decision.ISOLATE and step.gate.sensor:
+                status.isolations[step.gate.sensor - 1] += 1
+            elif step.gate.decision is Decision.COAST:
+                status.coasts += 1
+
+    def status_line(self, elapsed_s: float, cpu_fraction: float) -> str:
+        s = self.status
+        rates = "/".join(f"{n / max(elapsed_s, 1e-9):.0f}" for n in s.reports)
+        mice = "".join(str(i + 1) if c else "-" for i, c in enumerate(s.connected))
+        pose = s.last.pose if s.last else None
+        where = (
+            f"x {pose.x_mm:8.1f} y {pose.y_mm:8.1f} mm phi {math.degrees(pose.phi_rad):7.2f} deg"
+            if pose
+            else "no pose yet"
+        )
+        return (
+            f"[{elapsed_s:7.1f} s] mice {mice} reports/s {rates} drops {sum(s.dropped)} "
+            f"isolated {'/'.join(map(str, s.isolations))} coast {s.coasts} "
+            f"cpu {100 * cpu_fraction:4.1f}% | {where}"
+        )
