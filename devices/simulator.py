@@ -114,7 +114,8 @@ class Move:
     label: str = ""
 
 
-def translate(distance_mm: float, direction_rad: float = 0.0, *, pause_after_s: float = 0.5) -> Move:
+def translate(distance_mm: float, direction_rad: float = 0.0, *,
+              pause_after_s: float = 0.5) -> Move:
     """Straight run of ``distance_mm`` (> 0) along ``direction_rad`` in the body frame."""
     if distance_mm <= 0.0:
         raise ValueError(f"distance must be positive, got {distance_mm}")
@@ -200,9 +201,6 @@ class MotionPlan:
         out = np.zeros((t.size, 3))
         for m in range(self.length.size):
             rel = t - self.t_start_s[m]
-            rate = np.zeros_like(t)
-            ta = self.t_accel_end_s[m] - self.t_start_s[m]
-            td = self.t_decel_start_s[m] - self.t_start_s[m]
             tend = self.t_stop_s[m] - self.t_start_s[m]
             inside = (rel >= 0.0) & (rel <= tend)
             rate = np.where(inside, np.minimum.reduce([
@@ -411,7 +409,8 @@ class SimConfig:
         rates = [float(rates_hz)] * 3 if np.isscalar(rates_hz) else [float(r) for r in rates_hz]
         if len(rates) != N_SENSORS or min(rates) <= 0.0:
             raise ValueError(f"need three positive rates, got {rates_hz}")
-        return replace(self, mice=tuple(replace(m, rate_hz=r) for m, r in zip(self.mice, rates)))
+        mice = tuple(replace(m, rate_hz=r) for m, r in zip(self.mice, rates, strict=True))
+        return replace(self, mice=mice)
 
     def with_mice(self, **changes: object) -> SimConfig:
         """A copy with the same change to all three mice (e.g. ``jitter_s=0``)."""
@@ -633,7 +632,7 @@ _STREAMS = ("scenario", "robot", "phase", "jitter", "height", "noise", "random",
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent generators per purpose, so switching one model on moves no other."""
     children = np.random.SeedSequence(seed).spawn(len(_STREAMS))
-    return {name: np.random.default_rng(c) for name, c in zip(_STREAMS, children)}
+    return {name: np.random.default_rng(c) for name, c in zip(_STREAMS, children, strict=True)}
 
 
 def draw_true_params(nom: RobotParams, mount: MountErrors, surface: Surface,
@@ -641,22 +640,22 @@ def draw_true_params(nom: RobotParams, mount: MountErrors, surface: Surface,
     """The true robot: the nominal one with mounting and resolution errors drawn from rng."""
     view = to_thesis_view(nom)
     sensors, remainders = [], []
-    for ts, rem in zip(view.sensors, view.axis_remainder_rad):
+    for ts, rem in zip(view.sensors, view.axis_remainder_rad, strict=True):
         dr, dd, da = rng.normal(size=3)
         res = rng.normal(size=2) * surface.res_std_frac
         res = np.clip(res, -surface.res_clip_frac, surface.res_clip_frac)
         sensors.append(ThesisSensor(
-            radius_mm=ts.radius_mm + mount.radius_std_mm * dr,
-            delta_rad=ts.delta_rad + mount.delta_std_rad * dd,
-            res_x_mm=ts.res_x_mm * (1.0 + res[0]),
-            res_y_mm=ts.res_y_mm * (1.0 + res[1]),
+            radius_mm=float(ts.radius_mm + mount.radius_std_mm * dr),
+            delta_rad=float(ts.delta_rad + mount.delta_std_rad * dd),
+            res_x_mm=float(ts.res_x_mm * (1.0 + res[0])),
+            res_y_mm=float(ts.res_y_mm * (1.0 + res[1])),
         ))
-        remainders.append(rem + mount.axis_std_rad * da)
+        remainders.append(float(rem + mount.axis_std_rad * da))
     true = from_thesis_view(ThesisView(tuple(sensors), tuple(remainders)),  # type: ignore[arg-type]
                             flip_y=True, estimator=nom.estimator, name="simulated-true")
     # keep each sensor's own flip_y
     return replace(true, sensors=tuple(replace(s, flip_y=n.flip_y)
-                                       for s, n in zip(true.sensors, nom.sensors)))
+                                       for s, n in zip(true.sensors, nom.sensors, strict=True)))
 
 
 def _integrate_pose(plan: MotionPlan, n_steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -716,7 +715,8 @@ def _poisson_intervals(rate_hz: float, mean_s: float, duration_s: float, sensor:
     n = rng.poisson(rate_hz * duration_s)
     starts = np.sort(rng.uniform(0.0, duration_s, size=n))
     lengths = rng.exponential(mean_s, size=n)
-    return [Interval(sensor, float(a), float(min(a + d, duration_s))) for a, d in zip(starts, lengths)]
+    return [Interval(sensor, float(a), float(min(a + d, duration_s)))
+            for a, d in zip(starts, lengths, strict=True)]
 
 
 def _mask(t_mid: np.ndarray, intervals: Sequence[Interval], sensor: int) -> np.ndarray:
@@ -733,7 +733,8 @@ def _runs(t_mid: np.ndarray, mask: np.ndarray, dt: float) -> list[tuple[float, f
         return []
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    return [(float(t_mid[a] - dt / 2), float(t_mid[b - 1] + dt / 2)) for a, b in zip(starts, ends)]
+    return [(float(t_mid[a] - dt / 2), float(t_mid[b - 1] + dt / 2))
+            for a, b in zip(starts, ends, strict=True)]
 
 
 def _poll_times(mouse: MouseConfig, duration_s: float, rng_phase: np.random.Generator,
@@ -824,7 +825,8 @@ def simulate(scenario: Scenario | str, config: SimConfig | None = None,
         fault_rng = rngs["faults"]
         random_hit = sid in faults.sensors
         bursts = list(faults.bursts) + (_poisson_intervals(
-            faults.burst_rate_hz, faults.burst_mean_s, duration, sid, fault_rng) if random_hit else [])
+            faults.burst_rate_hz, faults.burst_mean_s, duration, sid, fault_rng)
+            if random_hit else [])
         liftoffs = list(faults.liftoffs) + (_poisson_intervals(
             faults.liftoff_rate_hz, faults.liftoff_mean_s, duration, sid, fault_rng)
             if random_hit else [])
@@ -903,7 +905,8 @@ def _merge(timelines: list[tuple[np.ndarray, int, np.ndarray, float]],
     dx, dy = np.concatenate(dxs)[order], np.concatenate(dys)[order]
     items: list[SourceItem] = [
         Report(tt, ss, xx, yy)
-        for tt, ss, xx, yy in zip(t[order].tolist(), sid[order].tolist(), dx.tolist(), dy.tolist())
+        for tt, ss, xx, yy in zip(t[order].tolist(), sid[order].tolist(), dx.tolist(),
+                                  dy.tolist(), strict=True)
     ]
     if statuses:
         statuses = sorted(statuses, key=lambda s: (s.t_s, s.sensor))

@@ -82,15 +82,25 @@ class FrameEstimator(Protocol):
     def update(self, frame: Frame) -> StepResult: ...
 
 
+def default_gate(method: Method) -> Gate:
+    """The thesis's own distance rule for its method; the parity gate for the others."""
+    return Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
+
+
 def make_estimator(
     method: Method,
     params: RobotParams,
     *,
-    gate: Gate = Gate.PARITY,
+    gate: Gate | None = None,
     self_calibration: bool = True,
     start_time_s: float = 0.0,
 ) -> FrameEstimator:
-    """Build the chosen estimator; the pose starts at the origin at ``start_time_s``."""
+    """Build the chosen estimator; the pose starts at the origin at ``start_time_s``.
+
+    ``gate`` None takes the method's own default (:func:`default_gate`).
+    """
+    if gate is None:
+        gate = default_gate(method)
     if method is Method.THESIS:
         from estimator.thesis import ThesisOdometry
 

@@ -25,6 +25,7 @@ from devices.simulator import (
     SimulationResult,
     SimulatorSource,
     arc,
+    build_scenario,
     simulate,
     spin,
     translate,
@@ -120,10 +121,10 @@ def test_rates_phases_and_jitter_are_as_configured() -> None:
     config = SimConfig.perfect().with_rates(MIXED)
     phases = (0.0031, 0.0007, 0.0004)
     config = replace(config, mice=tuple(replace(m, phase_s=p, jitter_s=50e-6)
-                                        for m, p in zip(config.mice, phases)))
+                                        for m, p in zip(config.mice, phases, strict=True)))
     # WHEN a spin is simulated (every sensor moves all the time)
     result = simulate("spin", config, seed=5)
-    for truth, rate, phase in zip(result.sensors, MIXED, phases):
+    for truth, rate, phase in zip(result.sensors, MIXED, phases, strict=True):
         period = 1.0 / rate
         polls = truth.poll_times_s
         # THEN the polls are on the mouse's own grid, off it by no more than the jitter clip
@@ -180,7 +181,7 @@ def test_pure_spin_moves_each_sensor_tangentially_by_radius_times_angle() -> Non
     result = simulate("spin", SimConfig.perfect(mount=SimConfig().mount), seed=8)
     angle = 4.0 * math.pi
     assert result.final_pose[2] == pytest.approx(angle, abs=1e-9)
-    for truth, sp in zip(result.sensors, result.true_params.sensors):
+    for truth, sp in zip(result.sensors, result.true_params.sensors, strict=True):
         radius = math.hypot(sp.x_mm, sp.y_mm)
         # the tangent (CCW) at the sensor, seen in the sensor's frame
         tangent = math.atan2(sp.y_mm, sp.x_mm) + math.pi / 2.0 - sp.orientation_rad
@@ -195,7 +196,7 @@ def test_straight_line_travel_is_the_displacement_rotated_into_the_sensor() -> N
     psi3 = result.nominal_params.sensors[2].orientation_rad
     displacement = 1000.0 * np.array([math.cos(psi3), math.sin(psi3)])
     np.testing.assert_allclose(result.final_pose[:2], displacement, atol=1e-9)
-    for truth, sp in zip(result.sensors, result.true_params.sensors):
+    for truth, sp in zip(result.sensors, result.true_params.sensors, strict=True):
         # THEN each sensor travels d = R(-psi) * displacement
         np.testing.assert_allclose(truth.true_travel_mm, _rotate(-sp.orientation_rad, displacement),
                                    atol=1e-8)
@@ -213,7 +214,8 @@ def test_umbmark_square_returns_to_the_start() -> None:
     result = simulate("umbmark-cw", SimConfig.perfect(), seed=0)
     np.testing.assert_allclose(result.final_pose, [0.0, 0.0, -2.0 * math.pi], atol=1e-7)
     corners = result.truth_array()
-    assert corners[:, 1].min() == pytest.approx(-4000.0, abs=1e-6)  # clockwise: to -y
+    assert corners[:, 2].min() == pytest.approx(-4000.0, abs=1e-6)  # clockwise: to -y
+    assert corners[:, 1].max() == pytest.approx(4000.0, abs=1e-6)
     assert corners[-1, 0] == pytest.approx(result.duration_s)
 
 
@@ -248,14 +250,15 @@ def test_kinematics_model_agrees_with_the_simulator_on_constant_twist(scenario: 
                 continue
             rows = slice(2 * truth.sensor - 2, 2 * truth.sensor)
             # WHEN the model predicts the counts over each poll window of the cruise
-            for a, b in zip(inside[:-1], inside[1:]):
-                pred = kinematics.predicted_counts(geometry, twist, polls[b] - polls[a])[rows]
-                # THEN the simulator's count-space travel matches to integration accuracy ...
-                got = truth.poll_measured_counts[b] - truth.poll_measured_counts[a]
-                np.testing.assert_allclose(got, pred, rtol=1e-6, atol=1e-6)
-                # ... and its integer report is the prediction within quantisation
-                assert np.all(np.abs(truth.poll_counts[b] - pred) < 2.0)
-                checked += 1
+            per_second = kinematics.predicted_counts(geometry, twist, 1.0)[rows]
+            windows = np.diff(polls[inside])
+            pred = windows[:, None] * per_second[None, :]
+            # THEN the simulator's count-space travel matches to integration accuracy ...
+            got = np.diff(truth.poll_measured_counts[inside], axis=0)
+            np.testing.assert_allclose(got, pred, rtol=1e-6, atol=1e-6)
+            # ... and its integer reports are the prediction within quantisation
+            assert np.all(np.abs(truth.poll_counts[inside[1:]] - pred) < 2.0)
+            checked += windows.size
     assert checked > 1000
 
 
@@ -282,9 +285,9 @@ def test_robot_seed_keeps_the_robot_and_changes_the_run() -> None:
 
 
 def test_random_scenario_depends_on_the_seed() -> None:
-    a = simulate("random", SimConfig.perfect(), seed=1)
-    b = simulate("random", SimConfig.perfect(), seed=2)
-    assert a.scenario != b.scenario
+    nominal = SimConfig().nominal
+    assert build_scenario("random", nominal, 1) == build_scenario("random", nominal, 1)
+    assert build_scenario("random", nominal, 1) != build_scenario("random", nominal, 2)
 
 
 # ---------------------------------------------------------------------------- faults
@@ -378,11 +381,13 @@ def test_resolution_step_changes_the_counts_per_mm_from_its_time_on() -> None:
     # GIVEN sensor 1's resolution 8 % coarser from t = 2.5 s (in the cruise)
     faults = FaultConfig(resolution_steps=(ResolutionStep(1, 2.5, 0.08),))
     result = simulate("straight", SimConfig.perfect(faults=faults), seed=3)
-    before = _counts_in(result, 1, 1.5, 2.5).sum(axis=0) / _ideal_in(result, 1, 1.5, 2.5).sum(axis=0)
-    after = _counts_in(result, 1, 2.5, 3.5).sum(axis=0) / _ideal_in(result, 1, 2.5, 3.5).sum(axis=0)
-    # THEN the counts per true mm drop by 1/1.08 (x axis: sensor 1 travels along its x)
-    assert before[0] == pytest.approx(1.0, abs=1e-3)
-    assert after[0] == pytest.approx(1.0 / 1.08, abs=1e-3)
+    def scale(t0: float, t1: float) -> float:  # sensor 1 travels along its x axis
+        return _counts_in(result, 1, t0, t1)[:, 0].sum() / _ideal_in(result, 1, t0, t1)[:, 0].sum()
+
+    # THEN the counts per true mm drop by 1/1.08 from then on
+    assert scale(1.5, 2.5) == pytest.approx(1.0, abs=1e-3)
+    assert scale(2.5, 3.5) == pytest.approx(1.0 / 1.08, abs=1e-3)
+    assert [f.kind for f in result.fault_intervals] == [FaultKind.RESOLUTION_STEP]
 
 
 # ---------------------------------------------------------------------------- surface models
@@ -448,3 +453,48 @@ def test_simulator_source_is_a_report_source() -> None:
         items = list(source)
     assert items == result.reports
     assert SimulatorSource(result, announce_intervals=False).report_interval_s == (None,) * 3
+
+
+# ---------------------------------------------------------------------------- command
+
+
+def test_simulate_command_writes_the_run_and_its_truth(tmp_path, capsys) -> None:
+    from devices.reports_csv import ReportsCsvSource
+    from devices.tum import read_tum
+    from estimator.params_toml import load_params
+    from trimouse.cli import main
+
+    # GIVEN the command for sensor 1's calibration run, mixed mice on carpet, a burst
+    out = tmp_path / "run"
+    argv = ["simulate", "calib-trans-1", "--out", str(out), "--surface", "carpet",
+            "--seed", "4", "--rates", "125,500,1000", "--burst", "2:1.0:1.2"]
+    # WHEN it runs
+    assert main(argv) == 0
+    # THEN it wrote the four files, which read back as the Python API's run
+    config = SimConfig.for_surface("carpet", faults=FaultConfig(bursts=(Interval(2, 1.0, 1.2),)))
+    expected = simulate("calib-trans-1", config.with_rates(MIXED), seed=4)
+    with ReportsCsvSource(out / "reports.csv") as source:
+        reports = [r for r in source if isinstance(r, Report)]
+    assert [(r.sensor, r.dx, r.dy) for r in reports] == [
+        (r.sensor, r.dx, r.dy) for r in expected.reports if isinstance(r, Report)]
+    truth = read_tum(out / "truth.tum")
+    np.testing.assert_allclose(truth[-1, 1:], expected.final_pose, atol=1e-3)
+    true_params = load_params(out / "params.toml")
+    np.testing.assert_allclose(true_params.resolutions_mm(),
+                               expected.true_params.resolutions_mm(), rtol=1e-12)
+    assert load_params(out / "params_nominal.toml").positions_mm() == pytest.approx(
+        expected.nominal_params.positions_mm())
+    assert (out / "simulation.json").exists()
+    assert "calib-trans-1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bad", [["--rates", "125,500"], ["--burst", "4:1:2"],
+                                 ["--unplug", "1:2:1"], ["--res-step", "1:x:0.1"]])
+def test_simulate_command_refuses_bad_options_with_status_2(tmp_path, bad, capsys) -> None:
+    from trimouse.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "straight", "--out", str(out), *bad]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()

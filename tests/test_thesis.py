@@ -145,7 +145,8 @@ def test_parity_gate_is_refused_and_make_estimator_builds_it():
     with pytest.raises(ValueError, match="supports --gate distance|none"):
         ThesisOdometry(params, gate=Gate.PARITY)
     with pytest.raises(ValueError, match="supports --gate distance|none"):
-        make_estimator(Method.THESIS, params)  # make_estimator's default gate is parity
+        make_estimator(Method.THESIS, params, gate=Gate.PARITY)
+    assert make_estimator(Method.THESIS, params).gate is Gate.DISTANCE  # its own default
     est = make_estimator(Method.THESIS, params, gate=Gate.DISTANCE, start_time_s=1.5)
     assert isinstance(est, ThesisOdometry)
     assert est.pose.t_s == 1.5

@@ -18,9 +18,9 @@ from devices.reports_csv import write_reports_csv
 from devices.simulator import SimConfig, simulate
 from devices.tum import read_tum, write_tum
 from estimator.atomic import atomic_write
-from estimator.methods import Method
+from estimator.methods import Method, default_gate
 from estimator.params_toml import save_params
-from trimouse.pipeline import default_gate, replay_to_files
+from trimouse.pipeline import replay_to_files
 
 NAME = "demo"
 HELP = "simulate a UMBmark square, replay it with the thesis's method and the EKF, plot"

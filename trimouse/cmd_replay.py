@@ -6,9 +6,9 @@ import argparse
 import math
 import sys
 
-from estimator.methods import Gate, Method
+from estimator.methods import Gate, Method, default_gate
 from estimator.params_toml import load_params
-from trimouse.pipeline import default_gate, replay_to_files
+from trimouse.pipeline import replay_to_files
 
 NAME = "replay"
 HELP = "estimate the path of a reports CSV or a recording, write a TUM trajectory"

@@ -44,11 +44,6 @@ def make_framer(params: RobotParams, source: ReportSource) -> Framer:
     return Framer(config.frame_period_s, known)
 
 
-def default_gate(method: Method) -> Gate:
-    """The thesis's own gate for its method; the parity gate for the others."""
-    return Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
-
-
 @dataclass
 class ReplaySummary:
     frames: int = 0

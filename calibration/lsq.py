@@ -1,0 +1,555 @@
+r"""Least-squares calibration over any set of runs with known ground truth.
+
+Formulation (variable projection, random run effects)
+----------------------------------------------------
+Unknowns: per sensor :math:`\theta_i = (\ln k_{x,i}, \ln k_{y,i}, \psi_i, x_i, y_i)`
+(15; counts per mm as logs, so that relative resolution errors are the natural unit) and,
+per run r and sensor i, a scale :math:`g_{r,i}` multiplying both of that sensor's
+resolutions over that run (floor height and surface change a mouse's resolution on both
+axes together, run by run: without it the run-to-run spread of the thesis's Table II
+would be read as information and the standard deviations would be far too small).
+
+Per frame f of a run the body twist is unknown. Given the parameters, it is eliminated by
+weighted least squares on the frame's six counts through the estimator's exact count model
+(:func:`estimator.kinematics.twist_jacobian`, imported): :math:`\hat\xi_f =
+\arg\min \|W_f^{1/2}(z_f - H(\theta, g_r)\,\xi)\|^2` (variable projection). The residuals are
+
+1. the per-frame count residuals :math:`W_f^{1/2}(z_f - H\hat\xi_f)`: three parity-like
+   redundancies per frame, which carry the relative geometry (ratios of resolutions,
+   relative orientations, positions relative to each other in rotations);
+2. per run, the known truth minus the SE(2) path integrated from :math:`\hat\xi_f`:
+   translation: along-track distance, cross-track offset (the direction) and the end
+   heading (unchanged); rotation: the total angle and the path of the reference point,
+   sampled along the run (it stays where it is: this *defines* the reference point as the
+   point the robot rotated about); pose: the end pose. Each is divided by the quadrature
+   sum of the manifest's truth uncertainty and the count noise propagated along the path;
+3. :math:`g_{r,i}/\sigma_g` (the run effects are random with spread :math:`\sigma_g`,
+   estimated from the data by iterating), and a weak prior towards the starting
+   parameters (0.5 in ln k, 20 deg, 100 mm) that only keeps directions the runs do not
+   determine where they started; such directions are found and named (below).
+
+Count weights: variance :math:`c_r(\sigma_q^2 + c_d |z|)` (quantisation and distance,
+as the estimator's noise model), with :math:`c_r` per run from the residuals (three
+degrees of freedom per frame) and inflated by the lag-one autocorrelation of the
+residuals, :math:`(1+\rho)/(1-\rho)`, since neighbouring frames share floor and timing
+errors. Standard deviations: :math:`(J^\top J)^{-1}` at the optimum, times the residual
+variance, marginalised over the run effects.
+
+Gauge freedoms: from the mice alone the global scale, the common orientation and the
+reference point are not observable (DESIGN.md). Here the translation runs' known distance
+fixes the scale, their known direction in the body frame the common orientation, and the
+rotation run fixes the reference point (the point that stays still) and, with the scale,
+the radii. The minimum run set that determines all twelve (fifteen) parameters:
+translation runs along at least two non-parallel directions (each sensor then sees two
+independent directions, giving both of its resolutions and its orientation) plus one
+rotation about the reference point (or a pose run that turns with a known end position,
+not a whole number of turns). Without a rotation the positions are undetermined; with one
+direction of translation each sensor's (k_x, k_y, psi) are tied together.
+
+Deterministic: no random numbers; forward differences with fixed steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from calibration.manifest import Manifest, Run, iter_reports
+from devices.framer import Framer
+from estimator import kinematics
+from estimator.params import RobotParams
+from estimator.records import N_SENSORS
+
+PER_SENSOR = ("res_x", "res_y", "psi", "x", "y")
+PARAM_NAMES = tuple(f"{n}{i}" for i in range(1, N_SENSORS + 1) for n in PER_SENSOR)
+N_MAIN = len(PARAM_NAMES)
+# Tolerances the parameters are wanted to (relative res, rad, mm): "undetermined" means the
+# runs leave a parameter (or combination) more uncertain than UNDETERMINED_FACTOR of these.
+TOLERANCE = np.tile([0.003, math.radians(0.1), 0.5], (1, 1))
+_TOL = np.array([0.003, 0.003, math.radians(0.1), 0.5, 0.5] * N_SENSORS)
+UNDETERMINED_FACTOR = 10.0
+_PRIOR = np.array([0.5, 0.5, math.radians(20.0), 100.0, 100.0] * N_SENSORS)
+_STEP = np.array([1e-6, 1e-6, 1e-6, 1e-5, 1e-5] * N_SENSORS)
+_G_STEP = 1e-6
+QUANT2 = 0.41**2
+DIST_NOISE = 0.005  # count^2 per count covered (estimator default)
+CENTER_SAMPLES = 24
+DEFAULT_FRAME_S = 0.02
+
+
+@dataclass
+class RunData:
+    """One run framed: counts (F, 6) raw, present mask (F, 3)."""
+
+    run: Run
+    counts: np.ndarray
+    present: np.ndarray
+    weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    end_std: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    center_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    center_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scale_c: float = 1.0
+    rho: float = 0.0
+
+
+@dataclass(frozen=True)
+class RunResidual:
+    name: str
+    kind: str
+    frames: int
+    count_rms: float  # rms count residual (counts)
+    end_error: tuple[float, float, float]  # truth - integrated: (x mm, y mm, phi deg)
+    scale: tuple[float, float, float]  # exp(g): this run's resolution factor per sensor
+    count_residuals: np.ndarray  # (F, 6) raw count residuals, for plots
+
+
+@dataclass(frozen=True)
+class LsqResult:
+    params: RobotParams
+    names: tuple[str, ...]
+    values: np.ndarray  # physical: res mm/count, psi rad, x mm, y mm
+    std: np.ndarray  # same units; nan where undetermined
+    undetermined: tuple[str, ...]
+    combinations: tuple[str, ...]
+    warnings: tuple[str, ...]
+    runs: tuple[RunResidual, ...]
+    sigma_g: float
+    cost: float
+    nfev: int
+    message: str
+
+
+def frame_run(run: Run, frame_period_s: float) -> RunData:
+    """Frame a run's reports; keep the frames where something moved."""
+    framer = Framer(frame_period_s)
+    counts, present = [], []
+    for fr in framer.frames(iter_reports(run.file)):
+        if not fr.moving or fr.present.sum() < 2:
+            continue
+        counts.append(fr.counts.reshape(6))
+        present.append(fr.present.copy())
+    return RunData(
+        run=run,
+        counts=np.array(counts, dtype=float).reshape(-1, 6),
+        present=np.array(present, dtype=bool).reshape(-1, 3),
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# model pieces
+
+
+def _geometry(u: np.ndarray, base: RobotParams, g: np.ndarray | None = None) -> kinematics.Geometry:
+    th = u[:N_MAIN].reshape(N_SENSORS, len(PER_SENSOR))
+    k0 = 1.0 / base.resolutions_mm()
+    k = k0 * np.exp(th[:, 0:2])
+    if g is not None:
+        k = k * np.exp(g)[:, None]
+    return kinematics.Geometry(
+        positions_mm=th[:, 3:5].copy(),
+        orientations_rad=th[:, 2].copy(),
+        counts_per_mm=k,
+        y_signs=base.y_signs(),
+    )
+
+
+def integrate_path(xi: np.ndarray) -> np.ndarray:
+    """Poses (F+1, 3) from per-frame increments xi (F, 3) = (v_x T, v_y T, omega T).
+
+    The SE(2) exponential of :mod:`estimator.se2`, vectorised over frames.
+    """
+    th = xi[:, 2]
+    small = np.abs(th) < 1e-6
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th**2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, th / 2.0 - th**3 / 24.0, (1.0 - np.cos(ts)) / ts)
+    ix = a * xi[:, 0] - b * xi[:, 1]
+    iy = b * xi[:, 0] + a * xi[:, 1]
+    phi = np.concatenate([[0.0], np.cumsum(th)])
+    c, s = np.cos(phi[:-1]), np.sin(phi[:-1])
+    x = np.concatenate([[0.0], np.cumsum(c * ix - s * iy)])
+    y = np.concatenate([[0.0], np.cumsum(s * ix + c * iy)])
+    return np.stack([x, y, phi], axis=1)
+
+
+def _solve_twists(h: np.ndarray, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame WLS twists (F, 3) and the information matrices (F, 3, 3)."""
+    a = np.einsum("ci,fc,cj->fij", h, w, h)
+    b = np.einsum("ci,fc->fi", h, w * z)
+    return np.linalg.solve(a, b[:, :, None])[:, :, 0], a
+
+
+def _run_residual(u: np.ndarray, g: np.ndarray, data: RunData, base: RobotParams) -> np.ndarray:
+    geo = _geometry(u, base, g)
+    h = kinematics.twist_jacobian(geo)
+    xi, _ = _solve_twists(h, data.counts, data.weights)
+    count_res = (data.counts - xi @ h.T) * np.sqrt(data.weights)
+    path = integrate_path(xi)
+    return np.concatenate([count_res.ravel(), _truth_residual(path, data)])
+
+
+def _truth_residual(path: np.ndarray, data: RunData) -> np.ndarray:
+    run = data.run
+    end = path[-1]
+    if run.kind == "translation":
+        a = math.radians(run.direction_deg or 0.0)
+        ux, uy = math.cos(a), math.sin(a)
+        along = end[0] * ux + end[1] * uy
+        cross = -end[0] * uy + end[1] * ux
+        err = np.array([(run.distance_mm or 0.0) - along, -cross, -end[2]])
+        return err / data.end_std
+    if run.kind == "rotation":
+        heading = np.array([math.radians(run.angle_deg or 0.0) - end[2]]) / data.end_std[2]
+        pts = path[data.center_idx, :2]
+        return np.concatenate([heading, (-pts / data.center_std[:, None]).ravel()])
+    known = run.known_end_pose()
+    err = np.array([known[0] - end[0], known[1] - end[1], math.radians(known[2]) - end[2]])
+    return err / data.end_std
+
+
+def _truth_error(path: np.ndarray, run: Run) -> tuple[float, float, float]:
+    known = run.known_end_pose()
+    end = path[-1]
+    return (known[0] - end[0], known[1] - end[1], known[2] - math.degrees(end[2]))
+
+
+class _Problem:
+    """Everything the residual needs, passed to least_squares through ``args``."""
+
+    def __init__(self, runs: list[RunData], base: RobotParams, u0: np.ndarray) -> None:
+        self.runs = runs
+        self.base = base
+        self.u0 = u0
+        self.sigma_g = 0.005
+        self.n = N_MAIN + N_SENSORS * len(runs)
+
+    def g_of(self, u: np.ndarray, r: int) -> np.ndarray:
+        start = N_MAIN + N_SENSORS * r
+        return u[start : start + N_SENSORS]
+
+
+def residuals(u: np.ndarray, problem: _Problem) -> np.ndarray:
+    """The full residual vector (see the module docstring)."""
+    parts = [
+        _run_residual(u, problem.g_of(u, r), d, problem.base) for r, d in enumerate(problem.runs)
+    ]
+    parts.append(u[N_MAIN:] / problem.sigma_g)
+    parts.append((u[:N_MAIN] - problem.u0) / _PRIOR)
+    return np.concatenate(parts)
+
+
+def jacobian(u: np.ndarray, problem: _Problem) -> np.ndarray:
+    """Forward differences, run by run (a run's residuals see only the 15 and its own g)."""
+    blocks = []
+    for r, d in enumerate(problem.runs):
+        g = problem.g_of(u, r)
+        f0 = _run_residual(u, g, d, problem.base)
+        jb = np.zeros((f0.size, problem.n))
+        for j in range(N_MAIN):
+            du = u.copy()
+            du[j] += _STEP[j]
+            jb[:, j] = (_run_residual(du, g, d, problem.base) - f0) / _STEP[j]
+        for i in range(N_SENSORS):
+            dg = g.copy()
+            dg[i] += _G_STEP
+            jb[:, N_MAIN + N_SENSORS * r + i] = (
+                _run_residual(u, dg, d, problem.base) - f0
+            ) / _G_STEP
+        blocks.append(jb)
+    n_g = problem.n - N_MAIN
+    jg = np.zeros((n_g, problem.n))
+    jg[:, N_MAIN:] = np.eye(n_g) / problem.sigma_g
+    jp = np.zeros((N_MAIN, problem.n))
+    jp[:, :N_MAIN] = np.diag(1.0 / _PRIOR)
+    return np.vstack(blocks + [jg, jp])
+
+
+# ---------------------------------------------------------------------------------------
+# weights
+
+
+def _set_weights(u: np.ndarray, problem: _Problem, first: bool) -> None:
+    """Count weights per run from the current residuals; truth stds with propagated noise."""
+    for r, d in enumerate(problem.runs):
+        geo = _geometry(u, problem.base, problem.g_of(u, r))
+        h = kinematics.twist_jacobian(geo)
+        base_var = QUANT2 + DIST_NOISE * np.abs(d.counts)
+        present = np.repeat(d.present, 2, axis=1)
+        if not first:
+            w = present / base_var
+            xi, _ = _solve_twists(h, d.counts, w)
+            res = (d.counts - xi @ h.T) * np.sqrt(w)
+            dof = max(3 * len(d.counts), 1)
+            d.scale_c = max(float(np.sum(res**2)) / dof, 1e-3)
+            n = res / math.sqrt(d.scale_c)
+            if len(n) > 2:
+                num = float(np.sum(n[1:] * n[:-1]))
+                den = float(np.sum(n * n))
+                d.rho = float(np.clip(num / den if den > 0 else 0.0, 0.0, 0.9))
+        inflate = d.scale_c * (1.0 + d.rho) / (1.0 - d.rho)
+        d.weights = present / (base_var * inflate)
+        xi, info = _solve_twists(h, d.counts, d.weights)
+        cov = np.linalg.inv(info)
+        path = integrate_path(xi)
+        phi = path[:-1, 2]
+        c, s = np.cos(phi), np.sin(phi)
+        rot = np.zeros((len(phi), 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
+        rot[:, 2, 2] = 1.0
+        lever = path[-1, :2] - path[1:, :2]
+        rot[:, 0, 2] = -lever[:, 1]
+        rot[:, 1, 2] = lever[:, 0]
+        prop = np.einsum("fij,fjk,flk->il", rot, cov, rot)
+        run = d.run
+        if run.kind == "translation":
+            dist = run.distance_mm or 0.0
+            truth = np.array(
+                [
+                    run.std_value("distance_std_mm"),
+                    dist * math.radians(run.std_value("direction_std_deg")),
+                    math.radians(run.std_value("heading_std_deg")),
+                ]
+            )
+            a = math.radians(run.direction_deg or 0.0)
+            ur = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+            pxy = ur @ prop[:2, :2] @ ur.T
+            prop_std = np.sqrt([pxy[0, 0], pxy[1, 1], prop[2, 2]])
+        elif run.kind == "rotation":
+            truth = np.array([0.0, 0.0, math.radians(run.std_value("angle_std_deg"))])
+            prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
+            n = len(path)
+            d.center_idx = np.unique(np.linspace(0, n - 1, CENTER_SAMPLES).round().astype(int))
+            # drift of the path up to each sample from translational count noise
+            var_xy = np.concatenate([[0.0], np.cumsum(0.5 * (cov[:, 0, 0] + cov[:, 1, 1]))])
+            d.center_std = np.sqrt(run.std_value("center_std_mm") ** 2 + var_xy[d.center_idx])
+        else:
+            std = run.end_pose_std()
+            truth = np.array([std[0], std[1], math.radians(std[2])])
+            prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
+        d.end_std = np.sqrt(truth**2 + prop_std**2)
+        d.end_std = np.maximum(d.end_std, 1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# the calibrator
+
+
+def _u_from_params(params: RobotParams) -> np.ndarray:
+    out = []
+    for s in params.sensors:
+        out += [0.0, 0.0, s.orientation_rad, s.x_mm, s.y_mm]
+    return np.array(out, dtype=float)
+
+
+def _physical(u: np.ndarray, base: RobotParams) -> np.ndarray:
+    th = u[:N_MAIN].reshape(N_SENSORS, len(PER_SENSOR)).copy()
+    res = base.resolutions_mm() * np.exp(-th[:, 0:2])
+    th[:, 0:2] = res
+    return th.ravel()
+
+
+def calibrate_lsq(
+    manifest: Manifest,
+    *,
+    loss: str = "linear",
+    frame_period_s: float | None = None,
+    progress: Callable[[str], None] | None = None,
+    runs_data: Sequence[RunData] | None = None,
+    start: RobotParams | None = None,
+) -> LsqResult:
+    """Calibrate from the manifest's runs (see the module docstring for the formulation)."""
+    say = progress or (lambda _msg: None)
+    base = start or manifest.params
+    period = frame_period_s or max(base.estimator.frame_period_s, DEFAULT_FRAME_S)
+    if runs_data is None:
+        data = []
+        for k, run in enumerate(manifest.runs, 1):
+            say(f"framing run {k}/{len(manifest.runs)}: {run.name}")
+            data.append(frame_run(run, period))
+    else:
+        data = [replace(d) for d in runs_data]
+    data = [d for d in data if len(d.counts) > 0]
+    u0 = _u_from_params(base)
+    problem = _Problem(data, base, u0)
+    u = np.concatenate([u0, np.zeros(problem.n - N_MAIN)])
+    f_scale = 1.0  # residuals are in units of their noise
+    result = None
+    for stage in range(4):
+        _set_weights(u, problem, first=stage == 0)
+        say(f"least squares, pass {stage + 1}/4 ({problem.n} unknowns, {len(data)} runs)")
+        result = least_squares(
+            residuals,
+            u,
+            jac=jacobian,
+            args=(problem,),
+            loss=loss,
+            f_scale=f_scale,
+            method="trf",
+            x_scale="jac",
+            xtol=1e-12,
+            ftol=1e-12,
+            gtol=1e-10,
+            max_nfev=50,
+        )
+        u = result.x
+        if stage >= 1:  # re-estimate the spread of the run effects (EM-like)
+            cov_full = _covariance(result.jac, result.fun, problem.n)
+            g = u[N_MAIN:]
+            var_g = np.diag(cov_full)[N_MAIN:]
+            problem.sigma_g = float(np.clip(math.sqrt(np.mean(g**2 + var_g)), 1e-4, 0.05))
+    assert result is not None
+    return _finish(u, result, problem, base, loss)
+
+
+def _covariance(jac: np.ndarray, fun: np.ndarray, n: int) -> np.ndarray:
+    m = len(fun)
+    dof = max(m - n, 1)
+    s2 = float(np.sum(fun**2)) / dof
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    tiny = sv <= sv[0] * 1e-13
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
+    return (vt.T * inv) @ vt * max(s2, 1e-12)
+
+
+def _describe(vec: np.ndarray) -> str:
+    """A null-space direction in tolerance units, as a readable combination."""
+    v = vec / np.max(np.abs(vec))
+    terms = []
+    for j in np.argsort(-np.abs(v)):
+        if abs(v[j]) < 0.25:
+            break
+        terms.append(f"{v[j]:+.2f}*{PARAM_NAMES[j]}")
+    return " ".join(terms)
+
+
+def _finish(
+    u: np.ndarray, result: object, problem: _Problem, base: RobotParams, loss: str
+) -> LsqResult:
+    jac = result.jac  # type: ignore[attr-defined]
+    fun = result.fun  # type: ignore[attr-defined]
+    cov = _covariance(jac, fun, problem.n)[:N_MAIN, :N_MAIN]
+    # Data-only information (without the weak prior rows), in tolerance units.
+    jd = jac[: -N_MAIN]
+    m = len(fun)
+    s2 = max(float(np.sum(fun**2)) / max(m - problem.n, 1), 1e-12)
+    info = jd.T @ jd / s2
+    # marginalise the run effects (Schur complement)
+    a = info[:N_MAIN, :N_MAIN]
+    b = info[:N_MAIN, N_MAIN:]
+    c = info[N_MAIN:, N_MAIN:]
+    schur = a - b @ np.linalg.solve(c, b.T) if c.size else a
+    scaled = schur * np.outer(_TOL, _TOL)
+    evals, evecs = np.linalg.eigh(0.5 * (scaled + scaled.T))
+    limit = 1.0 / UNDETERMINED_FACTOR**2  # std > factor * tolerance
+    weak = [k for k in range(N_MAIN) if evals[k] < limit]
+    weak_space = evecs[:, weak]
+    undetermined = []
+    for j in range(N_MAIN):
+        if weak and np.linalg.norm(weak_space[j]) > 0.3:
+            undetermined.append(PARAM_NAMES[j])
+    combos = tuple(_describe(evecs[:, k]) for k in weak)
+    values = _physical(u, base)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # resolution std: r = r0 exp(-l) -> sigma_r = r sigma_l
+    for i in range(N_SENSORS):
+        for a_ in (0, 1):
+            j = len(PER_SENSOR) * i + a_
+            std[j] = values[j] * std[j]
+    std = np.where([n in undetermined for n in PARAM_NAMES], np.nan, std)
+    warnings = []
+    if undetermined:
+        warnings.append(
+            "WARNING: the runs leave undetermined (kept at the starting value, no std): "
+            + ", ".join(undetermined)
+        )
+        for text in combos:
+            warnings.append(f"WARNING: undetermined combination: {text}")
+        warnings.append("WARNING: " + MINIMUM_RUN_SET)
+    kinds = {r.run.kind for r in problem.runs}
+    if "rotation" not in kinds and "pose" not in kinds:
+        warnings.append(
+            "WARNING: no rotation run: the reference point and the sensor positions are "
+            "not determined"
+        )
+    params = _to_params(values, std, base, undetermined)
+    runs = []
+    for r, d in enumerate(problem.runs):
+        g = problem.g_of(u, r)
+        geo = _geometry(u, base, g)
+        h = kinematics.twist_jacobian(geo)
+        xi, _ = _solve_twists(h, d.counts, d.weights)
+        res = d.counts - xi @ h.T
+        path = integrate_path(xi)
+        runs.append(
+            RunResidual(
+                name=d.run.name,
+                kind=d.run.kind,
+                frames=len(d.counts),
+                count_rms=float(np.sqrt(np.mean(res**2))) if res.size else 0.0,
+                end_error=_truth_error(path, d.run),
+                scale=tuple(float(v) for v in np.exp(g)),  # type: ignore[arg-type]
+                count_residuals=res,
+            )
+        )
+    return LsqResult(
+        params=params,
+        names=PARAM_NAMES,
+        values=values,
+        std=std,
+        undetermined=tuple(undetermined),
+        combinations=combos,
+        warnings=tuple(warnings),
+        runs=tuple(runs),
+        sigma_g=problem.sigma_g,
+        cost=float(result.cost),  # type: ignore[attr-defined]
+        nfev=int(result.nfev),  # type: ignore[attr-defined]
+        message=f"{result.message} (loss {loss})",  # type: ignore[attr-defined]
+    )
+
+
+MINIMUM_RUN_SET = (
+    "minimum run set for all parameters: translations along two non-parallel body "
+    "directions (e.g. direction_deg 0 and 120) with known distance, plus one rotation "
+    "about the reference point (or a pose run that turns, ending at a known position)"
+)
+
+
+def _to_params(
+    values: np.ndarray, std: np.ndarray, base: RobotParams, undetermined: Sequence[str]
+) -> RobotParams:
+    sensors = []
+    for i, s in enumerate(base.sensors):
+        v = values[5 * i : 5 * i + 5]
+        e = std[5 * i : 5 * i + 5]
+
+        def _s(x: float) -> float | None:
+            return None if not np.isfinite(x) else float(x)
+
+        sensors.append(
+            replace(
+                s,
+                res_x_mm=float(v[0]),
+                res_y_mm=float(v[1]),
+                orientation_rad=float(v[2]),
+                x_mm=float(v[3]),
+                y_mm=float(v[4]),
+                res_x_mm_std=_s(e[0]),
+                res_y_mm_std=_s(e[1]),
+                orientation_rad_std=_s(e[2]),
+                x_mm_std=_s(e[3]),
+                y_mm_std=_s(e[4]),
+            )
+        )
+    return replace(base, sensors=tuple(sensors), name=f"{base.name or 'robot'}-calibrated")  # type: ignore[arg-type]
+
+
+def param_vector(params: RobotParams) -> np.ndarray:
+    """The 15 physical values (res_x, res_y, psi, x, y per sensor) of ``params``."""
+    out = []
+    for s in params.sensors:
+        out += [s.res_x_mm, s.res_y_mm, s.orientation_rad, s.x_mm, s.y_mm]
+    return np.array(out, dtype=float)

@@ -1,0 +1,596 @@
+r"""The extended Kalman filter: pose, body twist and per-sensor calibration from six counts.
+
+Symbols (state layout in :mod:`estimator.state`): pose :math:`(x, y, \varphi)` in F, body
+twist :math:`\xi = (v_x, v_y, \omega)`, per sensor i the log resolution ratios
+:math:`a_i = (a_{x,i}, a_{y,i})` (:math:`k_i = k_{0,i} e^{a_i}` counts/mm) and the
+misalignment :math:`b_i` (:math:`\psi_i = \psi_{0,i} + b_i`); T the frame period.
+
+One frame, in this order:
+
+1. **Process** (white-noise acceleration, random-walk calibration): :math:`\xi` and the
+   calibration keep their mean; :math:`P_{\xi\xi} \mathrel{+}= \mathrm{diag}(q_v, q_v,
+   q_\omega)\,T`, :math:`P_{cc} \mathrel{+}= \Pi Q_c \Pi\, s` with s the metres driven in the
+   frame and :math:`\Pi` the projector that keeps noise out of the unobservable
+   calibration directions (see "Observability").
+2. **Measurement** (exact, DESIGN.md): :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i
+   k_{y,i})\,R(-\psi_i)\,(v + \omega J p_i)\,T`; Jacobians :math:`\partial z/\partial\xi =
+   H_v T`, :math:`\partial z_{x,i}/\partial a_{x,i} = \hat z_{x,i}`, :math:`\partial
+   z_{y,i}/\partial a_{y,i} = \hat z_{y,i}`, :math:`\partial z_i/\partial b_i = (s_i
+   \tfrac{k_x}{k_y}\hat z_{y,i},\ -s_i\tfrac{k_y}{k_x}\hat z_{x,i})`. Noise: the count
+   model of :mod:`estimator.noise` (quantisation, distance, jitter, asynchrony).
+3. **Gate before gain**: innovation :math:`y = z - \hat z` and :math:`S = HPH^\top + R`
+   are computed here, the gate (:mod:`estimator.gate`) tests the parity vector with
+   :math:`BSB^\top` (the calibration uncertainty included) and chooses the sensors; then
+   the update with those rows only, Joseph form
+   :math:`P = (I-KH)P(I-KH)^\top + KRK^\top`, symmetrised.
+4. **Pose**: :math:`(x,y,\varphi) \leftarrow (x,y,\varphi) \oplus \exp(\xi T)` with the
+   posterior twist (the frame's own motion), :math:`P \leftarrow F P F^\top`.
+
+Observability
+-------------
+From the mice alone three kinds of direction are not observable (DESIGN.md): the global
+scale (all resolutions together against the speed: :math:`a \to a + \epsilon`,
+:math:`\xi \to e^{-\epsilon}\xi` leaves every count unchanged), the common orientation of
+the sensors together with their positions (a rotation of the whole rig: :math:`\psi_i \to
+\psi_i + \beta`, :math:`p_i \to R(\beta)p_i`, :math:`v \to R(\beta)v`), and the
+reference point (:math:`p_i \to p_i + c`, :math:`v \to v - \omega Jc`). This filter holds
+the positions at their given values, so of these only the global scale is exactly
+unobservable in its state; the common misalignment :math:`\bar b` is then observable
+only through the positions it was given (a rotation of the rig without its positions),
+i.e. no better than the positions are known, and is treated as unobservable too.
+:func:`unobservable_calibration_directions` gives the two directions (mean log
+resolution, mean misalignment); ``tests/test_observability.py`` shows the rank of the
+mice's Fisher information and its null space.
+
+Handling: the calibration random walk is projected onto the complement of these two
+directions (:math:`\Pi = I - UU^\top`), so they receive no process noise and keep their
+prior value and prior variance (the mice give them no information); the observable
+combinations (resolution ratios between sensors and axes, relative misalignments) are
+estimated. A gyro or an absolute fix makes them observable: :meth:`EkfOdometry.update_measurement`
+takes any extra measurement (z, h, H, R) over the full state.
+
+Calibration steps
+-----------------
+A floor change or a knocked sensor is a step, not a drift. A step first shows as that
+sensor being isolated by the gate frame after frame, while the similarity (scale and
+rotation) between its counts and the counts the other two predict for it is consistent
+(random readings scatter; a lift-off reads as scale 0). When, over
+``calib_step_window_s``, the sensor was isolated in at least ``calib_step_fraction`` of
+the moving frames with a consistent similarity within ``calib_step_max_rel``, a step is
+declared: that sensor's calibration covariance is inflated by ``calib_step_res_std`` and
+``calib_step_misalign_std_rad`` (on that sensor alone: the prior says the others did not
+change, which is what resolves the step's share of the unobservable scale) and the gate
+then accepts it and the filter learns it within seconds. Counted in
+:attr:`EkfOdometry.calibration_steps`.
+
+Health
+------
+Every update checks x and P for NaN/inf and P's diagonal for positivity, and every
+``pd_check_every_frames`` updates a Cholesky factorisation; failures are counted in
+:attr:`EkfOdometry.health_failures` and flagged in the frame's record
+(``detail["health"]``), never repaired.
+
+Standing still
+--------------
+After ``standstill_frames`` all-zero frames in a row, with the twist predicting less than
+``standstill_counts`` on every axis, the robot is standing: its twist mean is set to zero,
+pose and covariance are held, and each further all-zero frame costs a comparison (a
+zero-velocity assumption: counts that stay exactly zero mean no motion).
+
+Backends: ``backend="numpy"`` (default) is the fast path; ``backend="filterpy"`` runs the
+same filter on filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` (its predict and
+its Joseph-form update) and is the reference the fast path is tested against (1e-9).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from estimator import se2
+from estimator.config import EstimatorConfig
+from estimator.gate import DistanceGate, GateOutcome, ParityGate
+from estimator.kinematics import Geometry
+from estimator.methods import Decision, Gate, GateRecord, StepResult
+from estimator.noise import CountNoise
+from estimator.params import RobotParams
+from estimator.records import N_SENSORS, Frame, PoseSample
+from estimator.state import S
+
+_N_CALIB = S.dim_calib
+_MIN_STEP_COUNTS = 3.0  # predicted counts a frame needs to give a similarity sample
+
+
+def unobservable_calibration_directions() -> np.ndarray:
+    """U (9, 2): unit directions in the calibration sub-state the mice cannot observe.
+
+    Column 0: all log resolutions together (global scale); column 1: all misalignments
+    together (common orientation, held with the positions).
+    """
+    u = np.zeros((_N_CALIB, 2))
+    u[S.calib_res_offsets(), 0] = 1.0
+    u[S.calib_misalign_offsets(), 1] = 1.0
+    return u / np.linalg.norm(u, axis=0)
+
+
+def observable_projector() -> np.ndarray:
+    """Pi (9, 9) = I - U U^T: removes the unobservable calibration directions."""
+    u = unobservable_calibration_directions()
+    return np.eye(_N_CALIB) - u @ u.T
+
+
+def exp_jacobian(u: np.ndarray) -> np.ndarray:
+    """d se2.exp(u) / du, shape (3, 3), u = (v_x T, v_y T, omega T)."""
+    ux, uy, th = float(u[0]), float(u[1]), float(u[2])
+    if abs(th) < 1e-4:
+        t2 = th * th
+        a, b = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
+        da, db = -th / 3.0 + th * t2 / 30.0, 0.5 - t2 / 8.0
+    else:
+        sn, cs = math.sin(th), math.cos(th)
+        a, b = sn / th, (1.0 - cs) / th
+        da = (th * cs - sn) / (th * th)
+        db = (th * sn - (1.0 - cs)) / (th * th)
+    return np.array(
+        [[a, -b, da * ux - db * uy], [b, a, db * ux + da * uy], [0.0, 0.0, 1.0]]
+    )
+
+
+class _Model:
+    """The measurement model for one configuration: pure functions of the state."""
+
+    def __init__(self, params: RobotParams) -> None:
+        g = Geometry.from_params(params)
+        self.positions = g.positions_mm
+        self.k0 = g.counts_per_mm
+        self.psi0 = g.orientations_rad
+        self.signs = g.y_signs
+        # A_i = [I | J p_i] rows for the twist; J p = (-p_y, p_x)
+        self.jp = np.stack([-self.positions[:, 1], self.positions[:, 0]], axis=1)
+        self.mean_radius_mm = float(np.mean(np.hypot(*self.positions.T)))
+
+    def calibration(self, x: np.ndarray, self_cal: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(counts_per_mm (3, 2), orientations_rad (3,)) at the state."""
+        if not self_cal:
+            return self.k0, self.psi0
+        c = x[S.calib].reshape(N_SENSORS, 3)
+        return self.k0 * np.exp(c[:, :2]), self.psi0 + c[:, 2]
+
+    def twist_matrix(self, k: np.ndarray, psi: np.ndarray) -> np.ndarray:
+        """H_v (6, 3) for counts per mm ``k`` and orientations ``psi``."""
+        c, s = np.cos(psi), np.sin(psi)
+        kx = k[:, 0]
+        ky = self.signs * k[:, 1]
+        jx, jy = self.jp[:, 0], self.jp[:, 1]
+        h = np.empty((N_SENSORS, 2, 3))
+        # R(-psi) = [[c, s], [-s, c]] applied to [I | J p]
+        h[:, 0, 0] = kx * c
+        h[:, 0, 1] = kx * s
+        h[:, 0, 2] = kx * (c * jx + s * jy)
+        h[:, 1, 0] = -ky * s
+        h[:, 1, 1] = ky * c
+        h[:, 1, 2] = ky * (-s * jx + c * jy)
+        return h.reshape(2 * N_SENSORS, 3)
+
+    def calib_jacobian(self, zhat: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """dz/d(a_x, a_y, b per sensor), shape (6, 9), from the predicted counts."""
+        hc = np.zeros((2 * N_SENSORS, _N_CALIB))
+        zx = zhat[0::2]
+        zy = zhat[1::2]
+        rows_x = np.arange(0, 6, 2)
+        cols = np.arange(0, 9, 3)
+        hc[rows_x, cols] = zx
+        hc[rows_x + 1, cols + 1] = zy
+        ratio = k[:, 0] / k[:, 1]
+        hc[rows_x, cols + 2] = self.signs * ratio * zy
+        hc[rows_x + 1, cols + 2] = -self.signs * zx / ratio
+        return hc
+
+
+class EkfOdometry:
+    """The EKF over pose, twist and calibration (see the module docstring)."""
+
+    def __init__(
+        self,
+        params: RobotParams,
+        *,
+        gate: Gate = Gate.PARITY,
+        self_calibration: bool = True,
+        start_time_s: float = 0.0,
+        backend: str = "numpy",
+    ) -> None:
+        if backend not in ("numpy", "filterpy"):
+            raise ValueError(f"backend must be 'numpy' or 'filterpy', got {backend!r}")
+        cfg: EstimatorConfig = params.estimator
+        self.config = cfg
+        self.params = params
+        self.self_calibration = self_calibration
+        self.gate_kind = gate
+        self._model = _Model(params)
+        self._noise = CountNoise(cfg)
+        self._gate: ParityGate | DistanceGate | None
+        if gate is Gate.PARITY:
+            self._gate = ParityGate(self._model.positions, cfg)
+        elif gate is Gate.DISTANCE:
+            self._gate = DistanceGate(self._model.positions, cfg)
+        else:
+            self._gate = None
+        self.n = S.dim if self_calibration else S.twist.stop
+        self.x = np.zeros(self.n)
+        p0 = np.zeros(self.n)
+        p0[S.velocity] = cfg.twist_prior_std_mm_s**2
+        p0[S.omega] = cfg.omega_prior_std_rad_s**2
+        if self_calibration:
+            c0 = np.zeros(_N_CALIB)
+            c0[S.calib_res_offsets()] = cfg.res_prior_std**2
+            c0[S.calib_misalign_offsets()] = cfg.misalign_prior_std_rad**2
+            p0[S.calib] = c0
+            p0[S.pose] = 0.0
+        self.P = np.diag(p0)
+        self._q_twist = np.array(
+            [cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3]
+        )
+        qc = np.zeros(_N_CALIB)
+        qc[S.calib_res_offsets()] = cfg.res_walk_per_sqrt_m**2
+        qc[S.calib_misalign_offsets()] = cfg.misalign_walk_rad_per_sqrt_m**2
+        proj = observable_projector()
+        self._q_calib_per_m = proj @ np.diag(qc) @ proj
+        self._tw_idx = np.arange(S.twist.start, S.twist.stop)
+        self.t_s = start_time_s
+        self.health_failures = 0
+        self.updates = 0
+        self.calibration_steps = 0
+        self.last_nis = float("nan")
+        self.last_nis_dof = 0
+        self._zero_run = 0
+        self._standing = False
+        self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
+        self._step_hist = [deque() for _ in range(N_SENSORS)]
+        self._moving_hist: deque = deque()
+        self._backend = backend
+        self._kf = None
+        if backend == "filterpy":
+            self._kf = _make_filterpy(self.n)
+
+    # ------------------------------------------------------------------ public
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the state, always of length S.dim (calibration zero when held)."""
+        out = np.zeros(S.dim)
+        out[: self.n] = self.x
+        return out
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """A copy of P, (S.dim, S.dim) (zeros for held calibration)."""
+        out = np.zeros((S.dim, S.dim))
+        out[: self.n, : self.n] = self.P
+        return out
+
+    def calibrated_params(self) -> RobotParams:
+        """The given parameters with the estimated resolutions and orientations."""
+        k, psi = self._model.calibration(self.x, self.self_calibration)
+        out = self.params
+        for i in range(N_SENSORS):
+            out = out.with_sensor(
+                i + 1,
+                res_x_mm=float(1.0 / k[i, 0]),
+                res_y_mm=float(1.0 / k[i, 1]),
+                orientation_rad=float(psi[i]),
+            )
+        return out
+
+    def update(self, frame: Frame) -> StepResult:
+        """Advance by one frame: process, gate, update, pose (see the module docstring)."""
+        dt = frame.t_end_s - frame.t_start_s
+        z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
+        self.t_s = frame.t_end_s
+        if not z.any():
+            self._zero_run += 1
+            if self._standing:
+                return self._idle_result(frame)
+            if self._zero_run >= self.config.standstill_frames and self._twist_negligible(dt):
+                self._standing = True
+                self.x[S.twist] = 0.0
+                self._prev_zhat_rate = None
+                return self._idle_result(frame)
+        else:
+            self._zero_run = 0
+            self._standing = False
+        return self._step(frame, z, dt)
+
+    def update_measurement(
+        self, z: np.ndarray, h: np.ndarray, H: np.ndarray, R: np.ndarray
+    ) -> float:
+        """Fuse any extra measurement (a gyro, an absolute fix): z, h (m,), H (m, S.dim), R (m, m).
+
+        Joseph form; returns its NIS. The caller gates it (the NIS against chi2(m)).
+        """
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        h = np.atleast_1d(np.asarray(h, dtype=float))
+        H = np.atleast_2d(np.asarray(H, dtype=float))[:, : self.n]
+        R = np.atleast_2d(np.asarray(R, dtype=float))
+        y = z - h
+        s = H @ self.P @ H.T + R
+        nis = float(y @ np.linalg.solve(s, y))
+        self._joseph(H, R, y, s)
+        self._health()
+        return nis
+
+    # ------------------------------------------------------------------ internals
+    def _twist_negligible(self, dt: float) -> bool:
+        k, psi = self._model.calibration(self.x, self.self_calibration)
+        zhat = self._model.twist_matrix(k, psi) @ self.x[S.twist] * dt
+        return bool(np.abs(zhat).max() < self.config.standstill_counts)
+
+    def _idle_result(self, frame: Frame) -> StepResult:
+        pose = PoseSample(
+            frame.t_end_s,
+            float(self.x[0]),
+            float(self.x[1]),
+            float(self.x[2]),
+            self.P[S.pose, S.pose].copy(),
+        )
+        rec = None
+        if self._gate is not None:
+            rec = GateRecord(frame.t_end_s, self._gate.name, 0.0, 0.0, Decision.IDLE)
+        return StepResult(pose, rec, None)
+
+    def _predict(self, dt: float) -> None:
+        tw = self.x[S.twist]
+        q = np.zeros(self.n)
+        q[S.twist] = self._q_twist * dt
+        if self._kf is None:
+            self.P[self._tw_idx, self._tw_idx] += q[S.twist]
+        if self.self_calibration:
+            dist_m = (math.hypot(tw[0], tw[1]) + abs(tw[2]) * self._model.mean_radius_mm) * dt
+            qc = self._q_calib_per_m * (dist_m * 1e-3)
+            if self._kf is None:
+                self.P[S.calib, S.calib] += qc
+        if self._kf is not None:
+            qm = np.diag(q)
+            if self.self_calibration:
+                qm[S.calib, S.calib] += qc
+            kf = self._kf
+            kf.x = self.x
+            kf.P = self.P
+            kf.F = np.eye(self.n)
+            kf.Q = qm
+            kf.fx = None
+            kf.predict()
+            self.x, self.P = kf.x, kf.P
+
+    def _step(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
+        model = self._model
+        self._predict(dt)
+        x = self.x
+        k, psi = model.calibration(x, self.self_calibration)
+        hv = model.twist_matrix(k, psi)
+        zhat_rate = hv @ x[S.twist]
+        zhat = zhat_rate * dt
+        n = self.n
+        H = np.zeros((2 * N_SENSORS, n))
+        H[:, S.twist] = hv * dt
+        if self.self_calibration:
+            H[:, S.calib] = model.calib_jacobian(zhat, k)
+        dz = None
+        if self._prev_zhat_rate is not None:
+            dz = (zhat_rate - self._prev_zhat_rate) * dt
+        r = self._noise.variance(zhat, z, dz, dt)
+        present = np.asarray(frame.present, dtype=bool)
+        m = S.motion.start
+        ph = self.P[:, m:] @ H[:, m:].T
+        s = H[:, m:] @ ph[m:] + np.diag(r)
+        y = z - zhat
+        outcome: GateOutcome | None = None
+        if self._gate is not None:
+            b = self._gate.matrix(k, psi, model.signs)
+            outcome = self._gate.test(b, z, s, present)
+            use = outcome.use
+        else:
+            use = present
+        rows = np.repeat(use, 2)
+        health_ok = True
+        if rows.any():
+            if rows.all():
+                hr, yr, sr, rr = H, y, s, r
+                phr = ph
+            else:
+                hr, yr = H[rows], y[rows]
+                sr = s[np.ix_(rows, rows)]
+                rr = r[rows]
+                phr = ph[:, rows]
+            if self._kf is None:
+                sinv = np.linalg.inv(sr)
+                self.last_nis = float(yr @ sinv @ yr)
+                self.last_nis_dof = int(yr.size)
+                self._joseph_fast(hr, rr, yr, phr @ sinv)
+            else:
+                self.last_nis = float(yr @ np.linalg.solve(sr, yr))
+                self.last_nis_dof = int(yr.size)
+                kf = self._kf
+                kf.x, kf.P = self.x, self.P
+                kf.update(yr + hr @ self.x, lambda _x, hr=hr: hr, lambda _x, hr=hr: hr @ _x,
+                          R=np.diag(rr))
+                self.x = kf.x
+                self.P = 0.5 * (kf.P + kf.P.T)
+            if self.self_calibration and outcome is not None:
+                self._watch_steps(outcome, z, k, dt)
+        else:
+            self.last_nis = float("nan")
+            self.last_nis_dof = 0
+        self._propagate_pose(dt)
+        self._prev_zhat_rate = model.twist_matrix(
+            *model.calibration(self.x, self.self_calibration)
+        ) @ self.x[S.twist]
+        health_ok = self._health()
+        self.updates += 1
+        pose = PoseSample(
+            frame.t_end_s,
+            float(self.x[0]),
+            float(self.x[1]),
+            float(self.x[2]),
+            self.P[S.pose, S.pose].copy(),
+        )
+        rec = None
+        if outcome is not None:
+            detail: dict = {"nis": self.last_nis}
+            if not health_ok:
+                detail["health"] = "fail"
+            rec = GateRecord(
+                frame.t_end_s,
+                self._gate.name,  # type: ignore[union-attr]
+                outcome.statistic,
+                outcome.threshold,
+                outcome.decision,
+                outcome.sensor,
+                detail,
+            )
+        calib = self.x[S.calib].copy() if self.self_calibration else None
+        return StepResult(pose, rec, calib)
+
+    def _joseph_fast(self, h: np.ndarray, r: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
+        self.x = self.x + k @ y
+        a = np.eye(self.n) - k @ h
+        p = a @ self.P @ a.T + (k * r) @ k.T
+        self.P = 0.5 * (p + p.T)
+
+    def _joseph(self, h: np.ndarray, r: np.ndarray, y: np.ndarray, s: np.ndarray) -> None:
+        k = self.P @ h.T @ np.linalg.inv(s)
+        self.x = self.x + k @ y
+        a = np.eye(self.n) - k @ h
+        p = a @ self.P @ a.T + k @ r @ k.T
+        self.P = 0.5 * (p + p.T)
+
+    def _propagate_pose(self, dt: float) -> None:
+        x = self.x
+        u = x[S.twist] * dt
+        inc = se2.exp(u)
+        phi = float(x[S.heading])
+        c, s = math.cos(phi), math.sin(phi)
+        fp = np.array(
+            [[1.0, 0.0, -s * inc[0] - c * inc[1]], [0.0, 1.0, c * inc[0] - s * inc[1]],
+             [0.0, 0.0, 1.0]]
+        )
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        ft = rot @ exp_jacobian(u) * dt
+        new_pose = se2.compose(x[S.pose], inc)
+        if self._kf is None:
+            p = self.P
+            g = fp @ p[S.pose] + ft @ p[S.twist]
+            p[S.pose] = g
+            col = p[:, S.pose] @ fp.T + p[:, S.twist] @ ft.T
+            p[:, S.pose] = col
+            self.P = 0.5 * (p + p.T)
+            x[S.pose] = new_pose
+        else:
+            f = np.eye(self.n)
+            f[S.pose, S.pose] = fp
+            f[S.pose, S.twist] = ft
+            kf = self._kf
+            kf.x, kf.P = self.x, self.P
+            kf.F = f
+            kf.Q = np.zeros((self.n, self.n))
+            kf.fx = lambda xx: _with_pose(xx, new_pose)
+            kf.predict()
+            self.x = kf.x
+            self.P = 0.5 * (kf.P + kf.P.T)
+
+    def _health(self) -> bool:
+        p = self.P
+        ok = math.isfinite(float(self.x.sum()) + float(p.sum())) and float(p.diagonal().min()) >= 0
+        if ok and self.updates % self.config.pd_check_every_frames == 0:
+            try:
+                # PD up to the exactly-zero rows (pose at the start): add nothing, test the
+                # strictly positive part.
+                d = p.diagonal() > 0.0
+                np.linalg.cholesky(p[np.ix_(d, d)])
+            except np.linalg.LinAlgError:
+                ok = False
+        if not ok:
+            self.health_failures += 1
+        return ok
+
+    # ------------------------------------------------------------------ steps
+    def _watch_steps(self, outcome: GateOutcome, z: np.ndarray, k: np.ndarray, dt: float) -> None:
+        cfg = self.config
+        t = self.t_s
+        hist = self._moving_hist
+        hist.append((t, outcome.sensor))
+        while hist and hist[0][0] < t - cfg.calib_step_window_s:
+            hist.popleft()
+        j = outcome.sensor
+        if j is None:
+            return
+        i = j - 1
+        # Counts sensor j should have seen, from the posterior twist of the other four.
+        kk, psi = self._model.calibration(self.x, True)
+        hv = self._model.twist_matrix(kk, psi)
+        zp = hv[2 * i : 2 * i + 2] @ self.x[S.twist] * dt
+        zm = z[2 * i : 2 * i + 2]
+        sign = self._model.signs[i]
+        pc = complex(zp[0] / kk[i, 0], sign * zp[1] / kk[i, 1])
+        if abs(pc) * min(kk[i]) < _MIN_STEP_COUNTS:
+            return
+        mc = complex(zm[0] / kk[i, 0], sign * zm[1] / kk[i, 1])
+        q = mc / pc
+        steps = self._step_hist[i]
+        steps.append((t, abs(q) - 1.0, math.atan2(q.imag, q.real)))
+        while steps and steps[0][0] < t - cfg.calib_step_window_s:
+            steps.popleft()
+        if len(hist) < 10 or hist[-1][0] - hist[0][0] < 0.9 * cfg.calib_step_window_s:
+            return
+        isolated = sum(1 for _, s_ in hist if s_ == j)
+        if isolated < cfg.calib_step_fraction * len(hist) or len(steps) < 10:
+            return
+        rel = np.array([s_[1] for s_ in steps])
+        ang = np.array([s_[2] for s_ in steps])
+        mr, ma = float(np.median(rel)), float(np.median(ang))
+        if abs(mr) > cfg.calib_step_max_rel or abs(ma) > cfg.calib_step_max_rel:
+            return
+        if (
+            np.median(np.abs(rel - mr)) > cfg.calib_step_scatter
+            or np.median(np.abs(ang - ma)) > cfg.calib_step_scatter
+        ):
+            return
+        self._declare_step(j, mr, ma)
+
+    def _declare_step(self, sensor: int, rel: float, ang: float) -> None:
+        cfg = self.config
+        idx_res = np.arange(S.res(sensor).start, S.res(sensor).stop)
+        idx_mis = S.misalign(sensor).start
+        # Start the mean at the measured similarity (log scale, rotation: q = e^{-i b}
+        # on the sensor's right-handed frame) and inflate the covariance.
+        self.x[idx_res] += math.log1p(rel)
+        self.x[idx_mis] += -ang
+        self.P[idx_res, idx_res] += cfg.calib_step_res_std**2
+        self.P[idx_mis, idx_mis] += cfg.calib_step_misalign_std_rad**2
+        self.calibration_steps += 1
+        self._step_hist[sensor - 1].clear()
+        self._moving_hist.clear()
+        if isinstance(self._gate, ParityGate):
+            self._gate.filtered[:] = 0.0
+
+
+def _with_pose(x: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    out[S.pose] = pose
+    return out
+
+
+def _make_filterpy(n: int):  # noqa: ANN202 - filterpy is wrapped, never exposed
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    class _Ekf(ExtendedKalmanFilter):
+        fx = None
+
+        def predict_x(self, u=0):  # noqa: ANN001, ANN202
+            if self.fx is None:
+                self.x = self.F @ self.x
+            else:
+                self.x = self.fx(self.x)
+
+    kf = _Ekf(dim_x=n, dim_z=2 * N_SENSORS)
+    return kf

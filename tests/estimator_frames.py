@@ -1,0 +1,100 @@
+"""Constructed frames for the estimator's tests: exact kinematics plus quantisation.
+
+Not the simulator (devices/simulator.py is the world): a small, independent generator so
+the estimator's tests do not depend on it. Each frame is integrated in ``substeps``
+pieces of constant twist (the twist varies inside a frame), each sensor's cumulative
+motion is quantised to whole counts (a mouse reports the integer part of what it has
+accumulated), and a frame's counts are the difference of the cumulative integers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import se2
+from estimator.kinematics import Geometry, twist_jacobian
+from estimator.params import RobotParams, nominal
+from estimator.records import Frame
+
+
+def robot(radius_mm: float = 60.0, cpi: float = 400.0, **est: object) -> RobotParams:
+    from dataclasses import replace
+
+    p = nominal(radius_mm, cpi)
+    if est:
+        p = replace(p, estimator=replace(p.estimator, **est))
+    return p
+
+
+@dataclass
+class Run:
+    frames: list[Frame]
+    truth: np.ndarray  # (n, 3) pose at each frame's end
+    twists: np.ndarray  # (n, 3) mean twist over each frame
+    clean_counts: np.ndarray  # (n, 6) unquantised counts
+
+
+def smooth_twists(
+    rng: np.random.Generator, n: int, dt: float, speed_mm_s: float = 150.0,
+    omega_rad_s: float = 1.0, tau_s: float = 0.5,
+) -> np.ndarray:
+    """Twists (n, 3) of a smoothly varying random drive (first-order filtered noise)."""
+    a = np.exp(-dt / tau_s)
+    out = np.zeros((n, 3))
+    target = np.zeros(3)
+    cur = np.zeros(3)
+    scale = np.array([speed_mm_s, speed_mm_s, omega_rad_s])
+    for k in range(n):
+        if k % int(max(1, 1.0 / dt)) == 0:
+            target = rng.normal(size=3) * scale
+        cur = a * cur + (1 - a) * target
+        out[k] = cur
+    return out
+
+
+def make_run(
+    params: RobotParams,
+    twists: np.ndarray,
+    dt: float,
+    *,
+    rng: np.random.Generator | None = None,
+    substeps: int = 8,
+    true_params: RobotParams | None = None,
+    quantise: bool = True,
+) -> Run:
+    """Frames for the twist sequence ``twists`` (n, 3), one twist per frame (linearly
+    interpolated from the previous one inside the frame)."""
+    rng = rng or np.random.default_rng(0)
+    g = Geometry.from_params(true_params or params)
+    hv = twist_jacobian(g)
+    n = len(twists)
+    cum = rng.uniform(0.0, 1.0, 6)  # sub-count phase of each axis at the start
+    reported = np.floor(cum)
+    pose = np.zeros(3)
+    frames, truth, clean = [], np.zeros((n, 3)), np.zeros((n, 6))
+    mean_tw = np.zeros((n, 3))
+    prev = np.zeros(3)
+    for k in range(n):
+        step = np.zeros(6)
+        for j in range(substeps):
+            w = (j + 0.5) / substeps
+            tw = (1 - w) * prev + w * twists[k]
+            step += hv @ tw * (dt / substeps)
+            pose = se2.compose(pose, se2.exp(tw * dt / substeps))
+            mean_tw[k] += tw / substeps
+        prev = twists[k]
+        cum = cum + step
+        if quantise:
+            now = np.floor(cum)
+            counts = now - reported
+            reported = now
+        else:
+            counts = step
+        clean[k] = step
+        truth[k] = pose
+        frames.append(
+            Frame(k * dt, (k + 1) * dt, counts.reshape(3, 2).astype(float), np.ones(3, bool))
+        )
+    return Run(frames, truth, mean_tw, clean)
