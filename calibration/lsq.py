@@ -78,7 +78,7 @@ _G_STEP = 1e-6
 QUANT2 = 0.41**2
 DIST_NOISE = 0.005  # count^2 per count covered (estimator default)
 CENTER_SAMPLES = 24
-DEFAULT_FRAME_S = 0.02
+DEFAULT_FRAME_S = 0.04
 
 
 @dataclass
@@ -360,6 +360,7 @@ def calibrate_lsq(
     progress: Callable[[str], None] | None = None,
     runs_data: Sequence[RunData] | None = None,
     start: RobotParams | None = None,
+    tr_solver: str = "exact",
 ) -> LsqResult:
     """Calibrate from the manifest's runs (see the module docstring for the formulation)."""
     say = progress or (lambda _msg: None)
@@ -394,6 +395,7 @@ def calibrate_lsq(
             ftol=1e-12,
             gtol=1e-10,
             max_nfev=50,
+            tr_solver=tr_solver,
         )
         u = result.x
         if stage >= 1:  # re-estimate the spread of the run effects (EM-like)
@@ -409,10 +411,10 @@ def _covariance(jac: np.ndarray, fun: np.ndarray, n: int) -> np.ndarray:
     m = len(fun)
     dof = max(m - n, 1)
     s2 = float(np.sum(fun**2)) / dof
-    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
-    tiny = sv <= sv[0] * 1e-13
-    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
-    return (vt.T * inv) @ vt * max(s2, 1e-12)
+    ev, vecs = np.linalg.eigh(jac.T @ jac)
+    tiny = ev <= ev[-1] * 1e-26
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, ev))
+    return (vecs * inv) @ vecs.T * max(s2, 1e-12)
 
 
 def _describe(vec: np.ndarray) -> str:

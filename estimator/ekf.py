@@ -100,7 +100,25 @@ from estimator.records import N_SENSORS, Frame, PoseSample
 from estimator.state import S
 
 _N_CALIB = S.dim_calib
-_MIN_STEP_COUNTS = 3.0  # predicted counts a frame needs to give a similarity sample
+
+try:  # numpy's raw LAPACK gufuncs: the public wrappers cost ~10 us per 6x6 call
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _inv(a: np.ndarray) -> np.ndarray:
+        return _ul.inv(a, signature="d->d")
+
+    def _cholesky(a: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore"):
+            out = _ul.cholesky_lo(a, signature="d->d")
+        if not np.isfinite(out).all():
+            raise np.linalg.LinAlgError("not positive definite")
+        return out
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _inv = np.linalg.inv
+    _cholesky = np.linalg.cholesky
+_MIN_STEP_COUNTS = 3.0
+_POSE0_VAR_MM2 = 1e-6
+_POSE0_VAR_RAD2 = 1e-12  # predicted counts a frame needs to give a similarity sample
 
 
 def unobservable_calibration_directions() -> np.ndarray:
@@ -220,6 +238,8 @@ class EkfOdometry:
         self.n = S.dim if self_calibration else S.twist.stop
         self.x = np.zeros(self.n)
         p0 = np.zeros(self.n)
+        p0[S.position] = _POSE0_VAR_MM2  # the start pose is the origin, known to 1 um
+        p0[S.heading] = _POSE0_VAR_RAD2
         p0[S.velocity] = cfg.twist_prior_std_mm_s**2
         p0[S.omega] = cfg.omega_prior_std_rad_s**2
         if self_calibration:
@@ -227,15 +247,25 @@ class EkfOdometry:
             c0[S.calib_res_offsets()] = cfg.res_prior_std**2
             c0[S.calib_misalign_offsets()] = cfg.misalign_prior_std_rad**2
             p0[S.calib] = c0
-            p0[S.pose] = 0.0
         self.P = np.diag(p0)
+        proj = observable_projector()
+        if self_calibration:
+            # Hard constraint: no prior variance, no process noise along the unobservable
+            # directions, so the gain never moves them (U^T K = 0, kept by Joseph form).
+            self.P[S.calib, S.calib] = proj @ self.P[S.calib, S.calib] @ proj
+            w, vecs = np.linalg.eigh(proj)
+            v = vecs[:, w > 0.5]  # (9, 7): the observable calibration coordinates
+            self._reduce = np.zeros((S.calib.start + v.shape[1], self.n))
+            self._reduce[: S.calib.start, : S.calib.start] = np.eye(S.calib.start)
+            self._reduce[S.calib.start :, S.calib] = v.T
+        else:
+            self._reduce = np.eye(self.n)
         self._q_twist = np.array(
             [cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3]
         )
         qc = np.zeros(_N_CALIB)
         qc[S.calib_res_offsets()] = cfg.res_walk_per_sqrt_m**2
         qc[S.calib_misalign_offsets()] = cfg.misalign_walk_rad_per_sqrt_m**2
-        proj = observable_projector()
         self._q_calib_per_m = proj @ np.diag(qc) @ proj
         self._tw_idx = np.arange(S.twist.start, S.twist.stop)
         self.t_s = start_time_s
@@ -403,7 +433,7 @@ class EkfOdometry:
                 rr = r[rows]
                 phr = ph[:, rows]
             if self._kf is None:
-                sinv = np.linalg.inv(sr)
+                sinv = _inv(sr)
                 self.last_nis = float(yr @ sinv @ yr)
                 self.last_nis_dof = int(yr.size)
                 self._joseph_fast(hr, rr, yr, phr @ sinv)
@@ -422,9 +452,7 @@ class EkfOdometry:
             self.last_nis = float("nan")
             self.last_nis_dof = 0
         self._propagate_pose(dt)
-        self._prev_zhat_rate = model.twist_matrix(
-            *model.calibration(self.x, self.self_calibration)
-        ) @ self.x[S.twist]
+        self._prev_zhat_rate = hv @ self.x[S.twist]  # calibration change within a frame: negligible
         health_ok = self._health()
         self.updates += 1
         pose = PoseSample(
@@ -470,13 +498,14 @@ class EkfOdometry:
         inc = se2.exp(u)
         phi = float(x[S.heading])
         c, s = math.cos(phi), math.sin(phi)
-        fp = np.array(
-            [[1.0, 0.0, -s * inc[0] - c * inc[1]], [0.0, 1.0, c * inc[0] - s * inc[1]],
-             [0.0, 0.0, 1.0]]
-        )
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        ft = rot @ exp_jacobian(u) * dt
-        new_pose = se2.compose(x[S.pose], inc)
+        dx, dy = float(inc[0]), float(inc[1])
+        fp = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+        ej = exp_jacobian(u)
+        ft = np.empty((3, 3))
+        ft[0] = (c * ej[0] - s * ej[1]) * dt
+        ft[1] = (s * ej[0] + c * ej[1]) * dt
+        ft[2] = ej[2] * dt
+        new_pose = np.array([x[0] + c * dx - s * dy, x[1] + s * dx + c * dy, phi + float(inc[2])])
         if self._kf is None:
             p = self.P
             g = fp @ p[S.pose] + ft @ p[S.twist]
@@ -505,8 +534,9 @@ class EkfOdometry:
             try:
                 # PD up to the exactly-zero rows (pose at the start): add nothing, test the
                 # strictly positive part.
-                d = p.diagonal() > 0.0
-                np.linalg.cholesky(p[np.ix_(d, d)])
+                pr = self._reduce @ p @ self._reduce.T
+                d = pr.diagonal() > 0.0
+                _cholesky(pr if d.all() else pr[np.ix_(d, d)])
             except np.linalg.LinAlgError:
                 ok = False
         if not ok:

@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 from devices.simulator import (
+    MOUNT_TYPICAL,
     SURFACES,
     FaultConfig,
     FaultKind,
     Interval,
     MotionConfig,
+    MountErrors,
     ResolutionStep,
     Scenario,
     SimConfig,
@@ -26,12 +28,14 @@ from devices.simulator import (
     SimulatorSource,
     arc,
     build_scenario,
+    draw_true_params,
     simulate,
     spin,
     translate,
 )
 from devices.source import ReportSource
 from estimator import kinematics
+from estimator.params import to_thesis_view
 from estimator.records import Report, SensorStatus
 
 MIXED = (125.0, 500.0, 1000.0)
@@ -82,8 +86,8 @@ def test_sum_of_counts_is_true_travel_over_resolution(scenario: str) -> None:
 def test_with_noise_models_on_the_counts_sum_to_the_sensors_own_noisy_travel() -> None:
     # GIVEN the carpet (spread, height modulation, distance noise) and fault bursts
     config = SimConfig.for_surface("carpet", faults=FaultConfig(burst_rate_hz=0.5))
-    # WHEN a random drive is simulated
-    result = simulate("random", config, seed=11)
+    # WHEN an arc is simulated
+    result = simulate("arc", config, seed=11)
     sums = _report_sums(result)
     for truth in result.sensors:
         # THEN the reports sum to the simulator's recorded noisy travel within +-1 count ...
@@ -414,32 +418,37 @@ def test_floor_height_modulation_is_correlated_along_the_path() -> None:
 
 
 def test_distance_noise_variance_grows_with_distance() -> None:
-    # GIVEN only the distance noise (1 mm^2 per 100 mm per axis)
-    surface = replace(SURFACES["perfect"], noise_mm2_per_mm=0.01)
-    config = SimConfig.perfect(surface=surface)
-    errors = {}
-    for distance in (250.0, 1000.0):
-        scenario = Scenario("s", (translate(distance),))
-        err = []
-        for seed in range(24):
-            r = simulate(scenario, config, seed=seed)
-            t = r.sensors[0]
-            err.append(t.measured_counts[1] * _res(r, 1)[1] * -1.0 - t.true_travel_mm[1])
-        errors[distance] = np.std(err)
-    # THEN the error's std follows sqrt(q * d) (chi-square with 24 samples: within ~35 %)
-    assert errors[1000.0] == pytest.approx(math.sqrt(0.01 * 1000.0), rel=0.4)
-    assert errors[250.0] == pytest.approx(math.sqrt(0.01 * 250.0), rel=0.4)
+    # GIVEN only the distance noise (variance 0.01 mm^2 per mm per axis), a 2000 mm run
+    q = 0.01
+    config = SimConfig.perfect(surface=replace(SURFACES["perfect"], noise_mm2_per_mm=q))
+    result = simulate("straight", config, seed=19)
+    truth = result.sensors[0]  # sensor 1 travels along its x axis: y sees only the noise
+    res_y = _res(result, 1)[1]
+    error_mm = -truth.poll_measured_counts[:, 1] * res_y - truth.poll_true_travel_mm[:, 1]
+    travel = np.hypot(*truth.poll_true_travel_mm.T)
+    for window_mm in (10.0, 40.0):
+        idx = np.searchsorted(travel, np.arange(0.0, travel[-1], window_mm))
+        steps = np.diff(error_mm[idx])
+        # THEN the error over disjoint windows is a random walk: std sqrt(q * window)
+        assert steps.std() == pytest.approx(math.sqrt(q * window_mm), rel=0.25)
 
 
 def test_true_parameters_are_drawn_off_nominal_within_the_surface_spread() -> None:
-    nominal_res = SimConfig().nominal.sensors[0].res_x_mm
-    ratios = []
-    for seed in range(30):
-        r = simulate("stand", SimConfig.for_surface("carpet"), seed=seed)
-        ratios += [s.res_x_mm / nominal_res - 1.0 for s in r.true_params.sensors]
+    carpet = SURFACES["carpet"]
+    nominal = SimConfig().nominal
+    ratios, remainders = [], []
+    for seed in range(100):
+        true = draw_true_params(nominal, MOUNT_TYPICAL, carpet, np.random.default_rng(seed))
+        ratios += [s.res_x_mm / n.res_x_mm - 1.0 for s, n in
+                   zip(true.sensors, nominal.sensors, strict=True)]
+        remainders += list(to_thesis_view(true).axis_remainder_rad)
     ratios = np.array(ratios)
-    assert np.abs(ratios).max() <= SURFACES["carpet"].res_clip_frac + 1e-12
-    assert ratios.std() == pytest.approx(SURFACES["carpet"].res_std_frac, rel=0.3)
+    assert np.abs(ratios).max() <= carpet.res_clip_frac + 1e-12
+    assert ratios.std() == pytest.approx(carpet.res_std_frac, rel=0.2)
+    assert np.std(remainders) == pytest.approx(MOUNT_TYPICAL.axis_std_rad, rel=0.2)
+    perfect = draw_true_params(nominal, MountErrors(), SURFACES["perfect"],
+                               np.random.default_rng(0))
+    assert perfect.sensors == nominal.sensors
 
 
 # ---------------------------------------------------------------------------- source
