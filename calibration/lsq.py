@@ -77,8 +77,8 @@ _STEP = np.array([1e-6, 1e-6, 1e-6, 1e-5, 1e-5] * N_SENSORS)
 _G_STEP = 1e-6
 QUANT2 = 0.41**2
 DIST_NOISE = 0.005  # count^2 per count covered (estimator default)
-CENTER_SAMPLES = 24
-DEFAULT_FRAME_S = 0.04
+CENTER_SAMPLES = 48
+DEFAULT_FRAME_S = 0.1
 
 
 @dataclass

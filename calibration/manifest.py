@@ -25,7 +25,7 @@ uncertainty of the run's ground truth, used by the least-squares calibrator as t
 standard deviation of the known quantity: ``distance_std_mm`` (default 0.5),
 ``direction_std_deg`` (default 0.05) and ``heading_std_deg`` (default 0.1: a straight run
 ends with the heading it started with) for translations; ``angle_std_deg`` (default 0.5)
-and ``center_std_mm`` (default 1.0: how still the reference point stays) for rotations;
+and ``center_std_mm`` (default 0.5, per each of 48 samples along the run: how still the reference point stays) for rotations;
 ``end_pose_std = [x_mm, y_mm, phi_deg]`` (default [2, 2, 0.5]) for poses.
 
 Refused with :class:`estimator.errors.InputError` naming file, line and field: a missing
@@ -65,7 +65,7 @@ _DEFAULT_STD = {
     "direction_std_deg": 0.05,
     "heading_std_deg": 0.1,
     "angle_std_deg": 0.5,
-    "center_std_mm": 1.0,
+    "center_std_mm": 0.5,
 }
 _DEFAULT_END_POSE_STD = (2.0, 2.0, 0.5)
 _UNIT_HINTS = {  # keys a user may write in the wrong unit -> the right key

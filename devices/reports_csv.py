@@ -9,6 +9,11 @@ Read as a stream (constant memory). Every bad row is refused with ``file:line: f
 reason``: a missing column, a non-integer count, a sensor outside 1-3, a time that goes
 backwards, NaN or infinite time, a count beyond +-32767. A header with no rows is valid;
 an empty file (no header) is not.
+
+Extension (compatible: other readers see comments): a sensor's availability changes are
+kept as structured comments, read back as :class:`estimator.records.SensorStatus`::
+
+    # status t=12.5 sensor=2 connected=0 dropped=0 reason=ENODEV
 """
 
 from __future__ import annotations
@@ -39,6 +44,34 @@ def _parse_int(text: str, path: Path, line: int, field: str) -> int:
     return value
 
 
+STATUS_PREFIX = "# status "
+
+
+def status_comment(status: SensorStatus) -> str:
+    reason = status.reason.replace(" ", "_") or "-"
+    return (
+        f"{STATUS_PREFIX}t={status.t_s!r} sensor={status.sensor} "
+        f"connected={int(status.connected)} dropped={status.dropped} reason={reason}\n"
+    )
+
+
+def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
+    fields = dict(part.split("=", 1) for part in line[len(STATUS_PREFIX) :].split() if "=" in part)
+    try:
+        t = float(fields["t"])
+        sensor = int(fields["sensor"])
+        connected = fields["connected"] == "1"
+        dropped = int(fields.get("dropped", "0"))
+    except (KeyError, ValueError):
+        raise InputError(
+            path, f"bad status comment {line!r}", line=line_number, field="status"
+        ) from None
+    if sensor not in (1, 2, 3) or not math.isfinite(t):
+        raise InputError(path, f"bad status comment {line!r}", line=line_number, field="status")
+    reason = fields.get("reason", "-")
+    return SensorStatus(t, sensor, connected, dropped, "" if reason == "-" else reason)
+
+
 class ReportsCsvSource(SourceBase):
     """A reports CSV file as a :class:`devices.source.ReportSource` (streamed, validated)."""
 
@@ -61,7 +94,7 @@ class ReportsCsvSource(SourceBase):
             self.close()
 
     @staticmethod
-    def _rows(handle: Iterable[str], path: Path) -> Iterator[Report]:
+    def _rows(handle: Iterable[str], path: Path) -> Iterator[SourceItem]:
         columns: dict[str, int] | None = None
         width = 0
         last_t = -math.inf
@@ -69,7 +102,17 @@ class ReportsCsvSource(SourceBase):
         try:
             for line_number, raw in enumerate(handle, start=1):
                 line = raw.strip()
-                if not line or line.startswith("#"):
+                if not line:
+                    continue
+                if line.startswith("#"):
+                    if line.startswith(STATUS_PREFIX) and columns is not None:
+                        status = _parse_status(line, path, line_number)
+                        if status.t_s < last_t:
+                            raise InputError(
+                                path, "time goes backwards", line=line_number, field="t"
+                            )
+                        last_t = status.t_s
+                        yield status
                     continue
                 cells = line.split(",")
                 if columns is None:
@@ -136,7 +179,7 @@ class ReportsCsvSource(SourceBase):
 
 
 def write_reports_csv(path: str | Path, items: Iterable[SourceItem], *, comment: str = "") -> int:
-    """Write reports (status items are kept as comments) atomically; returns the row count."""
+    """Write reports (and status changes as structured comments) atomically; returns rows."""
     rows = 0
     with atomic_write(path) as handle:
         for line in comment.splitlines():
@@ -147,6 +190,5 @@ def write_reports_csv(path: str | Path, items: Iterable[SourceItem], *, comment:
                 handle.write(f"{item.t_s!r},{item.sensor},{item.dx},{item.dy}\n")
                 rows += 1
             elif isinstance(item, SensorStatus):
-                state = "connected" if item.connected else "disconnected"
-                handle.write(f"# {item.t_s!r} sensor {item.sensor} {state} {item.reason}\n")
+                handle.write(status_comment(item))
     return rows

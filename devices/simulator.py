@@ -46,12 +46,13 @@ against them.
 Surface figures (:data:`SURFACES`) and where they come from:
 
 ``flat``
-    per-axis resolution spread 1.5 % (1 sigma) off nominal; floor-height modulation 0.5 %
-    with 500 mm correlation (a rigid mount over a flat floor: about 0.15 mm of height
+    per-axis resolution spread 1.5 % (1 sigma) off nominal; floor-height modulation 0.2 %
+    with 500 mm correlation (a rigid mount over a flat floor: about 0.07 mm of height
     change at the thesis's ~3 %/mm of Fig. 5 / section 9); distance noise 0.5 mm per
     sqrt(m) per axis; random readings above 1016 mm/s (ADNS-3080 datasheet maximum speed,
-    thesis section 4). Chosen so that the thesis's method lands near the thesis's flat
-    UMBmark figure (E_max = 121.79 mm) in order of magnitude, not tuned to it.
+    thesis section 4). The height modulation dominates the thesis method's UMBmark error:
+    with the true parameters its return-position error is 50-230 mm per run (the thesis's
+    flat E_max is 121.79 mm); 0.5 % gave 100-600 mm, too harsh for a flat floor.
 ``carpet``
     per-axis resolution spread 3.3 % (1 sigma: the standard deviation of the six mean
     resolutions of the thesis's Table II, 0.0280 to 0.0308 mm/count), clipped at 12 % (the
@@ -60,8 +61,9 @@ Surface figures (:data:`SURFACES`) and where they come from:
     correlation (so that the mean resolution of a 1000 mm calibration run varies run to run
     by about 2 %, the size of most of Table II's spreads); distance noise 5 mm per sqrt(m)
     per axis (hairy surface, wrong images "every time", section 9); random readings above
-    1016 mm/s (the thesis saw random readings at 2 m/s on carpet). The thesis's carpet
-    UMBmark E_max was 2889 mm.
+    1016 mm/s (the thesis saw random readings at 2 m/s on carpet). With the true
+    parameters the thesis method's UMBmark return error is 0.5-2.9 m per run (the thesis's
+    carpet E_max was 2889 mm).
 ``perfect``
     nothing: true parameters equal to nominal, no modulation, no noise, no speed limit.
 
@@ -323,7 +325,7 @@ class Surface:
 
 SURFACES: dict[str, Surface] = {
     "perfect": Surface("perfect"),
-    "flat": Surface("flat", res_std_frac=0.015, height_std_frac=0.005, height_corr_mm=500.0,
+    "flat": Surface("flat", res_std_frac=0.015, height_std_frac=0.002, height_corr_mm=500.0,
                     noise_mm2_per_mm=0.5**2 / 1000.0, max_speed_mm_s=1016.0),
     "carpet": Surface("carpet", res_std_frac=0.033, height_std_frac=0.03, height_corr_mm=300.0,
                       noise_mm2_per_mm=5.0**2 / 1000.0, max_speed_mm_s=1016.0),

@@ -23,7 +23,8 @@ Isolation: when the test fails, sensor j is a candidate when its leave-one-out s
 :math:`r_j^2 / C_{jj}` passes the :math:`\chi^2_1` isolation threshold. One candidate:
 isolate it at once (no delay). Several (one relation can be satisfied by chance): the
 filtered test ratios (an exponential memory of each leave-one-out ratio, PX4-style) choose
-the one that has been consistent; if they do not separate them clearly, coast. None: coast.
+the one that has been consistent (filtered ratio below 1 before this frame); if that
+leaves not exactly one, coast. None: coast.
 
 The thesis's :math:`\pm 0.5` mm distance rule (:class:`DistanceGate`) uses the same
 relations: :math:`r_{il}` is the first-order change of the distance between sensors i and
@@ -46,7 +47,7 @@ from estimator.records import N_SENSORS
 # Relation j is the pair of sensors other than j (0-based indices).
 PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))
 _CAP = 4.0  # cap of a test ratio inside the filtered ratios
-_CLEAR = 2.0  # the chosen candidate's filtered ratio must be this much below the next
+_RECENT = 1.0  # a filtered ratio below this: the leave-one-out test passed recently
 THESIS_DISTANCE_MM = 0.5
 
 
@@ -137,22 +138,19 @@ class ParityGate:
         if n_present == N_SENSORS:
             stat = float(r @ np.linalg.solve(c, r))
             ratios = r * r / (np.diag(c) * self.threshold1)
+            previous = self.filtered
             lam = self.memory
-            self.filtered = lam * self.filtered + (1.0 - lam) * np.minimum(ratios, _CAP)
+            self.filtered = lam * previous + (1.0 - lam) * np.minimum(ratios, _CAP)
             if stat <= self.threshold3:
                 return GateOutcome(Decision.ACCEPT, stat, self.threshold3, None, self._all, ratios)
             cand = np.flatnonzero(ratios <= 1.0)
-            if cand.size == 1:
-                j = int(cand[0])
-            elif cand.size > 1:
-                f = self.filtered[cand]
-                order = np.argsort(f)
-                best, second = f[order[0]], f[order[1]]
-                if not (best < 1.0 and best * _CLEAR < second):
-                    return self._coast(stat, self.threshold3, ratios)
-                j = int(cand[order[0]])
-            else:
+            if cand.size > 1:
+                # One relation can pass by chance: keep the candidates whose leave-one-out
+                # test has also passed recently (filtered ratio below 1 before this frame).
+                cand = cand[previous[cand] < _RECENT]
+            if cand.size != 1:
                 return self._coast(stat, self.threshold3, ratios)
+            j = int(cand[0])
             use = self._all.copy()
             use[j] = False
             return GateOutcome(Decision.ISOLATE, stat, self.threshold3, j + 1, use, ratios)

@@ -98,3 +98,52 @@ def make_run(
             Frame(k * dt, (k + 1) * dt, counts.reshape(3, 2).astype(float), np.ones(3, bool))
         )
     return Run(frames, truth, mean_tw, clean)
+
+
+def mouse_reports(
+    params: RobotParams,
+    twist_fn,
+    duration_s: float,
+    intervals_s: tuple[float, float, float],
+    *,
+    rng: np.random.Generator,
+    jitter_s: float = 5e-5,
+    fine_dt_s: float = 1e-4,
+):
+    """Reports (time-ordered) of three mice polled at their own rates, phases and jitter.
+
+    The robot follows ``twist_fn(t) -> (3,)`` integrated at ``fine_dt_s``; each mouse's
+    cumulative motion is quantised to whole counts and reported at each poll where it
+    changed. Returns (reports, truth_t, truth_pose).
+    """
+    from estimator.records import Report
+
+    g = Geometry.from_params(params)
+    hv = twist_jacobian(g)
+    n = int(round(duration_s / fine_dt_s))
+    t = np.arange(n + 1) * fine_dt_s
+    cum = np.zeros((n + 1, 6))
+    poses = np.zeros((n + 1, 3))
+    pose = np.zeros(3)
+    for k in range(n):
+        tw = np.asarray(twist_fn(t[k] + 0.5 * fine_dt_s))
+        cum[k + 1] = cum[k] + hv @ tw * fine_dt_s
+        pose = se2.compose(pose, se2.exp(tw * fine_dt_s))
+        poses[k + 1] = pose
+    reports = []
+    offset = rng.uniform(0, 1, 6)
+    for i, ti in enumerate(intervals_s):
+        phase = rng.uniform(0, ti)
+        polls = np.arange(phase, duration_s, ti)
+        polls = polls + rng.normal(0, jitter_s, polls.size) if jitter_s else polls
+        polls = np.clip(np.sort(polls), 0, duration_s)
+        last = np.floor(offset[2 * i : 2 * i + 2])
+        for tp in polls:
+            c = np.array([np.interp(tp, t, cum[:, 2 * i]), np.interp(tp, t, cum[:, 2 * i + 1])])
+            now = np.floor(c + offset[2 * i : 2 * i + 2])
+            d = now - last
+            if d.any():
+                reports.append(Report(float(tp), i + 1, int(d[0]), int(d[1])))
+                last = now
+    reports.sort(key=lambda r: r.t_s)
+    return reports, t, poses

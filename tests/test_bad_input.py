@@ -166,3 +166,20 @@ def test_missing_log_and_missing_params_are_bad_input(tmp_path, nominal_params_f
     log.write_text(GOOD_ROWS)
     result = run_trimouse("replay", log, "--params", tmp_path / "nope.toml", "--out", out)
     assert result.returncode == 2 and "no such file" in result.stderr and not out.exists()
+
+
+def test_status_changes_round_trip_through_the_csv(tmp_path):
+    from devices.reports_csv import write_reports_csv
+    from estimator.records import Report, SensorStatus
+
+    items = [
+        Report(0.001, 1, 2, -3),
+        SensorStatus(0.002, 2, connected=False, reason="ENODEV"),
+        Report(0.003, 3, 1, 1),
+        SensorStatus(0.5, 2, connected=True, dropped=4, reason="SYN DROPPED"),
+    ]
+    path = tmp_path / "r.csv"
+    write_reports_csv(path, items)
+    back = list(ReportsCsvSource(path))
+    assert back[:3] == items[:3]
+    assert back[3] == SensorStatus(0.5, 2, connected=True, dropped=4, reason="SYN_DROPPED")
