@@ -77,7 +77,6 @@ _STEP = np.array([1e-6, 1e-6, 1e-6, 1e-5, 1e-5] * N_SENSORS)
 _G_STEP = 1e-6
 QUANT2 = 0.41**2
 DIST_NOISE = 0.005  # count^2 per count covered (estimator default)
-CENTER_SAMPLES = 48
 DEFAULT_FRAME_S = 0.1
 
 
@@ -90,7 +89,6 @@ class RunData:
     present: np.ndarray
     weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     end_std: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    center_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     center_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
     scale_c: float = 1.0
     rho: float = 0.0
@@ -179,6 +177,7 @@ def integrate_path(xi: np.ndarray) -> np.ndarray:
 def _solve_twists(h: np.ndarray, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame WLS twists (F, 3) and the information matrices (F, 3, 3)."""
     a = np.einsum("ci,fc,cj->fij", h, w, h)
+    a = a + np.eye(3) * (1e-12 * np.trace(a, axis1=1, axis2=2)[:, None, None] + 1e-300)
     b = np.einsum("ci,fc->fi", h, w * z)
     return np.linalg.solve(a, b[:, :, None])[:, :, 0], a
 
@@ -189,10 +188,10 @@ def _run_residual(u: np.ndarray, g: np.ndarray, data: RunData, base: RobotParams
     xi, _ = _solve_twists(h, data.counts, data.weights)
     count_res = (data.counts - xi @ h.T) * np.sqrt(data.weights)
     path = integrate_path(xi)
-    return np.concatenate([count_res.ravel(), _truth_residual(path, data)])
+    return np.concatenate([count_res.ravel(), _truth_residual(path, xi, data)])
 
 
-def _truth_residual(path: np.ndarray, data: RunData) -> np.ndarray:
+def _truth_residual(path: np.ndarray, xi: np.ndarray, data: RunData) -> np.ndarray:
     run = data.run
     end = path[-1]
     if run.kind == "translation":
@@ -204,8 +203,7 @@ def _truth_residual(path: np.ndarray, data: RunData) -> np.ndarray:
         return err / data.end_std
     if run.kind == "rotation":
         heading = np.array([math.radians(run.angle_deg or 0.0) - end[2]]) / data.end_std[2]
-        pts = path[data.center_idx, :2]
-        return np.concatenate([heading, (-pts / data.center_std[:, None]).ravel()])
+        return np.concatenate([heading, -xi[:, :2].sum(axis=0) / data.center_std])
     known = run.known_end_pose()
     err = np.array([known[0] - end[0], known[1] - end[1], math.radians(known[2]) - end[2]])
     return err / data.end_std
@@ -225,6 +223,7 @@ class _Problem:
         self.base = base
         self.u0 = u0
         self.sigma_g = 0.005
+        self.prior = _PRIOR.copy()
         self.n = N_MAIN + N_SENSORS * len(runs)
 
     def g_of(self, u: np.ndarray, r: int) -> np.ndarray:
@@ -238,7 +237,7 @@ def residuals(u: np.ndarray, problem: _Problem) -> np.ndarray:
         _run_residual(u, problem.g_of(u, r), d, problem.base) for r, d in enumerate(problem.runs)
     ]
     parts.append(u[N_MAIN:] / problem.sigma_g)
-    parts.append((u[:N_MAIN] - problem.u0) / _PRIOR)
+    parts.append((u[:N_MAIN] - problem.u0) / problem.prior)
     return np.concatenate(parts)
 
 
@@ -264,7 +263,7 @@ def jacobian(u: np.ndarray, problem: _Problem) -> np.ndarray:
     jg = np.zeros((n_g, problem.n))
     jg[:, N_MAIN:] = np.eye(n_g) / problem.sigma_g
     jp = np.zeros((N_MAIN, problem.n))
-    jp[:, :N_MAIN] = np.diag(1.0 / _PRIOR)
+    jp[:, :N_MAIN] = np.diag(1.0 / problem.prior)
     return np.vstack(blocks + [jg, jp])
 
 
@@ -278,7 +277,7 @@ def _set_weights(u: np.ndarray, problem: _Problem, first: bool) -> None:
         geo = _geometry(u, problem.base, problem.g_of(u, r))
         h = kinematics.twist_jacobian(geo)
         base_var = QUANT2 + DIST_NOISE * np.abs(d.counts)
-        present = np.repeat(d.present, 2, axis=1)
+        present = np.repeat(d.present, 2, axis=1).astype(bool)
         if not first:
             w = present / base_var
             xi, _ = _solve_twists(h, d.counts, w)
@@ -321,11 +320,8 @@ def _set_weights(u: np.ndarray, problem: _Problem, first: bool) -> None:
         elif run.kind == "rotation":
             truth = np.array([0.0, 0.0, math.radians(run.std_value("angle_std_deg"))])
             prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
-            n = len(path)
-            d.center_idx = np.unique(np.linspace(0, n - 1, CENTER_SAMPLES).round().astype(int))
-            # drift of the path up to each sample from translational count noise
-            var_xy = np.concatenate([[0.0], np.cumsum(0.5 * (cov[:, 0, 0] + cov[:, 1, 1]))])
-            d.center_std = np.sqrt(run.std_value("center_std_mm") ** 2 + var_xy[d.center_idx])
+            var_v = 0.5 * float(np.sum(cov[:, 0, 0] + cov[:, 1, 1]))
+            d.center_std = np.full(2, math.sqrt(run.std_value("center_std_mm") ** 2 + var_v))
         else:
             std = run.end_pose_std()
             truth = np.array([std[0], std[1], math.radians(std[2])])
@@ -389,13 +385,15 @@ def calibrate_lsq(
             args=(problem,),
             loss=loss,
             f_scale=f_scale,
-            method="trf",
+            # MINPACK's Levenberg-Marquardt (QR) is much cheaper than trf's SVD per
+            # step on these tall Jacobians; trf where a robust loss needs it.
+            method="lm" if loss == "linear" else "trf",
             x_scale="jac",
             xtol=1e-12,
             ftol=1e-12,
             gtol=1e-10,
             max_nfev=50,
-            tr_solver=tr_solver,
+            **({} if loss == "linear" else {"tr_solver": tr_solver}),
         )
         u = result.x
         if stage >= 1:  # re-estimate the spread of the run effects (EM-like)
@@ -404,6 +402,21 @@ def calibrate_lsq(
             var_g = np.diag(cov_full)[N_MAIN:]
             problem.sigma_g = float(np.clip(math.sqrt(np.mean(g**2 + var_g)), 1e-4, 0.05))
     assert result is not None
+    weak = _undetermined(result.jac, result.fun, problem)[0]
+    if weak:
+        # Hold what the runs do not determine at the starting value (a tight prior) and
+        # solve once more for the rest, so that no wandering number is returned.
+        say("holding undetermined parameters at the start: " + ", ".join(weak))
+        for name in weak:
+            j = PARAM_NAMES.index(name)
+            problem.prior[j] = _PRIOR[j] * 1e-9
+            u[j] = u0[j]
+        result = least_squares(
+            residuals, u, jac=jacobian, args=(problem,), loss=loss, f_scale=f_scale,
+            method="lm" if loss == "linear" else "trf", x_scale="jac",
+            xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=50,
+        )
+        u = result.x
     return _finish(u, result, problem, base, loss)
 
 
@@ -428,18 +441,18 @@ def _describe(vec: np.ndarray) -> str:
     return " ".join(terms)
 
 
-def _finish(
-    u: np.ndarray, result: object, problem: _Problem, base: RobotParams, loss: str
-) -> LsqResult:
-    jac = result.jac  # type: ignore[attr-defined]
-    fun = result.fun  # type: ignore[attr-defined]
-    cov = _covariance(jac, fun, problem.n)[:N_MAIN, :N_MAIN]
-    # Data-only information (without the weak prior rows), in tolerance units.
-    jd = jac[: -N_MAIN]
+def _undetermined(
+    jac: np.ndarray, fun: np.ndarray, problem: _Problem
+) -> tuple[list[str], np.ndarray, list[int]]:
+    """Parameters and directions the data leave more uncertain than 10x the tolerances.
+
+    Uses the data's information alone (not the weak prior), the run effects
+    marginalised (Schur complement), in units of the tolerances.
+    """
+    jd = jac[:-N_MAIN]
     m = len(fun)
     s2 = max(float(np.sum(fun**2)) / max(m - problem.n, 1), 1e-12)
     info = jd.T @ jd / s2
-    # marginalise the run effects (Schur complement)
     a = info[:N_MAIN, :N_MAIN]
     b = info[:N_MAIN, N_MAIN:]
     c = info[N_MAIN:, N_MAIN:]
@@ -448,11 +461,20 @@ def _finish(
     evals, evecs = np.linalg.eigh(0.5 * (scaled + scaled.T))
     limit = 1.0 / UNDETERMINED_FACTOR**2  # std > factor * tolerance
     weak = [k for k in range(N_MAIN) if evals[k] < limit]
-    weak_space = evecs[:, weak]
     undetermined = []
-    for j in range(N_MAIN):
-        if weak and np.linalg.norm(weak_space[j]) > 0.3:
-            undetermined.append(PARAM_NAMES[j])
+    if weak:
+        space = evecs[:, weak]
+        undetermined = [PARAM_NAMES[j] for j in range(N_MAIN) if np.linalg.norm(space[j]) > 0.3]
+    return undetermined, evecs, weak
+
+
+def _finish(
+    u: np.ndarray, result: object, problem: _Problem, base: RobotParams, loss: str
+) -> LsqResult:
+    jac = result.jac  # type: ignore[attr-defined]
+    fun = result.fun  # type: ignore[attr-defined]
+    cov = _covariance(jac, fun, problem.n)[:N_MAIN, :N_MAIN]
+    undetermined, evecs, weak = _undetermined(jac, fun, problem)
     combos = tuple(_describe(evecs[:, k]) for k in weak)
     values = _physical(u, base)
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))

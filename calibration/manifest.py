@@ -25,7 +25,8 @@ uncertainty of the run's ground truth, used by the least-squares calibrator as t
 standard deviation of the known quantity: ``distance_std_mm`` (default 0.5),
 ``direction_std_deg`` (default 0.05) and ``heading_std_deg`` (default 0.1: a straight run
 ends with the heading it started with) for translations; ``angle_std_deg`` (default 0.5)
-and ``center_std_mm`` (default 0.5, per each of 48 samples along the run: how still the reference point stays) for rotations;
+and ``center_std_mm`` (default 0.5: how far the reference point drifts over the run, in
+the body frame) for rotations;
 ``end_pose_std = [x_mm, y_mm, phi_deg]`` (default [2, 2, 0.5]) for poses.
 
 Refused with :class:`estimator.errors.InputError` naming file, line and field: a missing
@@ -281,7 +282,8 @@ def parse_manifest(text: str, path: str | Path) -> Manifest:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise InputError(path, f"not valid TOML ({err})", line=getattr(err, "lineno", None))
+        line = getattr(err, "lineno", None)
+        raise InputError(path, f"not valid TOML ({err})", line=line) from None
     where = _Lines(text)
     for key in data:
         if key not in _TOP_KEYS:

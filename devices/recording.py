@@ -77,6 +77,7 @@ RECORDED_EVENT = struct.Struct("<qqHHi")
 WATERMARK = struct.Struct("<d")
 _NATIVE_IS_RECORDED = EVENT_STRUCT.size == RECORDED_EVENT.size and sys.byteorder == "little"
 GAP_KINDS = ("detached", "reattached", "missing")
+_OPCODES = frozenset(int(o) for o in Opcode)
 
 STATUS_SCHEMA = json.dumps(
     {
@@ -355,6 +356,11 @@ class RecordingReader:
                     self.truncated = True
                     return
                 opcode, length = struct.unpack("<BQ", head)
+                if opcode not in _OPCODES:
+                    if _zeros_from(handle, pos, size):
+                        self.truncated = True  # a zero-filled tail (power cut)
+                        return
+                    raise InputError(path, f"corrupt record at byte {pos}: opcode {opcode:#x}")
                 if pos + 9 + length > size:
                     self.truncated = True  # the last record was being written
                     return
@@ -379,8 +385,6 @@ class RecordingReader:
     def _parse(self, opcode: int, body: bytes) -> list[Any] | None:
         if opcode == Opcode.FOOTER:
             return None
-        if opcode == 0:
-            raise ValueError("opcode 0 (zero-filled tail?)")
         stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.CHUNK:
             return breakup_chunk(Chunk.read(stream), validate_crc=True)

@@ -179,8 +179,11 @@ class SerialSource(SourceBase):
         deadline = start + self.duration_s if self.duration_s is not None else float("inf")
         while not self._stop and time.monotonic() < deadline:
             if self.hello is None and time.monotonic() - start > self.hello_timeout_s:
-                raise InputError(self.port, f"no hello line 'H ...' within "
-                                            f"{self.hello_timeout_s:g} s (is the board running?)")
+                raise InputError(
+                    self.port,
+                    f"no hello line 'H ...' within "
+                    f"{self.hello_timeout_s:g} s (is the board running?)",
+                )
             try:
                 chunk = ser.read(max(1, getattr(ser, "in_waiting", 0) or 0))
             except Exception as err:  # noqa: BLE001 - pyserial raises SerialException/OSError
@@ -210,8 +213,13 @@ class SerialSource(SourceBase):
         self.stats.last_error = f"{why}: {line[:60]!r}"
         if self.hello is not None and sensor_text in ("1", "2", "3") and self._last_ticks >= 0:
             assert sensor_text is not None
-            return SensorStatus(self._last_ticks / self.hello.clock_hz, int(sensor_text), True,
-                                1, f"bad line from the board ({why})")
+            return SensorStatus(
+                self._last_ticks / self.hello.clock_hz,
+                int(sensor_text),
+                True,
+                1,
+                f"bad line from the board ({why})",
+            )
         return None
 
     def _time(self, raw_text: str, number: int) -> float:
@@ -223,8 +231,12 @@ class SerialSource(SourceBase):
             if self._last_raw - raw > WRAP // 2:
                 self._base += WRAP
             else:
-                raise InputError(self.port, f"time goes backwards ({self._last_raw} -> {raw})",
-                                 line=number, field="t")
+                raise InputError(
+                    self.port,
+                    f"time goes backwards ({self._last_raw} -> {raw})",
+                    line=number,
+                    field="t",
+                )
         self._last_raw = raw
         self._last_ticks = self._base + raw
         return self._last_ticks / self.hello.clock_hz
@@ -269,9 +281,16 @@ class SerialSource(SourceBase):
                 if sensor not in (1, 2, 3):
                     raise ValueError(f"sensor {sensor} outside 1-3")
                 t_s = self._time(fields[1], number)
-                return SensorStatus(t_s, sensor, fields[3] == "up", 0,
-                                    " ".join(fields[4:]) or f"board says {fields[3]}")
+                return SensorStatus(
+                    t_s,
+                    sensor,
+                    fields[3] == "up",
+                    0,
+                    " ".join(fields[4:]) or f"board says {fields[3]}",
+                )
             raise ValueError(f"unknown line type {kind!r}")
+        except InputError:
+            raise
         except ValueError as err:
             return self._bad(line, str(err), fields[2] if len(fields) > 2 else None)
 
@@ -287,8 +306,12 @@ class SerialSource(SourceBase):
         except ValueError as err:
             raise InputError(self.port, f"bad hello: {err}", line=number) from None
         if proto != PROTOCOL_VERSION:
-            raise InputError(self.port, f"protocol version {proto}, this reader speaks "
-                                        f"{PROTOCOL_VERSION}", line=number, field="H")
+            raise InputError(
+                self.port,
+                f"protocol version {proto}, this reader speaks {PROTOCOL_VERSION}",
+                line=number,
+                field="H",
+            )
         previous = self.hello
         self.hello = Hello(proto, fields[2], clock_hz, period)
         if period is not None:

@@ -142,15 +142,19 @@ def observable_projector() -> np.ndarray:
 def exp_jacobian(u: np.ndarray) -> np.ndarray:
     """d se2.exp(u) / du, shape (3, 3), u = (v_x T, v_y T, omega T)."""
     ux, uy, th = float(u[0]), float(u[1]), float(u[2])
-    if abs(th) < 1e-4:
+    if abs(th) < 1e-2:  # series: the closed forms cancel catastrophically near zero
         t2 = th * th
-        a, b = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
-        da, db = -th / 3.0 + th * t2 / 30.0, 0.5 - t2 / 8.0
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = th * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+        da = th * (-1.0 / 3.0 + t2 / 30.0)
+        db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0
     else:
         sn, cs = math.sin(th), math.cos(th)
-        a, b = sn / th, (1.0 - cs) / th
+        half = math.sin(0.5 * th)
+        one_minus_cos = 2.0 * half * half
+        a, b = sn / th, one_minus_cos / th
         da = (th * cs - sn) / (th * th)
-        db = (th * sn - (1.0 - cs)) / (th * th)
+        db = (th * sn - one_minus_cos) / (th * th)
     return np.array(
         [[a, -b, da * ux - db * uy], [b, a, db * ux + da * uy], [0.0, 0.0, 1.0]]
     )
@@ -235,7 +239,7 @@ class EkfOdometry:
             self._gate = DistanceGate(self._model.positions, cfg)
         else:
             self._gate = None
-        self.n = S.dim if self_calibration else S.twist.stop
+        self.n = S.dim
         self.x = np.zeros(self.n)
         p0 = np.zeros(self.n)
         p0[S.position] = _POSE0_VAR_MM2  # the start pose is the origin, known to 1 um
@@ -255,11 +259,18 @@ class EkfOdometry:
             self.P[S.calib, S.calib] = proj @ self.P[S.calib, S.calib] @ proj
             w, vecs = np.linalg.eigh(proj)
             v = vecs[:, w > 0.5]  # (9, 7): the observable calibration coordinates
-            self._reduce = np.zeros((S.calib.start + v.shape[1], self.n))
-            self._reduce[: S.calib.start, : S.calib.start] = np.eye(S.calib.start)
-            self._reduce[S.calib.start :, S.calib] = v.T
         else:
-            self._reduce = np.eye(self.n)
+            v = np.zeros((_N_CALIB, 0))  # calibration held: no calibration coordinates
+        p0[S.residual] = 0.0
+        self.P[S.residual, S.residual] = np.diag(
+            np.full(2 * N_SENSORS, self._noise.quant2 / 2.0)
+        )  # the sub-count phase of each axis at the start: unknown, ~U(0, 1)
+        c0_ = S.calib.start
+        nr = 2 * N_SENSORS
+        self._reduce = np.zeros((c0_ + v.shape[1] + nr, self.n))
+        self._reduce[:c0_, :c0_] = np.eye(c0_)
+        self._reduce[c0_ : c0_ + v.shape[1], S.calib] = v.T
+        self._reduce[c0_ + v.shape[1] :, S.residual] = np.eye(nr)
         self._q_twist = np.array(
             [cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3]
         )
@@ -268,6 +279,7 @@ class EkfOdometry:
         qc[S.calib_misalign_offsets()] = cfg.misalign_walk_rad_per_sqrt_m**2
         self._q_calib_per_m = proj @ np.diag(qc) @ proj
         self._tw_idx = np.arange(S.twist.start, S.twist.stop)
+        self._rho_idx = np.arange(S.residual.start, S.residual.stop)
         self.t_s = start_time_s
         self.health_failures = 0
         self.updates = 0
@@ -288,16 +300,12 @@ class EkfOdometry:
     @property
     def state(self) -> np.ndarray:
         """A copy of the state, always of length S.dim (calibration zero when held)."""
-        out = np.zeros(S.dim)
-        out[: self.n] = self.x
-        return out
+        return self.x.copy()
 
     @property
     def covariance(self) -> np.ndarray:
         """A copy of P, (S.dim, S.dim) (zeros for held calibration)."""
-        out = np.zeros((S.dim, S.dim))
-        out[: self.n, : self.n] = self.P
-        return out
+        return self.P.copy()
 
     def calibrated_params(self) -> RobotParams:
         """The given parameters with the estimated resolutions and orientations."""
@@ -368,99 +376,99 @@ class EkfOdometry:
             rec = GateRecord(frame.t_end_s, self._gate.name, 0.0, 0.0, Decision.IDLE)
         return StepResult(pose, rec, None)
 
-    def _predict(self, dt: float) -> None:
-        tw = self.x[S.twist]
-        q = np.zeros(self.n)
-        q[S.twist] = self._q_twist * dt
-        if self._kf is None:
-            self.P[self._tw_idx, self._tw_idx] += q[S.twist]
-        if self.self_calibration:
-            dist_m = (math.hypot(tw[0], tw[1]) + abs(tw[2]) * self._model.mean_radius_mm) * dt
-            qc = self._q_calib_per_m * (dist_m * 1e-3)
-            if self._kf is None:
-                self.P[S.calib, S.calib] += qc
-        if self._kf is not None:
-            qm = np.diag(q)
-            if self.self_calibration:
-                qm[S.calib, S.calib] += qc
-            kf = self._kf
-            kf.x = self.x
-            kf.P = self.P
-            kf.F = np.eye(self.n)
-            kf.Q = qm
-            kf.fx = None
-            kf.predict()
-            self.x, self.P = kf.x, kf.P
-
     def _step(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
         model = self._model
-        self._predict(dt)
+        cfg_cal = self.self_calibration
         x = self.x
-        k, psi = model.calibration(x, self.self_calibration)
+        k, psi = model.calibration(x, cfg_cal)
         hv = model.twist_matrix(k, psi)
-        zhat_rate = hv @ x[S.twist]
+        tw = x[S.twist]
+        # 1. process: twist random walk, calibration random walk (per metre driven)
+        qtw = self._q_twist * dt
+        qc = None
+        if cfg_cal:
+            dist_m = (math.hypot(tw[0], tw[1]) + abs(tw[2]) * model.mean_radius_mm) * dt
+            qc = self._q_calib_per_m * (dist_m * 1e-3)
+        #    then the count residual integrates the frame's counts: rho += H_v v T
+        zhat_rate = hv @ tw
         zhat = zhat_rate * dt
-        n = self.n
-        H = np.zeros((2 * N_SENSORS, n))
-        H[:, S.twist] = hv * dt
-        if self.self_calibration:
-            H[:, S.calib] = model.calib_jacobian(zhat, k)
+        g = np.zeros((2 * N_SENSORS, S.motion.stop - S.motion.start))
+        g[:, : S.twist.stop - S.twist.start] = hv * dt
+        if cfg_cal:
+            g[:, S.calib.start - S.motion.start :] = model.calib_jacobian(zhat, k)
         dz = None
         if self._prev_zhat_rate is not None:
             dz = (zhat_rate - self._prev_zhat_rate) * dt
-        r = self._noise.variance(zhat, z, dz, dt)
+        q_rho = self._noise.process_variance(zhat, dz, dt)
+        r = self._noise.quantisation_variance(zhat, z)
+        if self._kf is None:
+            p = self.P
+            p[self._tw_idx, self._tw_idx] += qtw
+            if qc is not None:
+                p[S.calib, S.calib] += qc
+            m, rr_ = S.motion, S.residual
+            p[rr_] += g @ p[m]
+            p[:, rr_] += p[:, m] @ g.T
+            p[self._rho_idx, self._rho_idx] += q_rho
+            x[rr_] += zhat
+        else:
+            self._predict_filterpy(qtw, qc, g, q_rho, zhat)
+            x = self.x
+        # 2. innovation and its covariance, before any gain
+        rho = x[S.residual]
+        y = z - rho
+        s = self.P[S.residual, S.residual] + np.diag(r)
         present = np.asarray(frame.present, dtype=bool)
-        m = S.motion.start
-        ph = self.P[:, m:] @ H[:, m:].T
-        s = H[:, m:] @ ph[m:] + np.diag(r)
-        y = z - zhat
         outcome: GateOutcome | None = None
+        # 3. the gate
         if self._gate is not None:
             b = self._gate.matrix(k, psi, model.signs)
-            outcome = self._gate.test(b, z, s, present)
+            outcome = self._gate.test(b, y, s, present)
             use = outcome.use
         else:
             use = present
         rows = np.repeat(use, 2)
-        health_ok = True
         if rows.any():
             if rows.all():
-                hr, yr, sr, rr = H, y, s, r
-                phr = ph
+                yr, sr, rr, idx = y, s, r, self._rho_idx
             else:
-                hr, yr = H[rows], y[rows]
-                sr = s[np.ix_(rows, rows)]
-                rr = r[rows]
-                phr = ph[:, rows]
+                yr, sr, rr = y[rows], s[np.ix_(rows, rows)], r[rows]
+                idx = self._rho_idx[rows]
             if self._kf is None:
                 sinv = _inv(sr)
                 self.last_nis = float(yr @ sinv @ yr)
-                self.last_nis_dof = int(yr.size)
-                self._joseph_fast(hr, rr, yr, phr @ sinv)
+                kg = self.P[:, idx] @ sinv
+                self.x = self.x + kg @ yr
+                a = np.eye(self.n)
+                a[:, idx] -= kg
+                pj = a @ self.P @ a.T + (kg * rr) @ kg.T
+                self.P = 0.5 * (pj + pj.T)
             else:
                 self.last_nis = float(yr @ np.linalg.solve(sr, yr))
-                self.last_nis_dof = int(yr.size)
+                hsel = np.zeros((idx.size, self.n))
+                hsel[np.arange(idx.size), idx] = 1.0
                 kf = self._kf
                 kf.x, kf.P = self.x, self.P
-                kf.update(yr + hr @ self.x, lambda _x, hr=hr: hr, lambda _x, hr=hr: hr @ _x,
+                kf.update(yr + hsel @ self.x, lambda _x, h=hsel: h, lambda _x, h=hsel: h @ _x,
                           R=np.diag(rr))
                 self.x = kf.x
                 self.P = 0.5 * (kf.P + kf.P.T)
-            if self.self_calibration and outcome is not None:
+            self.last_nis_dof = int(yr.size)
+            if cfg_cal and outcome is not None:
                 self._watch_steps(outcome, z, k, dt)
         else:
             self.last_nis = float("nan")
             self.last_nis_dof = 0
+        # re-anchor the residual on the frame's counts (the predicted ones where unused)
+        self.x[S.residual] -= np.where(rows, z, zhat)
+        # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
-        self._prev_zhat_rate = hv @ self.x[S.twist]  # calibration change within a frame: negligible
+        self._prev_zhat_rate = hv @ self.x[S.twist]
         health_ok = self._health()
         self.updates += 1
+        xx = self.x
         pose = PoseSample(
-            frame.t_end_s,
-            float(self.x[0]),
-            float(self.x[1]),
-            float(self.x[2]),
-            self.P[S.pose, S.pose].copy(),
+            frame.t_end_s, float(xx[0]), float(xx[1]), float(xx[2]), self.P[S.pose, S.pose].copy()
         )
         rec = None
         if outcome is not None:
@@ -476,8 +484,30 @@ class EkfOdometry:
                 outcome.sensor,
                 detail,
             )
-        calib = self.x[S.calib].copy() if self.self_calibration else None
+        calib = xx[S.calib].copy() if cfg_cal else None
         return StepResult(pose, rec, calib)
+
+    def _predict_filterpy(
+        self, qtw: np.ndarray, qc: np.ndarray | None, g: np.ndarray, q_rho: np.ndarray,
+        zhat: np.ndarray,
+    ) -> None:
+        kf = self._kf
+        n = self.n
+        q1 = np.zeros((n, n))
+        q1[self._tw_idx, self._tw_idx] = qtw
+        if qc is not None:
+            q1[S.calib, S.calib] = qc
+        kf.x, kf.P = self.x, self.P
+        kf.F, kf.Q, kf.fx = np.eye(n), q1, None
+        kf.predict()
+        f = np.eye(n)
+        f[S.residual, S.motion] = g
+        q2 = np.zeros((n, n))
+        q2[self._rho_idx, self._rho_idx] = q_rho
+        kf.F, kf.Q = f, q2
+        kf.fx = lambda xx: _shift(xx, S.residual, zhat)
+        kf.predict()
+        self.x, self.P = kf.x, kf.P
 
     def _joseph_fast(self, h: np.ndarray, r: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
         self.x = self.x + k @ y
@@ -602,6 +632,12 @@ class EkfOdometry:
         self._moving_hist.clear()
         if isinstance(self._gate, ParityGate):
             self._gate.filtered[:] = 0.0
+
+
+def _shift(x: np.ndarray, part: slice, delta: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    out[part] += delta
+    return out
 
 
 def _with_pose(x: np.ndarray, pose: np.ndarray) -> np.ndarray:

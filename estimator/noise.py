@@ -46,6 +46,30 @@ class CountNoise:
         interval = config.report_interval_s or config.frame_period_s
         self.interval_s = interval
 
+    def quantisation_variance(self, z_pred: np.ndarray, z_meas: np.ndarray) -> np.ndarray:
+        """Variance (6,) of one cumulative count's quantisation error at a frame edge.
+
+        ``quantisation_count_rms`` is the rms of a frame's count, the difference of two
+        edges, so one edge carries half its variance (1/12 for 0.41 rms); an axis that
+        moves less than a count per frame, about its expected count.
+        """
+        m = np.maximum(np.abs(z_pred), np.abs(z_meas))
+        return np.minimum(m, self.quant2 * 0.5) + FLOOR_COUNT2
+
+    def process_variance(
+        self, z_pred: np.ndarray, dz_pred: np.ndarray | None, dt_s: float
+    ) -> np.ndarray:
+        """Variance (6,) of the errors that do add up over frames: distance, jitter, asynchrony."""
+        a = np.abs(z_pred)
+        var = self.dist * a
+        if self.jitter_s:
+            jit = math.sqrt(2.0) * self.jitter_s / dt_s
+            var += (jit * a) ** 2
+        if dz_pred is not None and self.async_gain:
+            g = self.async_gain * self.interval_s / dt_s if dt_s > 0 else 0.0
+            var += (g * dz_pred) ** 2
+        return var
+
     def variance(
         self,
         z_pred: np.ndarray,

@@ -1,6 +1,6 @@
 r"""The EKF's state, declared once: named slices, never bare indices.
 
-State vector (length :data:`S.dim` = 15):
+State vector (length :data:`S.dim` = 21):
 
 =============  ====  ================================================================
 slice          size  meaning
@@ -10,6 +10,8 @@ slice          size  meaning
 ``S.res(i)``   2     sensor i's log resolution ratio (a_x, a_y):
                      :math:`k = k_0 \exp(a)`, counts per mm against the given value
 ``S.misalign`` 1     sensor i's misalignment b (rad): :math:`\psi = \psi_0 + b`
+``S.residual`` 6     count residual :math:`\rho`: the predicted minus the measured
+                     cumulative counts of each sensor axis (its quantisation state)
 =============  ====  ================================================================
 
 Sensors are numbered 1, 2, 3 as on the robot (``S.res(1)`` is sensor 1). The calibration
@@ -68,12 +70,17 @@ class StateLayout:
 
     @property
     def motion(self) -> slice:
-        """Twist and calibration: the states the counts depend on."""
-        return slice(_TWIST.start, self.dim)
+        """Twist and calibration: the states a frame's counts depend on."""
+        return slice(_TWIST.start, self.calib.stop)
+
+    @property
+    def residual(self) -> slice:
+        """Count residual rho (6,): predicted minus measured cumulative counts, per axis."""
+        return slice(self.calib.stop, self.calib.stop + 2 * self.n_sensors)
 
     @property
     def dim(self) -> int:
-        return _CALIB_START + _CALIB_PER_SENSOR * self.n_sensors
+        return self.residual.stop
 
     @property
     def dim_calib(self) -> int:

@@ -63,6 +63,7 @@ def make_run(
     substeps: int = 8,
     true_params: RobotParams | None = None,
     quantise: bool = True,
+    distance_noise: float = 0.0,
 ) -> Run:
     """Frames for the twist sequence ``twists`` (n, 3), one twist per frame (linearly
     interpolated from the previous one inside the frame)."""
@@ -85,6 +86,8 @@ def make_run(
             pose = se2.compose(pose, se2.exp(tw * dt / substeps))
             mean_tw[k] += tw / substeps
         prev = twists[k]
+        if distance_noise:  # surface: white count noise of variance c_d |dz| per frame
+            step = step + rng.normal(size=6) * np.sqrt(distance_noise * np.abs(step))
         cum = cum + step
         if quantise:
             now = np.floor(cum)

@@ -8,6 +8,7 @@ checks one outcome of it. Skipped with the reason when QEMU or the kernel cache 
 
 from __future__ import annotations
 
+import json
 import random
 import sys
 import threading
@@ -17,8 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from devices.recording import RecordingSource
+from devices.recording import RawBatch, RecordingReader, RecordingSource
 from estimator.records import Report, SensorStatus
+
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hil"))
 from rig import Rig, missing_prerequisite  # noqa: E402  (tests/hil/rig.py)
 
@@ -61,9 +63,22 @@ def _scenario(work: Path) -> dict:
 
         # -- identify: move each mouse in turn --------------------------------------------
         order = {1: "mouse2", 2: "mouse3", 3: "mouse1"}
-        agent.call("spawn", name="identify", argv=[
-            PY, "-m", "trimouse", "identify", "--out", str(work / "identified.toml"),
-            "--counts", "40", "--timeout", "30"])
+        agent.call(
+            "spawn",
+            name="identify",
+            argv=[
+                PY,
+                "-m",
+                "trimouse",
+                "identify",
+                "--out",
+                str(work / "identified.toml"),
+                "--counts",
+                "40",
+                "--timeout",
+                "30",
+            ],
+        )
         for sensor, mouse in order.items():
             _wait_text(work / "identify.err", f"sensor {sensor} now", 60)
             for _ in range(6):
@@ -71,14 +86,26 @@ def _scenario(work: Path) -> dict:
                 time.sleep(0.01)
         r["identify_rc"] = agent.call("wait", name="identify", timeout=30)["rc"]
         r["identify_order"] = order
-        r["identified"] = (work / "identified.toml").read_text() if (
-            work / "identified.toml").exists() else ""
+        r["identified"] = (
+            (work / "identified.toml").read_text() if (work / "identified.toml").exists() else ""
+        )
 
         # -- record: injected motion, unplug + replug, SIGTERM -----------------------------
         sent = {s: [0, 0] for s in (1, 2, 3)}
-        agent.call("spawn", name="rec", argv=[
-            PY, "-m", "trimouse", "record", "--out", str(work / "rec.mcap"),
-            "--mapping", str(work / "mapping.toml")])
+        agent.call(
+            "spawn",
+            name="rec",
+            argv=[
+                PY,
+                "-m",
+                "trimouse",
+                "record",
+                "--out",
+                str(work / "rec.mcap"),
+                "--mapping",
+                str(work / "mapping.toml"),
+            ],
+        )
         _wait_text(work / "rec.err", "Ctrl-C to stop", 60)
         r["rec_fds"] = agent.call("fds", name="rec")["fds"]
         r["grab_while_recording"] = agent.call("grabcheck")["grab"]
@@ -91,8 +118,16 @@ def _scenario(work: Path) -> dict:
                     sent[SENSOR_OF_MOUSE[m]][0] += dx
                     sent[SENSOR_OF_MOUSE[m]][1] += dy
 
+        cpu0 = agent.call("cpu", name="rec")
         drive(rig.MICE, 60)
         time.sleep(0.3)
+        cpu1 = agent.call("cpu", name="rec")
+        r["rec_cpu"] = {
+            "cpu_s": cpu1["cpu_s"] - cpu0["cpu_s"],
+            "wall_s": cpu1["monotonic"] - cpu0["monotonic"],
+            "t0": cpu0["monotonic"],
+            "t1": cpu1["monotonic"],
+        }
         rig.unplug(UNPLUGGED)
         _wait_text(work / "rec.err", "LOST", 20)
         drive(("mouse1", "mouse3"), 40)
@@ -109,8 +144,9 @@ def _scenario(work: Path) -> dict:
         r["grab_after_sigterm"] = agent.call("grabcheck")["grab"]
 
         # -- an exception inside the loop ---------------------------------------------------
-        agent.call("spawn", name="crash", argv=[PY, "tests/hil/guest_crash.py",
-                                                str(work / "mapping.toml")])
+        agent.call(
+            "spawn", name="crash", argv=[PY, "tests/hil/guest_crash.py", str(work / "mapping.toml")]
+        )
         _wait_text(work / "crash.out", "ready", 60)
         rig.inject("mouse1", 3, 0)
         r["crash_rc"] = agent.call("wait", name="crash", timeout=30)["rc"]
@@ -118,9 +154,20 @@ def _scenario(work: Path) -> dict:
         r["grab_after_exception"] = agent.call("grabcheck")["grab"]
 
         # -- kill -9 while counts stream in -------------------------------------------------
-        agent.call("spawn", name="rec9", argv=[
-            PY, "-m", "trimouse", "record", "--out", str(work / "rec9.mcap"),
-            "--mapping", str(work / "mapping.toml")])
+        agent.call(
+            "spawn",
+            name="rec9",
+            argv=[
+                PY,
+                "-m",
+                "trimouse",
+                "record",
+                "--out",
+                str(work / "rec9.mcap"),
+                "--mapping",
+                str(work / "mapping.toml"),
+            ],
+        )
         _wait_text(work / "rec9.err", "Ctrl-C to stop", 60)
         stop = threading.Event()
 
@@ -251,6 +298,34 @@ def test_identify_assigns_sensors_by_the_mouse_moved(rig_run):
     assert mapping == {str(s): f"M{m[-1]}" for s, m in r["identify_order"].items()}
 
 
-def test_rig_time_budget(rig_run):
-    r, _ = rig_run
+def test_rig_time_budget_and_measured_figures(rig_run):
+    """Not a timing assertion beyond the budget: writes the rig's figures for the notes
+    (tests/hil/cache/last_run.json): boot time, recorder CPU per report on the rig (TCG:
+    emulated, so an upper bound), and the kernel-event-to-read latency in the guest."""
+    r, work = rig_run
+    reader = RecordingReader(work / "rec.mcap")
+    lat = []
+    for entry in reader:
+        if isinstance(entry, RawBatch):
+            sec, usec = next(entry.iter_events())[:2]
+            lat.append(entry.read_ns / 1e9 - (sec + usec * 1e-6))
+    lat.sort()
+    t0, t1 = r["rec_cpu"]["t0"], r["rec_cpu"]["t1"]
+    n = sum(
+        1 for i in RecordingSource(work / "rec.mcap") if isinstance(i, Report) and t0 <= i.t_s <= t1
+    )
+    figures = {
+        "boot_s": round(r["boot_s"], 2),
+        "scenario_s": round(r["total_s"], 1),
+        "recorder_cpu_s": round(r["rec_cpu"]["cpu_s"], 3),
+        "recorder_wall_s": round(r["rec_cpu"]["wall_s"], 3),
+        "reports_in_window": n,
+        "recorder_cpu_us_per_report": round(1e6 * r["rec_cpu"]["cpu_s"] / max(n, 1), 1),
+        "event_to_read_ms_median": round(1e3 * lat[len(lat) // 2], 3),
+        "event_to_read_ms_p99": round(1e3 * lat[int(len(lat) * 0.99)], 3),
+        "reads": len(lat),
+    }
+    out = Path(__file__).resolve().parent / "hil" / "cache" / "last_run.json"
+    out.write_text(json.dumps(figures, indent=1) + "\n")
+    print(figures)
     assert r["total_s"] < 240, r

@@ -34,11 +34,12 @@ def _feed(master: int, lines: list[bytes], delay_s: float = 0.0) -> threading.Th
     return thread
 
 
-def _read_all(port: str, master: int, lines: list[bytes], n_items: int,
-              delay_s: float = 0.0) -> tuple[list, SerialSource]:
+def _read_all(
+    port: str, master: int, lines: list[bytes], n_items: int, delay_s: float = 0.0
+) -> tuple[list, SerialSource]:
     """Open the port (pyserial flushes its input on open), then the board starts talking."""
     items = []
-    with SerialSource(port, hello_timeout_s=2.0) as source:
+    with SerialSource(port, hello_timeout_s=2.0, duration_s=5.0) as source:
         _feed(master, lines, delay_s)
         for item in source:
             items.append(item)
@@ -77,11 +78,16 @@ def test_reports_and_status_come_through_a_real_pty(pty_pair):
 def test_a_bad_checksum_is_dropped_counted_and_reported(pty_pair):
     master, port = pty_pair
     good = "R 2000 2 5 5 100"
-    items, source = _read_all(port, master, [
-        format_line("H", 1, "fw", 1000),
-        f"{good}*{'00' if checksum(good) != '00' else '01'}\n".encode(),
-        format_line("R", 3000, 1, 1, 1, 100),
-    ], 1)
+    items, source = _read_all(
+        port,
+        master,
+        [
+            format_line("H", 1, "fw", 1000),
+            f"{good}*{'00' if checksum(good) != '00' else '01'}\n".encode(),
+            format_line("R", 3000, 1, 1, 1, 100),
+        ],
+        1,
+    )
     # the bad line names sensor 2, but no time has been seen yet: counted, not reported
     assert items[0] == Report(3.0, 1, 1, 1)
     assert source.stats.bad_checksum == 1 and source.stats.bad_lines == 1
@@ -89,13 +95,20 @@ def test_a_bad_checksum_is_dropped_counted_and_reported(pty_pair):
 
 def test_the_clock_unwraps_at_2_32(pty_pair):
     master, port = pty_pair
-    items, _ = _read_all(port, master, [
-        format_line("H", 1, "fw", 1_000_000),
-        format_line("R", 2**32 - 500, 1, 1, 0, 90),
-        format_line("R", 500, 1, 1, 0, 90),
-    ], 2)
-    assert [i.t_s for i in items] == [pytest.approx((2**32 - 500) / 1e6),
-                                      pytest.approx((2**32 + 500) / 1e6)]
+    items, _ = _read_all(
+        port,
+        master,
+        [
+            format_line("H", 1, "fw", 1_000_000),
+            format_line("R", 2**32 - 500, 1, 1, 0, 90),
+            format_line("R", 500, 1, 1, 0, 90),
+        ],
+        2,
+    )
+    assert [i.t_s for i in items] == [
+        pytest.approx((2**32 - 500) / 1e6),
+        pytest.approx((2**32 + 500) / 1e6),
+    ]
 
 
 def test_time_going_backwards_is_refused_with_the_line(pty_pair):

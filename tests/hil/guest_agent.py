@@ -10,6 +10,7 @@ threads, so a slow one (``wait``, ``probe``) does not block the others. Ops:
 - ``wait {name, timeout}``: ``{"rc"}`` (None on timeout)
 - ``signal {name, sig}``: send a signal, ``{"t_mono"}`` (guest monotonic time just before it)
 - ``fds {name}``: targets of the process's ``/proc/PID/fd``
+- ``cpu {name}``: CPU seconds the process has used (``/proc/PID/stat``)
 - ``devices``: the evdev nodes as trimouse classifies them (from sysfs)
 - ``grabcheck``: try to grab every mouse, ``{node: "ok" | errno}``
 - ``probe_arm`` / ``probe_wait {timeout}``: open every mouse (no grab), then report which
@@ -40,8 +41,10 @@ from devices.evdev_reader import (  # noqa: E402
     open_device_fds,
 )
 
-OUT = next((a.split("=", 1)[1] for a in open("/proc/cmdline").read().split()
-            if a.startswith("hilout=")), "/tmp")
+OUT = next(
+    (a.split("=", 1)[1] for a in open("/proc/cmdline").read().split() if a.startswith("hilout=")),
+    "/tmp",
+)
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 procs: dict[str, subprocess.Popen] = {}
 probe: dict[int, object] = {}
@@ -63,8 +66,14 @@ def _env() -> dict:
 
 
 def op_run(req: dict) -> dict:
-    p = subprocess.run(req["argv"], capture_output=True, text=True, cwd=REPO, env=_env(),
-                       timeout=req.get("timeout", 60))
+    p = subprocess.run(
+        req["argv"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=_env(),
+        timeout=req.get("timeout", 60),
+    )
     return {"rc": p.returncode, "out": p.stdout, "err": p.stderr}
 
 
@@ -95,9 +104,22 @@ def op_fds(req: dict) -> dict:
     return {"fds": open_device_fds(procs[req["name"]].pid)}
 
 
+def op_cpu(req: dict) -> dict:
+    """CPU seconds (user + system) the process has used so far."""
+    fields = open(f"/proc/{procs[req['name']].pid}/stat").read().rsplit(")", 1)[1].split()
+    return {
+        "cpu_s": (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"),
+        "monotonic": time.monotonic(),
+    }
+
+
 def op_devices(req: dict) -> dict:
-    return {"devices": [dict(d.describe(), event=d.event, is_mouse=d.is_mouse, reason=d.reason)
-                        for d in list_input_devices()]}
+    return {
+        "devices": [
+            dict(d.describe(), event=d.event, is_mouse=d.is_mouse, reason=d.reason)
+            for d in list_input_devices()
+        ]
+    }
 
 
 def op_grabcheck(req: dict) -> dict:

@@ -192,19 +192,38 @@ class Rig:
     def command(self) -> list[str]:
         w = self.workdir
         cmd = [
-            "qemu-system-x86_64", "-machine", "q35,accel=tcg", "-cpu", "max",
-            "-m", "1024", "-smp", str(self.smp),
-            "-nodefaults", "-no-user-config", "-display", "none",
-            "-kernel", str(CACHE / "vmlinuz"), "-initrd", str(CACHE / "initrd.gz"),
-            "-append", f"console=ttyS0 quiet loglevel=4 hilcmd={HERE / 'guest_boot.sh'} "
-                       f"hilout={w} {self.kernel_args}",
-            "-serial", f"file:{w / 'console.log'}",
-            "-chardev", f"socket,id=agent,path={w / 'agent.sock'},server=on,wait=off",
-            "-device", "isa-serial,chardev=agent",
-            "-virtfs", "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,"
-                       "multidevs=remap",
-            "-virtfs", f"local,path={w},mount_tag=hilout,security_model=none",
-            "-device", "qemu-xhci,id=xhci",
+            "qemu-system-x86_64",
+            "-machine",
+            "q35,accel=tcg",
+            "-cpu",
+            "max",
+            "-m",
+            "1024",
+            "-smp",
+            str(self.smp),
+            "-nodefaults",
+            "-no-user-config",
+            "-display",
+            "none",
+            "-kernel",
+            str(CACHE / "vmlinuz"),
+            "-initrd",
+            str(CACHE / "initrd.gz"),
+            "-append",
+            f"console=ttyS0 quiet loglevel=4 hilcmd={HERE / 'guest_boot.sh'} "
+            f"hilout={w} {self.kernel_args}",
+            "-serial",
+            f"file:{w / 'console.log'}",
+            "-chardev",
+            f"socket,id=agent,path={w / 'agent.sock'},server=on,wait=off",
+            "-device",
+            "isa-serial,chardev=agent",
+            "-virtfs",
+            "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
+            "-virtfs",
+            f"local,path={w},mount_tag=hilout,security_model=none",
+            "-device",
+            "qemu-xhci,id=xhci",
         ]
         for i in (1, 2, 3):
             cmd += ["-device", self.mouse_device(i)]
@@ -216,8 +235,9 @@ class Rig:
         for s in ("agent.sock", "qmp.sock"):
             (self.workdir / s).unlink(missing_ok=True)
         t0 = time.monotonic()
-        self.proc = subprocess.Popen(self.command(), stdout=open(self.workdir / "qemu.log", "w"),
-                                     stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            self.command(), stdout=open(self.workdir / "qemu.log", "w"), stderr=subprocess.STDOUT
+        )
         try:
             self.qmp = QMP(self.workdir / "qmp.sock")
             self.agent = Agent(self.workdir / "agent.sock")
@@ -265,8 +285,9 @@ class Rig:
             self.agent.call("probe_arm")
             wait = self.agent.send("probe_wait", timeout=3)
             self.qmp.hmp(f"mouse_set {m['index']}")
-            self.qmp.cmd("input-send-event",
-                         events=[{"type": "rel", "data": {"axis": "x", "value": 1}}])
+            self.qmp.cmd(
+                "input-send-event", events=[{"type": "rel", "data": {"axis": "x", "value": 1}}]
+            )
             hit = self.agent.wait_reply(wait, 10).get("hit")
             if hit and hit.startswith("M"):
                 self.index[f"mouse{hit[1:]}"] = m["index"]
@@ -279,10 +300,13 @@ class Rig:
         if self._current != mouse:
             self.qmp.hmp(f"mouse_set {self.index[mouse]}")
             self._current = mouse
-        self.qmp.cmd("input-send-event", events=[
-            {"type": "rel", "data": {"axis": "x", "value": dx}},
-            {"type": "rel", "data": {"axis": "y", "value": dy}},
-        ])
+        self.qmp.cmd(
+            "input-send-event",
+            events=[
+                {"type": "rel", "data": {"axis": "x", "value": dx}},
+                {"type": "rel", "data": {"axis": "y", "value": dy}},
+            ],
+        )
 
     def unplug(self, mouse: str) -> None:
         assert self.qmp is not None
@@ -299,8 +323,9 @@ class Rig:
         assert self.qmp is not None
         i = int(mouse[-1])
         known = {m["index"] for m in self.qmp.cmd("query-mice")}  # type: ignore[union-attr]
-        self.qmp.cmd("device_add", driver="usb-mouse", id=mouse, bus="xhci.0", port=str(i),
-                     serial=f"M{i}")
+        self.qmp.cmd(
+            "device_add", driver="usb-mouse", id=mouse, bus="xhci.0", port=str(i), serial=f"M{i}"
+        )
         now = {m["index"] for m in self.qmp.cmd("query-mice")}  # type: ignore[union-attr]
         new = sorted(now - known)
         if len(new) != 1:

@@ -1,0 +1,168 @@
+"""The EKF: fast path against filterpy, Jacobians against finite differences, health."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from estimator_frames import make_run, robot, smooth_twists
+
+from estimator import se2
+from estimator.ekf import EkfOdometry, _Model, exp_jacobian
+from estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
+from estimator.methods import Decision, Gate, Method, make_estimator
+from estimator.records import Frame
+from estimator.state import S
+
+
+def _run(seed: int = 1, n: int = 1500):
+    p = robot()
+    dt = p.estimator.frame_period_s
+    rng = np.random.default_rng(seed)
+    return p, make_run(p, smooth_twists(rng, n, dt), dt, rng=rng)
+
+
+@pytest.mark.parametrize("self_cal", [True, False])
+def test_fast_path_matches_filterpy(self_cal: bool) -> None:
+    p, run = _run()
+    fast = EkfOdometry(p, self_calibration=self_cal)
+    ref = EkfOdometry(p, self_calibration=self_cal, backend="filterpy")
+    frames = list(run.frames)
+    z = frames[700].counts.copy()
+    z[1] += 40.0  # a fault, so isolation is compared too
+    frames[700] = Frame(frames[700].t_start_s, frames[700].t_end_s, z, frames[700].present)
+    for f in frames:
+        a, b = fast.update(f), ref.update(f)
+        assert a.gate.decision is b.gate.decision
+    scale = np.abs(ref.P).max()
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-9 * scale)
+
+
+def test_measurement_jacobian_matches_finite_differences() -> None:
+    p = robot()
+    model = _Model(p)
+    rng = np.random.default_rng(2)
+    x = np.zeros(S.dim)
+    x[S.twist] = [120.0, -60.0, 0.7]
+    x[S.calib] = rng.normal(0, 0.02, S.dim_calib)
+    dt = 0.008
+
+    def h(xx: np.ndarray) -> np.ndarray:
+        k, psi = model.calibration(xx, True)
+        return model.twist_matrix(k, psi) @ xx[S.twist] * dt
+
+    k, psi = model.calibration(x, True)
+    zhat = h(x)
+    jac = np.zeros((6, S.dim))
+    jac[:, S.twist] = model.twist_matrix(k, psi) * dt
+    jac[:, S.calib] = model.calib_jacobian(zhat, k)
+    num = np.zeros_like(jac)
+    for i in range(S.dim):
+        e = np.zeros(S.dim)
+        e[i] = 1e-6
+        num[:, i] = (h(x + e) - h(x - e)) / 2e-6
+    np.testing.assert_allclose(jac, num, atol=1e-6)
+    # and the model is the shared exact kinematics
+    g = Geometry(model.positions, psi, k, model.signs)
+    np.testing.assert_allclose(zhat, predicted_counts(g, x[S.twist], dt), rtol=1e-12)
+
+
+def test_kinematics_calibration_jacobian_matches_finite_differences() -> None:
+    p = robot()
+    g = Geometry.from_params(p)
+    tw = np.array([80.0, 40.0, -0.9])
+    dt = 0.01
+    jac = calibration_jacobian(g, tw, dt)
+
+    def counts(theta: np.ndarray) -> np.ndarray:
+        t = theta.reshape(3, 5)
+        gg = Geometry(t[:, 3:5].copy(), t[:, 2].copy(), t[:, 0:2].copy(), g.y_signs)
+        return predicted_counts(gg, tw, dt)
+
+    theta = np.hstack(
+        [g.counts_per_mm, g.orientations_rad[:, None], g.positions_mm]
+    ).reshape(15)
+    num = np.zeros((6, 15))
+    for i in range(15):
+        e = np.zeros(15)
+        e[i] = 1e-6 * max(1.0, abs(theta[i]))
+        num[:, i] = (counts(theta + e) - counts(theta - e)) / (2 * e[i])
+    np.testing.assert_allclose(jac, num, atol=1e-5)
+
+
+@pytest.mark.parametrize("th", [0.0, 5e-3, 2e-2, 0.3, -1.2])
+def test_process_jacobian_matches_finite_differences(th: float) -> None:
+    u = np.array([1.3, -0.4, th])
+    num = np.zeros((3, 3))
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1e-7
+        num[:, i] = (se2.exp(u + e) - se2.exp(u - e)) / 2e-7
+    np.testing.assert_allclose(exp_jacobian(u), num, atol=1e-7)
+
+
+def test_pose_propagation_jacobian_matches_finite_differences() -> None:
+    p = robot()
+    ekf = EkfOdometry(p, self_calibration=False)
+    x0 = np.array([10.0, -5.0, 0.6, 150.0, 30.0, 0.8])
+    dt = 0.008
+    ekf.x = x0.copy()
+    ekf.P = np.eye(6)
+    ekf._propagate_pose(dt)
+    f_an = ekf.P[:3, :]  # rows of F P F^T with P = I: F F^T; compare F itself below
+
+    def prop(x: np.ndarray) -> np.ndarray:
+        return se2.compose(x[:3], se2.exp(x[3:6] * dt))
+
+    num = np.zeros((3, 6))
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = 1e-6
+        num[:, i] = (prop(x0 + e) - prop(x0 - e)) / 2e-6
+    full = np.eye(6)
+    full[:3] = num
+    np.testing.assert_allclose(f_an, (full @ full.T)[:3], atol=1e-6)
+
+
+def test_health_over_a_long_run() -> None:
+    # GIVEN a long fault-free drive with stops, THEN P stays symmetric PD throughout.
+    p = robot()
+    dt = p.estimator.frame_period_s
+    rng = np.random.default_rng(9)
+    tw = smooth_twists(rng, 12000, dt)
+    tw[3000:4000] = 0.0  # a stop
+    run = make_run(p, tw, dt, rng=rng)
+    ekf = EkfOdometry(p)
+    for k, f in enumerate(run.frames):
+        ekf.update(f)
+        if k % 97 == 0:
+            assert np.array_equal(ekf.P, ekf.P.T)
+            pr = ekf._reduce @ ekf.P @ ekf._reduce.T
+            assert np.linalg.eigvalsh(pr).min() > 0.0
+    assert ekf.health_failures == 0
+    assert ekf.updates < len(run.frames)  # the stop took the standstill fast path
+
+
+def test_standstill_then_moving_again() -> None:
+    p = robot()
+    dt = p.estimator.frame_period_s
+    ekf = make_estimator(Method.EKF, p, gate=Gate.PARITY)
+    zero = Frame(0.0, dt, np.zeros((3, 2)), np.ones(3, bool))
+    recs = [ekf.update(zero).gate.decision for _ in range(50)]
+    assert recs[-1] is Decision.IDLE
+    assert ekf.updates <= p.estimator.standstill_frames
+
+
+def test_extra_measurement_door() -> None:
+    # A heading fix through the generic (z, h, H, R) update shrinks the heading variance.
+    p, run = _run(n=300)
+    ekf = EkfOdometry(p)
+    for f in run.frames:
+        ekf.update(f)
+    before = ekf.P[S.heading, S.heading]
+    h = np.zeros((1, S.dim))
+    h[0, S.heading] = 1.0
+    nis = ekf.update_measurement(
+        np.array([run.truth[-1, 2]]), ekf.x[[S.heading]], h, np.array([[1e-6]])
+    )
+    assert np.isfinite(nis) and ekf.P[S.heading, S.heading] < before

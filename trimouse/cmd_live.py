@@ -1,0 +1,218 @@
+"""``trimouse live``: pose from three USB mice, live; a simulated robot when none is present.
+
+Pipeline: evdev reader -> framer -> estimator -> outputs (trimouse/live.py), with the
+recording written from the reader's raw reads in parallel (nothing is lost if the
+estimator falls behind). Poses go to stdout as JSON Lines at ``--pose-rate``; a status
+line (reports/s per mouse, drops, isolations, CPU) goes to stderr.
+
+Which mice: ``--mapping FILE`` (from ``trimouse identify``), else the ``device`` keys of the
+parameters' sensors, else ``--device NAME`` per sensor in order, else the first three mice
+by stable name. With no mouse at all (and no ``--device``/``--mapping`` asked for), it runs
+the built-in simulated robot in real time instead, and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from devices.evdev_reader import EvdevReader, list_mice, load_mapping
+from estimator.errors import InputError
+from estimator.methods import Gate, Method, StepResult, default_gate
+from estimator.params import nominal
+from estimator.params_toml import load_params
+from trimouse.live import LivePipeline, PacedSource
+
+NAME = "live"
+HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--params", metavar="P.toml", help="robot parameters (default: nominal 60 mm, 400 CPI)"
+    )
+    parser.add_argument(
+        "--record", metavar="FILE", help="native recording (MCAP) of every raw event"
+    )
+    parser.add_argument(
+        "--out", metavar="TRAJ.tum", help="TUM trajectory, written when the run ends"
+    )
+    parser.add_argument(
+        "--plot",
+        nargs="?",
+        const="live.png",
+        metavar="PNG",
+        help="live plot (a PNG refreshed each second without a display)",
+    )
+    parser.add_argument(
+        "--device",
+        action="append",
+        metavar="NAME",
+        help="a mouse by stable name, per sensor in order",
+    )
+    parser.add_argument(
+        "--mapping", metavar="FILE.toml", help="sensor mapping from trimouse identify"
+    )
+    parser.add_argument("--method", choices=[m.value for m in Method], default=Method.EKF.value)
+    parser.add_argument("--gate", choices=[g.value for g in Gate], default=None)
+    parser.add_argument("--no-self-calibration", action="store_true")
+    parser.add_argument(
+        "--pose-rate",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="JSON Lines poses per second (0: none)",
+    )
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after this long")
+    parser.add_argument(
+        "--simulate",
+        metavar="SCENARIO",
+        help="run the simulated robot (default scenario umbmark-ccw when no mice)",
+    )
+    parser.add_argument(
+        "--allow-missing", action="store_true", help="start even if a mapped mouse is absent"
+    )
+
+
+def _stop_on_signals(pipeline: LivePipeline) -> dict:
+    def handler(signum, frame):  # noqa: ARG001 - signal signature
+        pipeline.stop()
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        old[sig] = signal.signal(sig, handler)
+    return old
+
+
+class _Plotter:
+    """The path and the gate's decisions, redrawn at most once a second."""
+
+    def __init__(self, target: str) -> None:
+        import os
+
+        import matplotlib
+
+        self.interactive = bool(os.environ.get("DISPLAY")) and target == "live.png"
+        if not self.interactive:
+            matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        self.plt = plt
+        self.target = target
+        self.fig, self.ax = plt.subplots(figsize=(6, 6))
+        self.xy: list[tuple[float, float]] = []
+        self.alarms: list[tuple[float, float]] = []
+        self.next_draw = 0.0
+
+    def __call__(self, step: StepResult) -> None:
+        self.xy.append((step.pose.x_mm / 1000, step.pose.y_mm / 1000))
+        if step.gate is not None and step.gate.decision.value in ("isolate", "coast"):
+            self.alarms.append(self.xy[-1])
+        now = time.monotonic()
+        if now >= self.next_draw:
+            self.draw()
+            self.next_draw = now + 1.0
+
+    def draw(self) -> None:
+        ax = self.ax
+        ax.clear()
+        if self.xy:
+            xs, ys = zip(*self.xy, strict=True)
+            ax.plot(xs, ys, lw=1, label="estimate")
+        if self.alarms:
+            ax.plot(
+                *zip(*self.alarms, strict=True), "rx", ms=4, label="gate: sensor left out / coast"
+            )
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right")
+        if self.interactive:
+            self.plt.pause(0.001)
+        else:
+            from estimator.atomic import atomic_write
+
+            with atomic_write(self.target, "wb") as handle:
+                self.fig.savefig(handle, format="png", dpi=90)
+
+
+def _simulated_source(scenario: str):
+    from devices.simulator import SimConfig, simulate
+
+    result = simulate(scenario, SimConfig.for_surface("flat"), seed=1)
+    return PacedSource(result.reports), result.true_params
+
+
+def run(args: argparse.Namespace) -> int:
+    params = load_params(args.params) if args.params else None
+    method = Method(args.method)
+    gate = Gate(args.gate) if args.gate else default_gate(method)
+    if method is Method.THESIS and gate is Gate.PARITY:
+        raise InputError(None, "--method thesis takes --gate distance or none", field="--gate")
+    if args.mapping and args.device:
+        raise InputError(None, "give either --mapping or --device, not both", field="--device")
+    if args.pose_rate < 0 or not math.isfinite(args.pose_rate):
+        raise InputError(None, "must be >= 0", field="--pose-rate")
+
+    simulate_scenario = args.simulate
+    asked_for_mice = bool(args.mapping or args.device)
+    if simulate_scenario is None and not asked_for_mice and not list_mice():
+        simulate_scenario = "umbmark-ccw"
+        print(
+            "trimouse live: no mice found (see `trimouse devices`); running the simulated robot "
+            "(umbmark-ccw, flat floor) in real time instead",
+            file=sys.stderr,
+        )
+    writer = None
+    if simulate_scenario is not None:
+        source, sim_params = _simulated_source(simulate_scenario)
+        params = params or sim_params
+        if args.record:
+            print(
+                "trimouse live: --record ignored for the simulated robot "
+                "(use `trimouse simulate` for its reports)",
+                file=sys.stderr,
+            )
+    else:
+        from devices.recording import RecordingWriter
+
+        params = params or nominal(60.0, 400.0)
+        mapping = load_mapping(args.mapping) if args.mapping else None
+        if mapping is None and all(s.device for s in params.sensors):
+            mapping = {i + 1: s.device for i, s in enumerate(params.sensors)}
+        writer = RecordingWriter(args.record) if args.record else None
+        source = EvdevReader(
+            mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
+        )
+        source.open()
+
+    pipeline = LivePipeline(
+        source,
+        params,
+        method=method,
+        gate=gate,
+        self_calibration=not args.no_self_calibration,
+        pose_out=sys.stdout if args.pose_rate > 0 else None,
+        pose_rate_hz=args.pose_rate,
+        status_out=sys.stderr,
+        on_step=_Plotter(args.plot) if args.plot else None,
+    )
+    old = _stop_on_signals(pipeline)
+    try:
+        with source:
+            status = pipeline.run(out_tum=args.out, duration_s=args.duration)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        if pipeline.on_step is not None:
+            pipeline.on_step.draw()
+    for event in status.events:
+        print(f"trimouse live: {event}", file=sys.stderr)
+    if args.record and writer is not None:
+        print(f"trimouse live: recording {Path(args.record)}", file=sys.stderr)
+    return 0
