@@ -19,10 +19,13 @@ weighted least squares on the frame's six counts through the estimator's exact c
    relative orientations, positions relative to each other in rotations);
 2. per run, the known truth minus the SE(2) path integrated from :math:`\hat\xi_f`:
    translation: along-track distance, cross-track offset (the direction) and the end
-   heading (unchanged); rotation: the total angle and the path of the reference point,
-   sampled along the run (it stays where it is: this *defines* the reference point as the
-   point the robot rotated about); pose: the end pose. Each is divided by the quadrature
-   sum of the manifest's truth uncertainty and the count noise propagated along the path;
+   heading (unchanged); rotation: the total angle and the reference point's translation
+   summed over the run in the body frame, which must vanish (this *defines* the reference
+   point as the point the robot rotated about; summed in the body frame rather than
+   integrated in the field frame, because a resolution drifting with the floor height
+   within the run would otherwise look like an off-centre rotation); pose: the end pose.
+   Each is divided by the quadrature sum of the manifest's truth uncertainty and the
+   count noise propagated along the path;
 3. :math:`g_{r,i}/\sigma_g` (the run effects are random with spread :math:`\sigma_g`,
    estimated from the data by iterating), and a weak prior towards the starting
    parameters (0.5 in ln k, 20 deg, 100 mm) that only keeps directions the runs do not
@@ -46,6 +49,10 @@ rotation about the reference point (or a pose run that turns with a known end po
 not a whole number of turns). Without a rotation the positions are undetermined; with one
 direction of translation each sensor's (k_x, k_y, psi) are tied together.
 
+Undetermined parameters (data information, run effects marginalised, below 1/10 of the
+tolerances 0.3 %, 0.1 deg, 0.5 mm squared) are named, held at the start in a last solve,
+and returned without std. Solver: MINPACK Levenberg-Marquardt for the linear loss,
+trf for ``soft_l1`` (``f_scale`` 1: the residuals are in units of their noise).
 Deterministic: no random numbers; forward differences with fixed steps.
 """
 
@@ -69,7 +76,6 @@ PARAM_NAMES = tuple(f"{n}{i}" for i in range(1, N_SENSORS + 1) for n in PER_SENS
 N_MAIN = len(PARAM_NAMES)
 # Tolerances the parameters are wanted to (relative res, rad, mm): "undetermined" means the
 # runs leave a parameter (or combination) more uncertain than UNDETERMINED_FACTOR of these.
-TOLERANCE = np.tile([0.003, math.radians(0.1), 0.5], (1, 1))
 _TOL = np.array([0.003, 0.003, math.radians(0.1), 0.5, 0.5] * N_SENSORS)
 UNDETERMINED_FACTOR = 10.0
 _PRIOR = np.array([0.5, 0.5, math.radians(20.0), 100.0, 100.0] * N_SENSORS)

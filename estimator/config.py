@@ -66,13 +66,13 @@ class EstimatorConfig:
     )
     # --- process model (estimator.ekf) --------------------------------------------------
     accel_psd_mm2_s3: float = _setting(
-        4.0e4,
+        2.0e3,
         "mm^2/s^3",
         "White-noise acceleration of the body velocity (v_x, v_y): its power spectral "
         "density; the velocity's variance grows by this times dt per frame.",
     )
     angular_accel_psd_rad2_s3: float = _setting(
-        1.0,
+        0.1,
         "rad^2/s^3",
         "White-noise angular acceleration of omega: spectral density, as accel_psd_mm2_s3.",
     )

@@ -64,9 +64,10 @@ def make_run(
     true_params: RobotParams | None = None,
     quantise: bool = True,
     distance_noise: float = 0.0,
+    hold: bool = False,
 ) -> Run:
     """Frames for the twist sequence ``twists`` (n, 3), one twist per frame (linearly
-    interpolated from the previous one inside the frame)."""
+    interpolated from the previous one inside the frame, or held constant with ``hold``)."""
     rng = rng or np.random.default_rng(0)
     g = Geometry.from_params(true_params or params)
     hv = twist_jacobian(g)
@@ -81,7 +82,7 @@ def make_run(
         step = np.zeros(6)
         for j in range(substeps):
             w = (j + 0.5) / substeps
-            tw = (1 - w) * prev + w * twists[k]
+            tw = twists[k] if hold else (1 - w) * prev + w * twists[k]
             step += hv @ tw * (dt / substeps)
             pose = se2.compose(pose, se2.exp(tw * dt / substeps))
             mean_tw[k] += tw / substeps

@@ -1,0 +1,77 @@
+"""Statistical consistency: seeded Monte-Carlo NEES and NIS inside 95 % chi-squared bounds.
+
+The truth follows the filter's own process model (white-noise acceleration of the body
+twist, from rest) and its measurement model (exact kinematics, cumulative quantisation
+to whole counts, white surface noise proportional to the distance), so the test checks
+the filter's algebra and its noise bookkeeping, not the tuning to some other motion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from estimator_frames import make_run, robot
+from scipy.stats import chi2
+
+from estimator.ekf import EkfOdometry, observable_projector
+from estimator.params import RobotParams
+from estimator.state import S
+
+N_RUNS = 8
+N_FRAMES = 2500
+POSE_EVERY = 250
+NIS_EVERY = 25
+
+
+def wna_twists(rng: np.random.Generator, n: int, dt: float, q: np.ndarray) -> np.ndarray:
+    steps = rng.normal(size=(n, 3)) * np.sqrt(q * dt)
+    return np.cumsum(steps, axis=0)
+
+
+def draw_truth(p: RobotParams, rng: np.random.Generator) -> RobotParams:
+    """True calibration drawn from the filter's prior (its observable part)."""
+    cfg = p.estimator
+    std = np.zeros(S.dim_calib)
+    std[S.calib_res_offsets()] = cfg.res_prior_std
+    std[S.calib_misalign_offsets()] = cfg.misalign_prior_std_rad
+    delta = observable_projector() @ (rng.normal(size=S.dim_calib) * std)
+    out = p
+    for i, s in enumerate(p.sensors):
+        a_x, a_y, b = delta[3 * i : 3 * i + 3]
+        out = out.with_sensor(
+            i + 1,
+            res_x_mm=s.res_x_mm * np.exp(-a_x),
+            res_y_mm=s.res_y_mm * np.exp(-a_y),
+            orientation_rad=s.orientation_rad + b,
+        )
+    return out
+
+
+def test_nees_and_nis_inside_95_percent_bounds() -> None:
+    p = robot(report_jitter_s=0.0, asynchrony_gain=0.0)
+    cfg = p.estimator
+    dt = cfg.frame_period_s
+    q = np.array([cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3])
+    nees, nis, nis_dof = [], [], []
+    for seed in range(N_RUNS):
+        rng = np.random.default_rng(1000 + seed)
+        run = make_run(
+            p, wna_twists(rng, N_FRAMES, dt, q), dt, rng=rng,
+            distance_noise=cfg.distance_noise_count2_per_count, hold=True,
+            true_params=draw_truth(p, rng),
+        )
+        ekf = EkfOdometry(p)
+        for k, f in enumerate(run.frames):
+            res = ekf.update(f)
+            if k % NIS_EVERY == NIS_EVERY - 1 and ekf.last_nis_dof:
+                nis.append(ekf.last_nis)
+                nis_dof.append(ekf.last_nis_dof)
+            if k % POSE_EVERY == POSE_EVERY - 1:
+                e = np.array([res.pose.x_mm, res.pose.y_mm, res.pose.phi_rad]) - run.truth[k]
+                nees.append(float(e @ np.linalg.solve(res.pose.covariance, e)))
+        assert ekf.health_failures == 0
+    n = len(nees)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    assert lo <= np.mean(nees) <= hi, (np.mean(nees), lo, hi)
+    dof = int(np.sum(nis_dof))
+    lo, hi = chi2.ppf([0.025, 0.975], dof) / len(nis)
+    assert lo <= np.mean(nis) <= hi, (np.mean(nis), lo, hi)
