@@ -16,10 +16,9 @@ from estimator.ekf import EkfOdometry, observable_projector
 from estimator.params import RobotParams
 from estimator.state import S
 
-N_RUNS = 8
-N_FRAMES = 2500
-POSE_EVERY = 250
-NIS_EVERY = 25
+N_RUNS = 30
+N_FRAMES = 1000
+NIS_EVERY = 25  # decimated, so that the NIS samples are nearly independent
 
 
 def wna_twists(rng: np.random.Generator, n: int, dt: float, q: np.ndarray) -> np.ndarray:
@@ -65,9 +64,10 @@ def test_nees_and_nis_inside_95_percent_bounds() -> None:
             if k % NIS_EVERY == NIS_EVERY - 1 and ekf.last_nis_dof:
                 nis.append(ekf.last_nis)
                 nis_dof.append(ekf.last_nis_dof)
-            if k % POSE_EVERY == POSE_EVERY - 1:
-                e = np.array([res.pose.x_mm, res.pose.y_mm, res.pose.phi_rad]) - run.truth[k]
-                nees.append(float(e @ np.linalg.solve(res.pose.covariance, e)))
+        # NEES at the end of each run: one independent sample per run (the errors of one
+        # run at several times are strongly correlated, which would make the bounds lie).
+        e = np.array([res.pose.x_mm, res.pose.y_mm, res.pose.phi_rad]) - run.truth[-1]
+        nees.append(float(e @ np.linalg.solve(res.pose.covariance, e)))
         assert ekf.health_failures == 0
     n = len(nees)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n

@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 
+from estimator.config import describe_settings
 from estimator.params import nominal, to_thesis_view
 from estimator.params_toml import load_params, params_to_toml, save_params
 
@@ -23,6 +24,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     nom.add_argument("--out", metavar="P.toml", help="file to write (default: stdout)")
     show = sub.add_parser("show", help="print a parameters file in the general and thesis views")
     show.add_argument("file", metavar="P.toml")
+    sub.add_parser("settings", help="the [estimator] settings with unit and default (Markdown)")
+
+
+def settings_markdown() -> str:
+    """The table of every ``[estimator]`` setting, as the README carries it."""
+    rows = ["| key | default | unit | what it does |", "|---|---|---|---|"]
+    for name, default, unit, doc in describe_settings():
+        rows.append(f"| `{name}` | {default!r} | {unit} | {' '.join(doc.split())} |")
+    return "\n".join(rows) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
             save_params(args.out, params, comment=comment)
         else:
             sys.stdout.write(params_to_toml(params, comment=comment))
+        return 0
+    if args.params_command == "settings":
+        sys.stdout.write(settings_markdown())
         return 0
     params = load_params(args.file)
     view = to_thesis_view(params)

@@ -1,0 +1,149 @@
+"""Observability: what the mice can and cannot tell (see estimator.ekf, "Observability")."""
+
+from __future__ import annotations
+
+import numpy as np
+from estimator_frames import make_run, robot, smooth_twists
+from scipy.linalg import subspace_angles
+
+from estimator.ekf import EkfOdometry, observable_projector, unobservable_calibration_directions
+from estimator.kinematics import J, Geometry, calibration_jacobian, twist_jacobian
+from estimator.state import S
+
+N_FRAMES = 40
+
+
+def _frames(rng: np.random.Generator) -> np.ndarray:
+    return np.column_stack(
+        [rng.normal(0, 2, N_FRAMES), rng.normal(0, 2, N_FRAMES), rng.normal(0, 0.03, N_FRAMES)]
+    )
+
+
+def _fisher(g: Geometry, twists: np.ndarray, with_positions: bool) -> np.ndarray:
+    """Information of (calibration, u_1..u_M) from M frames, unit count noise.
+
+    Calibration per sensor: (a_x, a_y, psi[, p_x, p_y]) with a = log counts per mm.
+    """
+    m = len(twists)
+    per = 5 if with_positions else 3
+    n_cal = 3 * per
+    jac = np.zeros((6 * m, n_cal + 3 * m))
+    hv = twist_jacobian(g)
+    for f, u in enumerate(twists):
+        cj = calibration_jacobian(g, u, 1.0)  # (6, 15): k_x, k_y, psi, p_x, p_y per sensor
+        rows = slice(6 * f, 6 * f + 6)
+        for i in range(3):
+            c = 5 * i
+            cols = [c, c + 1, c + 2] + ([c + 3, c + 4] if with_positions else [])
+            block = cj[:, cols].copy()
+            block[:, 0] *= g.counts_per_mm[i, 0]  # d/d log k = k d/dk
+            block[:, 1] *= g.counts_per_mm[i, 1]
+            jac[rows, per * i : per * i + per] = block
+        jac[rows, n_cal + 3 * f : n_cal + 3 * f + 3] = hv
+    return jac.T @ jac
+
+
+def _predicted_null(g: Geometry, twists: np.ndarray, with_positions: bool) -> np.ndarray:
+    per = 5 if with_positions else 3
+    n_cal = 3 * per
+    m = len(twists)
+    dirs = []
+    # global scale: all log resolutions +1, every twist scaled by -1
+    d = np.zeros(n_cal + 3 * m)
+    for i in range(3):
+        d[per * i : per * i + 2] = 1.0
+    d[n_cal:] = -twists.reshape(-1)
+    dirs.append(d)
+    if with_positions:
+        # a rotation of the whole rig: psi_i + 1, p_i + J p_i, v + J v
+        d = np.zeros(n_cal + 3 * m)
+        for i in range(3):
+            d[per * i + 2] = 1.0
+            d[per * i + 3 : per * i + 5] = J @ g.positions_mm[i]
+        for f, u in enumerate(twists):
+            d[n_cal + 3 * f : n_cal + 3 * f + 2] = J @ u[:2]
+        dirs.append(d)
+        # the reference point: p_i + c, v - omega J c
+        for c in np.eye(2):
+            d = np.zeros(n_cal + 3 * m)
+            for i in range(3):
+                d[per * i + 3 : per * i + 5] = c
+            for f, u in enumerate(twists):
+                d[n_cal + 3 * f : n_cal + 3 * f + 2] = -u[2] * (J @ c)
+            dirs.append(d)
+    return np.column_stack(dirs)
+
+
+def _null_space(info: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(info)
+    return v[:, w < 1e-9 * w.max()]
+
+
+def test_fisher_null_space_with_positions_contains_scale_rotation_and_reference_point() -> None:
+    # GIVEN many varied frames, WHEN resolutions, orientations AND positions are unknown,
+    # THEN DESIGN.md's unobservable directions (global scale, rotation of the whole rig,
+    # the reference point x 2) and the rig's size against the rotation rate
+    # (p_i -> (1 + l) p_i, omega -> (1 - l) omega) are in the information's null space.
+    # (Numerically the null space has one more, position-dominated direction for a
+    # generic geometry, two for the symmetric nominal one: the positions are a calibration
+    # matter for the offline calibrator, and the filter holds them.)
+    g = Geometry.from_params(robot())
+    tw = _frames(np.random.default_rng(1))
+    info = _fisher(g, tw, with_positions=True)
+    pred = _predicted_null(g, tw, with_positions=True)
+    size = np.zeros(pred.shape[0])
+    for i in range(3):
+        size[5 * i + 3 : 5 * i + 5] = g.positions_mm[i]
+    size[15 + 2 :: 3] = -tw[:, 2]
+    pred = np.column_stack([pred, size])
+    null = _null_space(info)
+    assert np.linalg.matrix_rank(pred) == 5
+    assert np.max(subspace_angles(pred, null)) < 1e-6  # pred inside the null space
+    assert 5 <= null.shape[1] <= 7
+
+
+def test_fisher_null_space_of_the_filter_state_is_the_global_scale() -> None:
+    # With the positions held (as the filter does), only the global scale is exactly
+    # unobservable; the common misalignment is then observable only through the positions.
+    g = Geometry.from_params(robot())
+    tw = _frames(np.random.default_rng(2))
+    info = _fisher(g, tw, with_positions=False)
+    null = _null_space(info)
+    assert null.shape[1] == 1
+    assert np.max(subspace_angles(null, _predicted_null(g, tw, False))) < 1e-6
+    # the filter's two held directions are the scale and the common misalignment
+    u = unobservable_calibration_directions()
+    assert np.allclose(u.T @ u, np.eye(2))
+    assert np.allclose(observable_projector() @ u, 0.0)
+
+
+def test_long_drive_keeps_unobservable_at_prior_and_learns_the_observable() -> None:
+    # GIVEN a true calibration that differs from the given one in observable ways (ratios,
+    # relative misalignments) and in unobservable ways (a common scale and rotation),
+    # WHEN the robot drives for a long time, THEN the estimate's unobservable part stays at
+    # its prior (zero) and its observable part converges to the truth's.
+    p = robot()
+    dt = p.estimator.frame_period_s
+    delta = np.zeros(S.dim_calib)  # true offsets (a_x, a_y, b) per sensor
+    delta[S.calib_res_offsets()] = [0.03, -0.01, 0.0, 0.02, 0.01, -0.015]
+    delta[S.calib_misalign_offsets()] = [0.01, -0.004, 0.0]
+    truth = p
+    for i, s in enumerate(p.sensors):
+        a_x, a_y, b = delta[3 * i : 3 * i + 3]
+        truth = truth.with_sensor(
+            i + 1, res_x_mm=s.res_x_mm * np.exp(-a_x), res_y_mm=s.res_y_mm * np.exp(-a_y),
+            orientation_rad=s.orientation_rad + b,
+        )
+    rng = np.random.default_rng(4)
+    run = make_run(p, smooth_twists(rng, 15000, dt), dt, rng=rng, true_params=truth)
+    ekf = EkfOdometry(p)
+    for f in run.frames:
+        ekf.update(f)
+    est = ekf.x[S.calib]
+    u = unobservable_calibration_directions()
+    proj = observable_projector()
+    assert np.abs(u.T @ est).max() < 1e-9  # unobservable: exactly at the prior
+    assert np.abs(u.T @ delta).max() > 0.005  # ... although the truth's is not
+    err = proj @ est - proj @ delta
+    assert np.abs(err).max() < 0.003, err  # observable: converged (prior std 0.01)
+    assert ekf.health_failures == 0
