@@ -51,8 +51,23 @@ direction of translation each sensor's (k_x, k_y, psi) are tied together.
 
 Undetermined parameters (data information, run effects marginalised, below 1/10 of the
 tolerances 0.3 %, 0.1 deg, 0.5 mm squared) are named, held at the start in a last solve,
-and returned without std. Solver: MINPACK Levenberg-Marquardt for the linear loss,
-trf for ``soft_l1`` (``f_scale`` 1: the residuals are in units of their noise).
+and returned without std. Solver: MINPACK Levenberg-Marquardt for the linear loss.
+
+Robust loss (``loss="soft_l1"``), against wild frames (random readings, a burst of a
+sensor): estimating each run's noise scale from its own residuals inside the fit lets an
+outlier merely lower its run's weight, and a median inside the residual function makes trf
+diverge. So: (1) two linear passes give a start; (2) a robust pass at the current solution
+fixes, per run, the noise scale :math:`c_r` from the MAD of the leverage-standardised count
+residuals and the correlation from residuals clipped at 3, and per count an IRLS weight
+(soft_l1's :math:`\rho'`), with which each frame's twist is solved; a sensor whose two
+counts the other two sensors clearly contradict is isolated in that frame first (as the
+estimator's parity gate does: soft_l1 alone cannot, the frame's problem is convex and can
+trade a wild sensor for a wrong rotation spread over the good ones); (3) least_squares
+(trf) with soft_l1, ``f_scale`` 1 on the residuals normalised by those fixed scales (the
+run effects and the prior stay quadratic: a callable loss); (2)-(3) three times, the
+scales and weights refreshed only between solves. Standard deviations at the optimum with
+the robust weights (Huber's: :math:`(J^\top \mathrm{diag}(\psi') J)^{-1}\,
+\sum\psi^2 / (m-n) / \overline{\psi'}`), so an outlier neither tightens nor inflates them.
 Deterministic: no random numbers; forward differences with fixed steps.
 """
 
@@ -98,6 +113,13 @@ class RunData:
     center_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
     scale_c: float = 1.0
     rho: float = 0.0
+    # robust loss: per-count IRLS weights rho'(r^2) (F, 6), fixed during a solve; the
+    # frame's twist is solved with weights * robust (1 for the linear loss)
+    robust: np.ndarray = field(default_factory=lambda: np.ones((0, 6)))
+
+    def twist_weights(self) -> np.ndarray:
+        return self.weights * self.robust if self.robust.shape == self.weights.shape \
+            else self.weights
 
 
 @dataclass(frozen=True)
@@ -191,7 +213,7 @@ def _solve_twists(h: np.ndarray, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarr
 def _run_residual(u: np.ndarray, g: np.ndarray, data: RunData, base: RobotParams) -> np.ndarray:
     geo = _geometry(u, base, g)
     h = kinematics.twist_jacobian(geo)
-    xi, _ = _solve_twists(h, data.counts, data.weights)
+    xi, _ = _solve_twists(h, data.counts, data.twist_weights())
     count_res = (data.counts - xi @ h.T) * np.sqrt(data.weights)
     path = integrate_path(xi)
     return np.concatenate([count_res.ravel(), _truth_residual(path, xi, data)])
@@ -297,43 +319,187 @@ def _set_weights(u: np.ndarray, problem: _Problem, first: bool) -> None:
                 d.rho = float(np.clip(num / den if den > 0 else 0.0, 0.0, 0.9))
         inflate = d.scale_c * (1.0 + d.rho) / (1.0 - d.rho)
         d.weights = present / (base_var * inflate)
+        d.robust = np.ones_like(d.weights)
         xi, info = _solve_twists(h, d.counts, d.weights)
-        cov = np.linalg.inv(info)
-        path = integrate_path(xi)
-        phi = path[:-1, 2]
-        c, s = np.cos(phi), np.sin(phi)
-        rot = np.zeros((len(phi), 3, 3))
-        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
-        rot[:, 2, 2] = 1.0
-        lever = path[-1, :2] - path[1:, :2]
-        rot[:, 0, 2] = -lever[:, 1]
-        rot[:, 1, 2] = lever[:, 0]
-        prop = np.einsum("fij,fjk,flk->il", rot, cov, rot)
-        run = d.run
-        if run.kind == "translation":
-            dist = run.distance_mm or 0.0
-            truth = np.array(
-                [
-                    run.std_value("distance_std_mm"),
-                    dist * math.radians(run.std_value("direction_std_deg")),
-                    math.radians(run.std_value("heading_std_deg")),
-                ]
-            )
-            a = math.radians(run.direction_deg or 0.0)
-            ur = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
-            pxy = ur @ prop[:2, :2] @ ur.T
-            prop_std = np.sqrt([pxy[0, 0], pxy[1, 1], prop[2, 2]])
-        elif run.kind == "rotation":
-            truth = np.array([0.0, 0.0, math.radians(run.std_value("angle_std_deg"))])
-            prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
-            var_v = 0.5 * float(np.sum(cov[:, 0, 0] + cov[:, 1, 1]))
-            d.center_std = np.full(2, math.sqrt(run.std_value("center_std_mm") ** 2 + var_v))
-        else:
-            std = run.end_pose_std()
-            truth = np.array([std[0], std[1], math.radians(std[2])])
-            prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
-        d.end_std = np.sqrt(truth**2 + prop_std**2)
-        d.end_std = np.maximum(d.end_std, 1e-9)
+        _set_truth_std(d, xi, info)
+
+
+def _set_truth_std(d: RunData, xi: np.ndarray, info: np.ndarray) -> None:
+    """The truth residuals' stds: the manifest's uncertainty and the propagated count noise."""
+    cov = np.linalg.inv(info)
+    path = integrate_path(xi)
+    phi = path[:-1, 2]
+    c, s = np.cos(phi), np.sin(phi)
+    rot = np.zeros((len(phi), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
+    rot[:, 2, 2] = 1.0
+    lever = path[-1, :2] - path[1:, :2]
+    rot[:, 0, 2] = -lever[:, 1]
+    rot[:, 1, 2] = lever[:, 0]
+    prop = np.einsum("fij,fjk,flk->il", rot, cov, rot)
+    run = d.run
+    if run.kind == "translation":
+        dist = run.distance_mm or 0.0
+        truth = np.array(
+            [
+                run.std_value("distance_std_mm"),
+                dist * math.radians(run.std_value("direction_std_deg")),
+                math.radians(run.std_value("heading_std_deg")),
+            ]
+        )
+        a = math.radians(run.direction_deg or 0.0)
+        ur = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+        pxy = ur @ prop[:2, :2] @ ur.T
+        prop_std = np.sqrt([pxy[0, 0], pxy[1, 1], prop[2, 2]])
+    elif run.kind == "rotation":
+        truth = np.array([0.0, 0.0, math.radians(run.std_value("angle_std_deg"))])
+        prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
+        var_v = 0.5 * float(np.sum(cov[:, 0, 0] + cov[:, 1, 1]))
+        d.center_std = np.full(2, math.sqrt(run.std_value("center_std_mm") ** 2 + var_v))
+    else:
+        std = run.end_pose_std()
+        truth = np.array([std[0], std[1], math.radians(std[2])])
+        prop_std = np.sqrt(np.maximum(np.diag(prop), 0.0))
+    d.end_std = np.sqrt(truth**2 + prop_std**2)
+    d.end_std = np.maximum(d.end_std, 1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# robust loss (soft_l1): scales fixed from a robust pass, IRLS weights in the twist solve
+
+ROBUST_F_SCALE = 1.0  # residuals are in units of their (robustly estimated) noise
+_MAD_TO_STD = 1.4826
+_IRLS_ITERATIONS = 10
+ISOLATE_T = 3.0  # normalised residual beyond which a count is not explained
+
+
+def _soft_l1_weight(n2: np.ndarray) -> np.ndarray:
+    """IRLS weight psi(r)/r of soft_l1 at squared normalised residual ``n2``."""
+    return 1.0 / np.sqrt(1.0 + n2 / ROBUST_F_SCALE**2)
+
+
+def _robust_twists(
+    h: np.ndarray, z: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame robust twists: (xi (F, 3), weights (F, 6) of the counts in the twist
+    solve, info (F, 3, 3)).
+
+    A wild sensor (both its counts off by tens or hundreds of noise units) is not
+    rejected by soft_l1 alone: the frame's soft_l1 problem is convex, and its minimum can
+    trade the wild counts for a wrong rotation that spreads them over the good sensors (six
+    counts, three unknowns). So, as the estimator's parity gate does, a sensor is first
+    isolated where leaving it out explains the frame clearly better: the all-sensor and
+    the three leave-one-sensor-out solutions are compared by their truncated quadratic
+    cost sum(min(n^2, T^2)) over all six counts (the number of counts the twist explains),
+    and a sensor is left out only for a gain of at least T^2 (one count). The twist is then
+    the soft_l1 M-estimate (IRLS) on the counts kept; an isolated sensor's counts get
+    weight zero in the twist but stay in the residuals, where soft_l1 bounds them.
+    """
+    t2 = ISOLATE_T**2
+
+    def cost(xi: np.ndarray) -> np.ndarray:
+        return np.sum(np.minimum((z - xi @ h.T) ** 2 * w, t2), axis=1)
+
+    xi, _ = _solve_twists(h, z, w)
+    best = cost(xi) - t2
+    keep = np.ones_like(w)
+    for drop in range(N_SENSORS):
+        wd = w.copy()
+        wd[:, 2 * drop : 2 * drop + 2] = 0.0
+        ok = np.count_nonzero(wd, axis=1) >= 4  # two sensors left: one redundancy
+        cand, _ = _solve_twists(h, z, wd)
+        c = cost(cand)
+        better = ok & (c < best)
+        xi[better], best[better] = cand[better], c[better]
+        keep[better] = 1.0
+        keep[better, 2 * drop : 2 * drop + 2] = 0.0
+    for _ in range(_IRLS_ITERATIONS + 1):
+        wr = keep * _soft_l1_weight((z - xi @ h.T) ** 2 * w)
+        xi, info = _solve_twists(h, z, w * wr)
+    return xi, wr, info
+
+
+def _set_robust_weights(u: np.ndarray, problem: _Problem) -> None:
+    """Per run: noise scale from the MAD, correlation from clipped residuals, IRLS weights.
+
+    The count residuals are standardised by their leverage (each frame's twist takes
+    three of its six degrees of freedom) before the MAD. A wild frame then shows as a
+    large residual instead of lowering its run's weight; the scales found here are held
+    fixed during the following solve (re-estimating them inside it is what let outliers
+    hide, and a median inside the residual is what made trf diverge).
+    """
+    for r, d in enumerate(problem.runs):
+        geo = _geometry(u, problem.base, problem.g_of(u, r))
+        h = kinematics.twist_jacobian(geo)
+        base_var = QUANT2 + DIST_NOISE * np.abs(d.counts)
+        present = np.repeat(d.present, 2, axis=1).astype(bool)
+        c = 1.0
+        for _ in range(3):
+            w = present / (base_var * c)
+            xi, wr, info = _robust_twists(h, d.counts, w)
+            n = (d.counts - xi @ h.T) * np.sqrt(w)
+            hat = np.einsum("ci,fij,cj->fc", h, np.linalg.inv(info), h) * w * wr
+            t = n / np.sqrt(np.clip(1.0 - hat, 0.05, 1.0))
+            mad = _MAD_TO_STD * float(np.median(np.abs(t[present]))) if present.any() else 1.0
+            c *= max(mad, 1e-2) ** 2
+        d.scale_c = max(c, 1e-3)
+        w = present / (base_var * d.scale_c)
+        xi, _, _ = _robust_twists(h, d.counts, w)
+        n = np.clip((d.counts - xi @ h.T) * np.sqrt(w), -3.0, 3.0)
+        if len(n) > 2:
+            num = float(np.sum(n[1:] * n[:-1]))
+            den = float(np.sum(n * n))
+            d.rho = float(np.clip(num / den if den > 0 else 0.0, 0.0, 0.9))
+        inflate = d.scale_c * (1.0 + d.rho) / (1.0 - d.rho)
+        d.weights = present / (base_var * inflate)
+        xi, d.robust, info = _robust_twists(h, d.counts, d.weights)
+        _set_truth_std(d, xi, info)
+
+
+def _n_data(problem: _Problem) -> int:
+    """Length of the data part of the residual vector (counts and truth, all runs)."""
+    n = 0
+    for d in problem.runs:
+        n += d.counts.size + 3  # three truth residuals per run, whatever the kind
+    return n
+
+
+class _RobustLoss:
+    """soft_l1 on the data residuals, linear on the run effects and the prior (a callable
+    loss for least_squares: rows (rho, rho', rho'') at z = f**2)."""
+
+    def __init__(self, n_data: int) -> None:
+        self.n_data = n_data
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        out = np.empty((3, z.size))
+        zd = z[: self.n_data]
+        t = 1.0 + zd
+        out[0, : self.n_data] = 2.0 * (np.sqrt(t) - 1.0)
+        out[1, : self.n_data] = t**-0.5
+        out[2, : self.n_data] = -0.5 * t**-1.5
+        out[0, self.n_data :] = z[self.n_data :]
+        out[1, self.n_data :] = 1.0
+        out[2, self.n_data :] = 0.0
+        return out
+
+
+def _robust_effective(u: np.ndarray, problem: _Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobian and residuals whose plain formulas give the M-estimator's covariance.
+
+    Huber's: cov = (J' diag(psi') J)^-1 * sum(psi^2) / (m - n) / mean(psi'), psi the
+    soft_l1 influence of each data residual (identity for run effects and prior), at the
+    optimum with the robust weights: an outlier contributes at most f_scale.
+    """
+    fun = residuals(u, problem)
+    jac = jacobian(u, problem)
+    k = _n_data(problem)
+    psi = fun.copy()
+    dpsi = np.ones_like(fun)
+    t = 1.0 + fun[:k] ** 2
+    psi[:k] = fun[:k] / np.sqrt(t)
+    dpsi[:k] = t**-1.5
+    return jac * np.sqrt(dpsi)[:, None], psi / math.sqrt(float(np.mean(dpsi)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -379,36 +545,35 @@ def calibrate_lsq(
     u0 = _u_from_params(base)
     problem = _Problem(data, base, u0)
     u = np.concatenate([u0, np.zeros(problem.n - N_MAIN)])
-    f_scale = 1.0  # residuals are in units of their noise
+    if loss not in ("linear", "soft_l1"):
+        raise ValueError(f"unknown loss {loss!r}: linear or soft_l1")
+    robust = loss != "linear"
+    n_linear = 2 if robust else 4
+    n_stages = n_linear + (3 if robust else 0)
     result = None
-    for stage in range(4):
-        _set_weights(u, problem, first=stage == 0)
-        say(f"least squares, pass {stage + 1}/4 ({problem.n} unknowns, {len(data)} runs)")
-        result = least_squares(
-            residuals,
-            u,
-            jac=jacobian,
-            args=(problem,),
-            loss=loss,
-            f_scale=f_scale,
-            # MINPACK's Levenberg-Marquardt (QR) is much cheaper than trf's SVD per
-            # step on these tall Jacobians; trf where a robust loss needs it.
-            method="lm" if loss == "linear" else "trf",
-            x_scale="jac",
-            xtol=1e-12,
-            ftol=1e-12,
-            gtol=1e-10,
-            max_nfev=50,
-            **({} if loss == "linear" else {"tr_solver": tr_solver}),
-        )
+    for stage in range(n_stages):
+        if stage < n_linear:
+            # linear loss; the per-run scales from the residuals (robust: only the start)
+            _set_weights(u, problem, first=stage == 0)
+            say(f"least squares, pass {stage + 1}/{n_stages} ({problem.n} unknowns, "
+                f"{len(data)} runs)")
+            result = _solve(u, problem, robust=False, tr_solver=tr_solver)
+        else:
+            # soft_l1: scales and IRLS weights from a robust pass at the current solution,
+            # held fixed during the solve (they are refreshed between passes only)
+            _set_robust_weights(u, problem)
+            say(f"robust least squares (soft_l1), pass {stage + 1}/{n_stages}")
+            result = _solve(u, problem, robust=True, tr_solver=tr_solver)
         u = result.x
         if stage >= 1:  # re-estimate the spread of the run effects (EM-like)
-            cov_full = _covariance(result.jac, result.fun, problem.n)
+            jac, fun = _effective(u, result, problem, robust and stage >= n_linear)
+            cov_full = _covariance(jac, fun, problem.n)
             g = u[N_MAIN:]
             var_g = np.diag(cov_full)[N_MAIN:]
             problem.sigma_g = float(np.clip(math.sqrt(np.mean(g**2 + var_g)), 1e-4, 0.05))
     assert result is not None
-    weak = _undetermined(result.jac, result.fun, problem)[0]
+    jac, fun = _effective(u, result, problem, robust)
+    weak = _undetermined(jac, fun, problem)[0]
     if weak:
         # Hold what the runs do not determine at the starting value (a tight prior) and
         # solve once more for the rest, so that no wandering number is returned.
@@ -417,13 +582,37 @@ def calibrate_lsq(
             j = PARAM_NAMES.index(name)
             problem.prior[j] = _PRIOR[j] * 1e-9
             u[j] = u0[j]
-        result = least_squares(
-            residuals, u, jac=jacobian, args=(problem,), loss=loss, f_scale=f_scale,
-            method="lm" if loss == "linear" else "trf", x_scale="jac",
+        if robust:
+            _set_robust_weights(u, problem)
+        result = _solve(u, problem, robust=robust, tr_solver=tr_solver)
+        u = result.x
+    jac, fun = _effective(u, result, problem, robust)
+    return _finish(u, result, jac, fun, problem, base, loss)
+
+
+def _solve(u: np.ndarray, problem: _Problem, *, robust: bool, tr_solver: str) -> object:
+    if not robust:
+        # MINPACK's Levenberg-Marquardt (QR) is much cheaper than trf's SVD per step on
+        # these tall Jacobians.
+        return least_squares(
+            residuals, u, jac=jacobian, args=(problem,), method="lm", x_scale="jac",
             xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=50,
         )
-        u = result.x
-    return _finish(u, result, problem, base, loss)
+    return least_squares(
+        residuals, u, jac=jacobian, args=(problem,),
+        loss=_RobustLoss(_n_data(problem)), f_scale=ROBUST_F_SCALE,
+        method="trf", x_scale="jac", tr_solver=tr_solver,
+        xtol=1e-10, ftol=1e-10, gtol=1e-8, max_nfev=30,
+    )
+
+
+def _effective(
+    u: np.ndarray, result: object, problem: _Problem, robust: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Jacobian, residuals) for the covariance and the undetermined test."""
+    if robust:
+        return _robust_effective(u, problem)
+    return result.jac, result.fun  # type: ignore[attr-defined]
 
 
 def _covariance(jac: np.ndarray, fun: np.ndarray, n: int) -> np.ndarray:
@@ -475,10 +664,14 @@ def _undetermined(
 
 
 def _finish(
-    u: np.ndarray, result: object, problem: _Problem, base: RobotParams, loss: str
+    u: np.ndarray,
+    result: object,
+    jac: np.ndarray,
+    fun: np.ndarray,
+    problem: _Problem,
+    base: RobotParams,
+    loss: str,
 ) -> LsqResult:
-    jac = result.jac  # type: ignore[attr-defined]
-    fun = result.fun  # type: ignore[attr-defined]
     cov = _covariance(jac, fun, problem.n)[:N_MAIN, :N_MAIN]
     undetermined, evecs, weak = _undetermined(jac, fun, problem)
     combos = tuple(_describe(evecs[:, k]) for k in weak)
@@ -511,7 +704,7 @@ def _finish(
         g = problem.g_of(u, r)
         geo = _geometry(u, base, g)
         h = kinematics.twist_jacobian(geo)
-        xi, _ = _solve_twists(h, d.counts, d.weights)
+        xi, _ = _solve_twists(h, d.counts, d.twist_weights())
         res = d.counts - xi @ h.T
         path = integrate_path(xi)
         runs.append(

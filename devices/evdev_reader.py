@@ -68,7 +68,7 @@ from typing import Protocol
 
 from devices.source import SourceBase
 from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem
+from estimator.records import Report, SensorStatus, SourceItem, Watermark
 
 # --- linux/input.h, linux/input-event-codes.h -------------------------------------------
 EV_SYN = 0x00
@@ -645,6 +645,10 @@ def _release_fd(fd: int, grabbed: bool) -> None:
 class EvdevReader(SourceBase):
     """Three (or fewer) evdev mice as one :class:`devices.source.ReportSource`.
 
+    Besides reports and status changes it yields a :class:`estimator.records.Watermark`
+    after each round of its loop (at least every ``timeout_s``): every event stamped up to
+    that time has been read.
+
     Parameters
     ----------
     mapping : {sensor: identity}, optional
@@ -696,6 +700,7 @@ class EvdevReader(SourceBase):
         self.attached: dict[int, DeviceInfo] = {}
         self.stats: dict[int, SensorStats] = {}
         self.report_interval_s = (None, None, None)
+        self.provides_watermarks = True
         self._open: dict[int, _Open] = {}  # sensor -> open device
         self._sel: selectors.BaseSelector | None = None
         self._wake_r = self._wake_w = -1
@@ -854,6 +859,7 @@ class EvdevReader(SourceBase):
         start = monotonic()
         deadline = start + self.duration_s if self.duration_s is not None else float("inf")
         next_poll = start + self.poll_s
+        last_watermark = float("-inf")
         try:
             while not self._stop:
                 before = monotonic()
@@ -899,6 +905,10 @@ class EvdevReader(SourceBase):
                     tap.tick(now)
                 if len(merger):
                     yield from merger.release(watermark)
+                if watermark > last_watermark:  # everything up to here has been read
+                    last_watermark = watermark
+                    merger.last_t = max(merger.last_t, watermark)  # a late item keeps order
+                    yield Watermark(watermark)
                 if now >= deadline:
                     break
             yield from merger.flush()

@@ -13,7 +13,8 @@ poll window, not of an instant, so the framer
    proportion to the overlap, so the sum of counts over frames equals the sum over
    reports exactly (the last share gets the remainder; up to float rounding, ~1e-12);
 4. emits frame k, covering :math:`(t_0 + kT_f,\ t_0 + (k+1)T_f]`, once no later report can
-   still reach it: when the stream's time has passed its end by
+   still reach it: when the stream's time (its latest report, status or
+   :class:`estimator.records.Watermark`) has passed its end by
    :math:`1.5\max_i T_i + T_f`.
 
 Timing tolerance: where a mouse's reports are spread over their window, the frame's
@@ -37,7 +38,7 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
-from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem
+from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
 
 DEFAULT_INTERVAL_S = 0.008  # until measured: the slowest common USB mouse (125 Hz, xHCI)
 _MIN_GAPS = 4  # gaps needed before the measured interval replaces the default
@@ -134,6 +135,8 @@ class Framer:
         if t < self._now_s:
             raise ValueError(f"items must be time-ordered: {t} after {self._now_s}")
         self._now_s = t
+        if self._next_k is None and isinstance(item, Watermark):
+            return iter(())  # time passing before any data: no frames yet
         if self.t0_s is None:
             lead = max(m.value_s for m in self.meters)
             self.t0_s = math.floor((t - lead) / self.frame_period_s) * self.frame_period_s
@@ -143,6 +146,7 @@ class Framer:
             self._add_report(item)
         elif isinstance(item, SensorStatus):
             self._add_status(item)
+        # a Watermark only advances time
         return self.flush(t)
 
     def flush(self, now_s: float, *, final: bool = False) -> Iterator[Frame]:

@@ -24,6 +24,10 @@ class ReportSource(Protocol):
     ``None`` when it must be measured from the data (the framer does that).
     Sources are context managers; ``close()`` releases what they hold (files, grabbed
     devices) and is safe to call twice.
+
+    A live source may also yield :class:`estimator.records.Watermark` items (and then sets
+    ``provides_watermarks = True``): the consumer then advances time by them alone, never by
+    its own clock, so a report still in a queue is never too late for its frame.
     """
 
     report_interval_s: tuple[float | None, float | None, float | None]
@@ -41,6 +45,7 @@ class SourceBase:
     """Convenience base: context management and the default (unknown) report intervals."""
 
     report_interval_s: tuple[float | None, float | None, float | None] = (None, None, None)
+    provides_watermarks: bool = False
 
     def __iter__(self) -> Iterator[SourceItem]:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -77,26 +77,29 @@ class EstimatorConfig:
         "White-noise angular acceleration of omega: spectral density, as accel_psd_mm2_s3.",
     )
     res_walk_per_sqrt_m: float = _setting(
-        0.003,
+        0.0001,
         "1/sqrt(m)",
         "Random walk of each log resolution state (relative change of counts per mm) per "
         "square root of metre driven; projected onto the observable subspace (the global "
         "scale never receives process noise).",
     )
     misalign_walk_rad_per_sqrt_m: float = _setting(
-        0.002,
+        0.0001,
         "rad/sqrt(m)",
         "Random walk of each misalignment state per square root of metre driven; "
         "projected so that the common orientation of the three sensors stays at its prior.",
     )
     res_prior_std: float = _setting(
-        0.01,
+        0.0005,
         "1",
-        "Prior standard deviation of each log resolution state (relative, 0.01 = 1 %): "
-        "the uncertainty of the given calibration.",
+        "Prior standard deviation of each log resolution state (relative, 0.0005 = 0.05 %): "
+        "the uncertainty of the given (offline-calibrated) parameters. Small on purpose: "
+        "a path that does not excite a sensor axis (UMBmark's runs along one body axis) "
+        "leaves its state to the prior and the held global scale, and a loose prior lets "
+        "it absorb the others' errors; larger changes are met as steps (below).",
     )
     misalign_prior_std_rad: float = _setting(
-        0.005, "rad", "Prior standard deviation of each sensor's misalignment state."
+        0.0003, "rad", "Prior standard deviation of each sensor's misalignment state."
     )
     twist_prior_std_mm_s: float = _setting(
         5.0, "mm/s", "Prior standard deviation of v_x and v_y at the start (robot at rest)."
@@ -172,7 +175,7 @@ class EstimatorConfig:
         "Largest predicted count per axis and frame for the standstill fast path.",
     )
     pd_check_every_frames: int = _setting(
-        1,
+        10,
         "frames",
         "Cholesky positive-definiteness check of P every this many updates (NaN and "
         "diagonal checks run every update).",

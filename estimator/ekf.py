@@ -117,6 +117,10 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
     _inv = np.linalg.inv
     _cholesky = np.linalg.cholesky
 _MIN_STEP_COUNTS = 3.0
+_STEP_OWN_RATIO = 0.15  # slow leave-one-out ratio of the stepped sensor's own relation
+_STEP_OTHER_RATIO = 0.3  # ... and of the two relations that contain it (fault-free ~0.09)
+_STEP_MIN_SAMPLES = 20
+_STEP_MIN = 0.02  # smaller similarity changes are left to the random walk
 _POSE0_VAR_MM2 = 1e-6
 _POSE0_VAR_RAD2 = 1e-12  # predicted counts a frame needs to give a similarity sample
 
@@ -290,7 +294,8 @@ class EkfOdometry:
         self._standing = False
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
         self._step_hist = [deque() for _ in range(N_SENSORS)]
-        self._moving_hist: deque = deque()
+        self._slow_ratios = np.zeros(N_SENSORS)
+        self._step_quiet_until = -math.inf
         self._backend = backend
         self._kf = None
         if backend == "filterpy":
@@ -437,11 +442,14 @@ class EkfOdometry:
             if self._kf is None:
                 sinv = _inv(sr)
                 self.last_nis = float(yr @ sinv @ yr)
-                kg = self.P[:, idx] @ sinv
+                pc = self.P[:, idx]
+                kg = pc @ sinv
                 self.x = self.x + kg @ yr
-                a = np.eye(self.n)
-                a[:, idx] -= kg
-                pj = a @ self.P @ a.T + (kg * rr) @ kg.T
+                # Joseph form (I-KH)P(I-KH)^T + KRK^T with H the row selector, expanded
+                # to thin products: P - K P_r. - P_.r K^T + K (P_rr + R) K^T (exact for
+                # any K; the same matrix as filterpy's, tested to 1e-9).
+                kp = kg @ pc.T
+                pj = self.P - kp - kp.T + (kg @ sr) @ kg.T
                 self.P = 0.5 * (pj + pj.T)
             else:
                 self.last_nis = float(yr @ np.linalg.solve(sr, yr))
@@ -459,8 +467,16 @@ class EkfOdometry:
         else:
             self.last_nis = float("nan")
             self.last_nis_dof = 0
-        # re-anchor the residual on the frame's counts (the predicted ones where unused)
-        self.x[S.residual] -= np.where(rows, z, zhat)
+        # re-anchor the residual on the frame's counts; a sensor left out (faulty, coasted,
+        # absent) loses its sub-count phase: its residual restarts from the prior,
+        # uncorrelated, so a fault's counts never linger in the state.
+        self.x[S.residual] -= np.where(rows, z, 0.0)
+        if not rows.all():
+            lost = self._rho_idx[~rows]
+            self.x[lost] = 0.0
+            self.P[lost, :] = 0.0
+            self.P[:, lost] = 0.0
+            self.P[lost, lost] = self._noise.quant2 / 2.0
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]
@@ -575,47 +591,53 @@ class EkfOdometry:
 
     # ------------------------------------------------------------------ steps
     def _watch_steps(self, outcome: GateOutcome, z: np.ndarray, k: np.ndarray, dt: float) -> None:
+        """Calibration-step detector (module docstring, "Calibration steps")."""
         cfg = self.config
         t = self.t_s
-        hist = self._moving_hist
-        hist.append((t, outcome.sensor))
-        while hist and hist[0][0] < t - cfg.calib_step_window_s:
-            hist.popleft()
-        j = outcome.sensor
-        if j is None:
+        if outcome.ratios is None:
             return
-        i = j - 1
-        # Counts sensor j should have seen, from the posterior twist of the other four.
+        lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
+        self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(outcome.ratios, 4.0)
         kk, psi = self._model.calibration(self.x, True)
         hv = self._model.twist_matrix(kk, psi)
-        zp = hv[2 * i : 2 * i + 2] @ self.x[S.twist] * dt
-        zm = z[2 * i : 2 * i + 2]
-        sign = self._model.signs[i]
-        pc = complex(zp[0] / kk[i, 0], sign * zp[1] / kk[i, 1])
-        if abs(pc) * min(kk[i]) < _MIN_STEP_COUNTS:
+        zp_all = hv @ self.x[S.twist] * dt
+        for i in range(N_SENSORS):
+            zp = zp_all[2 * i : 2 * i + 2]
+            sign = self._model.signs[i]
+            pc = complex(zp[0] / kk[i, 0], sign * zp[1] / kk[i, 1])
+            if abs(pc) * min(kk[i]) < _MIN_STEP_COUNTS:
+                continue
+            zm = z[2 * i : 2 * i + 2]
+            q = complex(zm[0] / kk[i, 0], sign * zm[1] / kk[i, 1]) / pc
+            steps = self._step_hist[i]
+            steps.append((t, abs(q) - 1.0, math.atan2(q.imag, q.real)))
+            while steps and steps[0][0] < t - cfg.calib_step_window_s:
+                steps.popleft()
+        if t < self._step_quiet_until:
             return
-        mc = complex(zm[0] / kk[i, 0], sign * zm[1] / kk[i, 1])
-        q = mc / pc
-        steps = self._step_hist[i]
-        steps.append((t, abs(q) - 1.0, math.atan2(q.imag, q.real)))
-        while steps and steps[0][0] < t - cfg.calib_step_window_s:
-            steps.popleft()
-        if len(hist) < 10 or hist[-1][0] - hist[0][0] < 0.9 * cfg.calib_step_window_s:
+        slow = self._slow_ratios
+        j = int(np.argmin(slow))
+        others = np.delete(slow, j)
+        if not (slow[j] < _STEP_OWN_RATIO and others.min() > _STEP_OTHER_RATIO):
             return
-        isolated = sum(1 for _, s_ in hist if s_ == j)
-        if isolated < cfg.calib_step_fraction * len(hist) or len(steps) < 10:
+        steps = self._step_hist[j]
+        span = steps[-1][0] - steps[0][0] if steps else 0.0
+        if len(steps) < _STEP_MIN_SAMPLES or span < 0.8 * cfg.calib_step_window_s:
             return
         rel = np.array([s_[1] for s_ in steps])
         ang = np.array([s_[2] for s_ in steps])
         mr, ma = float(np.median(rel)), float(np.median(ang))
-        if abs(mr) > cfg.calib_step_max_rel or abs(ma) > cfg.calib_step_max_rel:
+        if max(abs(mr), abs(ma)) > cfg.calib_step_max_rel:
+            return  # a lift-off (scale -1) or worse: a fault, not a floor
+        if max(abs(mr), abs(ma)) < _STEP_MIN:
             return
         if (
             np.median(np.abs(rel - mr)) > cfg.calib_step_scatter
             or np.median(np.abs(ang - ma)) > cfg.calib_step_scatter
         ):
-            return
-        self._declare_step(j, mr, ma)
+            return  # random readings scatter
+        self._declare_step(j + 1, mr, ma)
+        self._step_quiet_until = t + 2.0 * cfg.calib_step_window_s
 
     def _declare_step(self, sensor: int, rel: float, ang: float) -> None:
         cfg = self.config
@@ -628,8 +650,9 @@ class EkfOdometry:
         self.P[idx_res, idx_res] += cfg.calib_step_res_std**2
         self.P[idx_mis, idx_mis] += cfg.calib_step_misalign_std_rad**2
         self.calibration_steps += 1
-        self._step_hist[sensor - 1].clear()
-        self._moving_hist.clear()
+        for h in self._step_hist:
+            h.clear()
+        self._slow_ratios[:] = 0.0
         if isinstance(self._gate, ParityGate):
             self._gate.filtered[:] = 0.0
 

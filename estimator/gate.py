@@ -181,7 +181,10 @@ class DistanceGate:
     name = "distance"
 
     def __init__(
-        self, positions_mm: np.ndarray, config: EstimatorConfig, limit_mm: float = THESIS_DISTANCE_MM
+        self,
+        positions_mm: np.ndarray,
+        config: EstimatorConfig,
+        limit_mm: float = THESIS_DISTANCE_MM,
     ) -> None:
         self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
         self.limit_mm = limit_mm
@@ -212,9 +215,9 @@ class DistanceGate:
         if not fail.any():
             return GateOutcome(Decision.ACCEPT, stat, self.limit_mm, None, self._all)
         if int(fail.sum()) == 2:
-            j = int(np.flatnonzero(~fail)[0])  # relations without j fail -> ... see below
-            # Relation k involves every sensor but k; the failing pairs share the sensor
-            # that is in both, i.e. the one whose own relation (pair of the others) passed.
+            # Relation k is the pair without sensor k: the two failing pairs share the
+            # sensor whose own relation (the pair of the other two) passed.
+            j = int(np.flatnonzero(~fail)[0])
             use = self._all.copy()
             use[j] = False
             return GateOutcome(Decision.ISOLATE, stat, self.limit_mm, j + 1, use)

@@ -44,7 +44,20 @@ class SensorStatus:
     reason: str = ""
 
 
-SourceItem = Report | SensorStatus
+@dataclass(frozen=True, slots=True)
+class Watermark:
+    """The source's promise that no later item will have a time before ``t_s``.
+
+    Live sources send it as time passes (also while every mouse is silent), in order with
+    their reports, so the framer finishes frames exactly when no report can still reach
+    them, and never earlier: a frame is not closed on the wall clock while a report for it
+    is still queued behind a busy estimator.
+    """
+
+    t_s: float
+
+
+SourceItem = Report | SensorStatus | Watermark
 
 
 @dataclass(frozen=True, slots=True)

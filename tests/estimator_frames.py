@@ -118,7 +118,7 @@ def mouse_reports(
 
     The robot follows ``twist_fn(t) -> (3,)`` integrated at ``fine_dt_s``; each mouse's
     cumulative motion is quantised to whole counts and reported at each poll where it
-    changed. Returns (reports, truth_t, truth_pose).
+    changed. Returns (reports, fine_t, cumulative_counts).
     """
     from estimator.records import Report
 
@@ -126,14 +126,8 @@ def mouse_reports(
     hv = twist_jacobian(g)
     n = int(round(duration_s / fine_dt_s))
     t = np.arange(n + 1) * fine_dt_s
-    cum = np.zeros((n + 1, 6))
-    poses = np.zeros((n + 1, 3))
-    pose = np.zeros(3)
-    for k in range(n):
-        tw = np.asarray(twist_fn(t[k] + 0.5 * fine_dt_s))
-        cum[k + 1] = cum[k] + hv @ tw * fine_dt_s
-        pose = se2.compose(pose, se2.exp(tw * fine_dt_s))
-        poses[k + 1] = pose
+    tw = np.asarray(twist_fn(t[:-1] + 0.5 * fine_dt_s)).T  # (n, 3); twist_fn vectorised
+    cum = np.vstack([np.zeros(6), np.cumsum(tw @ hv.T * fine_dt_s, axis=0)])
     reports = []
     offset = rng.uniform(0, 1, 6)
     for i, ti in enumerate(intervals_s):
@@ -141,13 +135,13 @@ def mouse_reports(
         polls = np.arange(phase, duration_s, ti)
         polls = polls + rng.normal(0, jitter_s, polls.size) if jitter_s else polls
         polls = np.clip(np.sort(polls), 0, duration_s)
-        last = np.floor(offset[2 * i : 2 * i + 2])
-        for tp in polls:
-            c = np.array([np.interp(tp, t, cum[:, 2 * i]), np.interp(tp, t, cum[:, 2 * i + 1])])
-            now = np.floor(c + offset[2 * i : 2 * i + 2])
-            d = now - last
-            if d.any():
-                reports.append(Report(float(tp), i + 1, int(d[0]), int(d[1])))
-                last = now
+        c = np.column_stack(
+            [np.interp(polls, t, cum[:, 2 * i]), np.interp(polls, t, cum[:, 2 * i + 1])]
+        )
+        now = np.floor(c + offset[2 * i : 2 * i + 2])
+        d = np.diff(np.vstack([np.floor(offset[2 * i : 2 * i + 2]), now]), axis=0)
+        for tp, (dx, dy) in zip(polls, d, strict=True):
+            if dx or dy:
+                reports.append(Report(float(tp), i + 1, int(dx), int(dy)))
     reports.sort(key=lambda r: r.t_s)
-    return reports, t, poses
+    return reports, t, cum

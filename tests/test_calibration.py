@@ -153,16 +153,72 @@ def test_closed_form_eq1_neglects_resolution_ratio() -> None:
     assert abs(math.degrees(got - delta)) > 0.1  # 12 % of 1.5 deg
 
 
-def test_soft_l1_loss_recovers_on_a_reduced_set(calibrated: list[dict]) -> None:
-    c = calibrated[2]
+REDUCED = [0, 1, 5, 6, 10, 11, 15]  # two runs per direction and the rotation
+
+
+def _reduced(c: dict, data: list | None = None) -> tuple:
     manifest = c["manifest"]
-    keep = [0, 1, 5, 6, 10, 11, 15]  # two runs per direction and the rotation
     sub = type(manifest)(manifest.path, manifest.params_path, manifest.params,
-                         tuple(manifest.runs[k] for k in keep))
-    result = lsq.calibrate_lsq(sub, runs_data=[c["data"][k] for k in keep], loss="soft_l1")
-    err = np.abs(_errors(result.values, c["truth"]))
+                         tuple(manifest.runs[k] for k in REDUCED))
+    data = c["data"] if data is None else data
+    return sub, [data[k] for k in REDUCED]
+
+
+def _with_wild_frames(data: list, seed: int, per_run: int = 2, std: float = 300.0) -> list:
+    """Random readings injected: in ``per_run`` frames of each run one sensor's two counts
+    are off by N(0, std) counts (a burst of random readings within the frame; the noise is
+    about one count)."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in data:
+        counts = d.counts.copy()
+        for f in rng.choice(np.arange(1, len(counts) - 1), size=per_run, replace=False):
+            s = int(rng.integers(3))
+            if d.present[f, s]:
+                counts[f, 2 * s : 2 * s + 2] += np.round(rng.normal(0.0, std, 2))
+        out.append(replace(d, counts=counts))
+    return out
+
+
+def test_soft_l1_loss_recovers_on_a_reduced_set(calibrated: list[dict]) -> None:
+    sub, data = _reduced(calibrated[2])
+    result = lsq.calibrate_lsq(sub, runs_data=data, loss="soft_l1")
+    err = np.abs(_errors(result.values, calibrated[2]["truth"]))
     assert not result.undetermined
     assert err[RES].max() < 0.003 and err[PSI].max() < 0.1 and err[POS].max() < 0.5
+
+
+def _in_tolerance_units(err: np.ndarray) -> np.ndarray:
+    tol = np.zeros(lsq.N_MAIN)
+    tol[RES], tol[PSI], tol[POS] = 0.003, 0.1, 0.5
+    return np.abs(err) / tol
+
+
+@pytest.mark.parametrize("index", [0, 2])
+def test_soft_l1_rejects_wild_frames_where_linear_loss_degrades(
+    calibrated: list[dict], index: int
+) -> None:
+    c = calibrated[index]
+    sub, data = _reduced(c, _with_wild_frames(c["data"], seed=7 + index))
+    robust = lsq.calibrate_lsq(sub, runs_data=data, loss="soft_l1")
+    linear = lsq.calibrate_lsq(sub, runs_data=data, loss="linear")
+    err = np.abs(_errors(robust.values, c["truth"]))
+    assert not robust.undetermined
+    assert err[RES].max() < 0.003, err[RES]
+    assert err[PSI].max() < 0.1, err[PSI]
+    assert err[POS].max() < 0.5, err[POS]
+    # the std stays honest (computed at the optimum with the robust weights)
+    z = (robust.values - c["truth"]) / robust.std
+    assert np.all(np.isfinite(z)) and np.sum(np.abs(z) > 3.0) <= 1, np.round(z, 2)
+    # the linear loss on the same runs visibly degrades: out of tolerance, and several
+    # times worse than soft_l1 (in units of the tolerances)
+    u_robust = _in_tolerance_units(_errors(robust.values, c["truth"]))
+    u_linear = _in_tolerance_units(_errors(linear.values, c["truth"]))
+    assert u_linear.max() > 1.0, u_linear
+    assert u_linear.max() > 3.0 * u_robust.max(), (u_linear.max(), u_robust.max())
+    assert np.sqrt(np.mean(u_linear**2)) > 3.0 * np.sqrt(np.mean(u_robust**2))
 
 
 def test_cli_calibrate_writes_params_with_std_and_table(

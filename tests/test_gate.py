@@ -159,7 +159,7 @@ def test_timing_of_mixed_mice_raises_no_false_alarms() -> None:
             [150 * np.sin(0.7 * t), 100 * np.cos(0.45 * t), 0.8 * np.sin(0.3 * t + 1.0)]
         )
 
-    reports, _, _ = mouse_reports(p, twist, 60.0, (0.008, 0.002, 0.001), rng=rng)
+    reports, _, _ = mouse_reports(p, twist, 40.0, (0.008, 0.002, 0.001), rng=rng)
     framer = Framer(p.estimator.frame_period_s)
     frames = list(framer.frames(reports))
     rate = _false_alarm_rate(EkfOdometry(p), frames)

@@ -7,7 +7,7 @@ from estimator_frames import make_run, robot, smooth_twists
 from scipy.linalg import subspace_angles
 
 from estimator.ekf import EkfOdometry, observable_projector, unobservable_calibration_directions
-from estimator.kinematics import J, Geometry, calibration_jacobian, twist_jacobian
+from estimator.kinematics import Geometry, J, calibration_jacobian, twist_jacobian
 from estimator.state import S
 
 N_FRAMES = 40
@@ -121,8 +121,9 @@ def test_long_drive_keeps_unobservable_at_prior_and_learns_the_observable() -> N
     # GIVEN a true calibration that differs from the given one in observable ways (ratios,
     # relative misalignments) and in unobservable ways (a common scale and rotation),
     # WHEN the robot drives for a long time, THEN the estimate's unobservable part stays at
-    # its prior (zero) and its observable part converges to the truth's.
-    p = robot()
+    # its prior (zero) and its observable part converges to the truth's. (A loose
+    # calibration prior, as for a robot whose calibration is only roughly known.)
+    p = robot(res_prior_std=0.01, misalign_prior_std_rad=0.005)
     dt = p.estimator.frame_period_s
     delta = np.zeros(S.dim_calib)  # true offsets (a_x, a_y, b) per sensor
     delta[S.calib_res_offsets()] = [0.03, -0.01, 0.0, 0.02, 0.01, -0.015]

@@ -32,19 +32,35 @@ from devices.tum import tum_line
 from estimator.atomic import atomic_write
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
-from estimator.records import Report, SensorStatus, SourceItem
+from estimator.records import Report, SensorStatus, SourceItem, Watermark
 from trimouse.pipeline import make_framer
 
 _END = object()
+# For sources without watermarks: how long a report may take from its kernel timestamp to
+# the framer (the reader's reordering, the queue) before its frame is closed without it.
+CLOCK_FLUSH_MARGIN_S = 0.05
 
 
 class PacedSource(SourceBase):
     """Plays a finite list of items in real time (the simulated robot when no mice exist).
 
-    Its ``clock()`` runs on the items' time base, so the pipeline's timer flushes agree.
+    Like a live reader it yields a :class:`Watermark` at least every ``tick_s`` of its time,
+    also while every mouse is silent.
     """
 
-    def __init__(self, items: list[SourceItem], speed: float = 1.0) -> None:
+    provides_watermarks = True
+
+    def __init__(
+        self,
+        items: list[SourceItem],
+        speed: float = 1.0,
+        tick_s: float = 0.02,
+        latency_s: float = 0.0,
+    ) -> None:
+        """``latency_s``: how long after its timestamp an item reaches the consumer (USB,
+        the reader's reordering), as on a real system; watermarks lag by as much."""
+        self.tick_s = tick_s
+        self.latency_s = latency_s
         self.items = items
         self.speed = speed
         self._stop = threading.Event()
@@ -59,9 +75,16 @@ class PacedSource(SourceBase):
     def __iter__(self):
         self._t0_wall = time.monotonic()
         for item in self.items:
-            delay = (item.t_s - self._t0_items) / self.speed - (time.monotonic() - self._t0_wall)
-            if delay > 0 and self._stop.wait(delay):
-                return
+            while True:
+                due_s = (item.t_s + self.latency_s - self._t0_items) / self.speed
+                delay = due_s - (time.monotonic() - self._t0_wall)
+                if delay <= 0:
+                    break
+                if self._stop.wait(min(delay, self.tick_s / self.speed)):
+                    return
+                seen_up_to = self.clock() - self.latency_s
+                if seen_up_to < item.t_s:
+                    yield Watermark(seen_up_to)
             if self._stop.is_set():
                 return
             yield item
@@ -114,7 +137,7 @@ class LivePipeline:
         params: RobotParams,
         *,
         method: Method = Method.EKF,
-        gate: Gate = Gate.PARITY,
+        gate: Gate | None = None,
         self_calibration: bool = True,
         pose_out: IO[str] | None = None,
         pose_rate_hz: float = 10.0,
@@ -136,6 +159,7 @@ class LivePipeline:
         self._reader_error: BaseException | None = None
         self.framer = make_framer(params, source)
         self._clock = getattr(source, "clock", time.monotonic)
+        self._watermarks = bool(getattr(source, "provides_watermarks", False))
 
     def stop(self) -> None:
         """Ask the pipeline to end (safe from a signal handler or another thread)."""
@@ -172,6 +196,12 @@ class LivePipeline:
         timeout = self.params.estimator.frame_period_s
         reader.start()
         try:
+            # Build the estimator once before the first frame, while the reader already
+            # queues: its first import (scipy) takes seconds on a small computer, which
+            # would otherwise stall the first frame (measured on the QEMU rig: ~25 s).
+            make_estimator(
+                self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
+            )
             ended = False
             while not ended and not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - started >= duration_s:
@@ -179,7 +209,13 @@ class LivePipeline:
                 try:
                     item = self._queue.get(timeout=timeout)
                 except queue.Empty:
-                    frames = list(self.framer.flush(self._clock()))
+                    # A source with watermarks moves time itself (in order with its reports);
+                    # for one without, the clock, less a margin for reports still in transit.
+                    frames = (
+                        []
+                        if self._watermarks
+                        else list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S))
+                    )
                 else:
                     if item is _END:
                         ended = True

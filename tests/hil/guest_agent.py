@@ -6,7 +6,9 @@ threads, so a slow one (``wait``, ``probe``) does not block the others. Ops:
 
 - ``ping``: ``{"monotonic", "uptime"}``
 - ``run {argv, timeout}``: run to completion, ``{"rc", "out", "err"}``
-- ``spawn {name, argv}``: start in the background, stdout/stderr to ``OUT/<name>.out|.err``
+- ``spawn {name, argv, stamp}``: start in the background, stdout/stderr to
+  ``OUT/<name>.out|.err``; ``stamp`` true prefixes each stdout line with the guest's
+  CLOCK_MONOTONIC time of its arrival (event-to-pose latency)
 - ``wait {name, timeout}``: ``{"rc"}`` (None on timeout)
 - ``signal {name, sig}``: send a signal, ``{"t_mono"}`` (guest monotonic time just before it)
 - ``fds {name}``: targets of the process's ``/proc/PID/fd``
@@ -47,6 +49,7 @@ OUT = next(
 )
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 procs: dict[str, subprocess.Popen] = {}
+stampers: dict[str, threading.Thread] = {}
 probe: dict[int, object] = {}
 lock = threading.Lock()
 
@@ -77,20 +80,38 @@ def op_run(req: dict) -> dict:
     return {"rc": p.returncode, "out": p.stdout, "err": p.stderr}
 
 
+def _stamp_lines(pipe, out) -> None:
+    """Copy a child's stdout line by line, each prefixed by the guest's CLOCK_MONOTONIC time
+    at which it arrived (the moment the child emitted it, to within a pipe read)."""
+    lines = [b"%.6f " % time.monotonic() + line for line in iter(pipe.readline, b"")]
+    out.write(b"".join(lines))  # at the end: no 9p write per line while the child runs
+    out.close()
+
+
 def op_spawn(req: dict) -> dict:
     name = req["name"]
-    out = open(f"{OUT}/{name}.out", "w")
     err = open(f"{OUT}/{name}.err", "w")
-    p = subprocess.Popen(req["argv"], stdout=out, stderr=err, cwd=REPO, env=_env())
+    if req.get("stamp"):
+        out = open(f"{OUT}/{name}.out", "wb", buffering=0)
+        p = subprocess.Popen(req["argv"], stdout=subprocess.PIPE, stderr=err, cwd=REPO, env=_env())
+        stamper = threading.Thread(target=_stamp_lines, args=(p.stdout, out), daemon=True)
+        stamper.start()
+        stampers[name] = stamper
+    else:
+        out = open(f"{OUT}/{name}.out", "w")
+        p = subprocess.Popen(req["argv"], stdout=out, stderr=err, cwd=REPO, env=_env())
     procs[name] = p
     return {"pid": p.pid}
 
 
 def op_wait(req: dict) -> dict:
     try:
-        return {"rc": procs[req["name"]].wait(req.get("timeout", 30))}
+        rc = procs[req["name"]].wait(req.get("timeout", 30))
     except subprocess.TimeoutExpired:
         return {"rc": None}
+    if req["name"] in stampers:  # its stamped stdout is written once the pipe closes
+        stampers.pop(req["name"]).join(30)
+    return {"rc": rc}
 
 
 def op_signal(req: dict) -> dict:

@@ -23,6 +23,8 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -79,6 +81,29 @@ class QMP:
             if "error" in r:
                 raise RuntimeError(f"QMP {name}: {r['error']}")
             return r.get("return")
+
+    def pipeline(self, commands: list[tuple[str, dict]]) -> list[object]:
+        """Send several commands in one write, then read their replies (in order): one round
+        trip instead of one per command (QMP answers in order without OOB; QEMU throttles
+        reading the socket past its queue, which is plain flow control)."""
+        data = b"".join(
+            json.dumps({"execute": n, "arguments": a} if a else {"execute": n}).encode() + b"\n"
+            for n, a in commands
+        )
+        self.file.write(data)
+        out: list[object] = []
+        errors = []
+        while len(out) < len(commands):
+            r = self._read()
+            if "event" in r:
+                self.events.append(r)
+                continue
+            if "error" in r:
+                errors.append(f"{commands[len(out)][0]}: {r['error']}")
+            out.append(r.get("return"))
+        if errors:
+            raise RuntimeError("QMP " + "; ".join(errors))
+        return out
 
     def hmp(self, line: str) -> object:
         return self.cmd("human-monitor-command", **{"command-line": line})
@@ -332,3 +357,133 @@ class Rig:
             raise RuntimeError(f"replug {mouse}: cannot tell its index ({known} -> {now})")
         self.index[mouse] = new[0]
         self._current = None
+
+    # -- a simulated rigid motion ---------------------------------------------------------
+    def play(
+        self,
+        reports: list[tuple[float, str, int, int]],
+        *,
+        unplug: tuple[str, float, float] | None = None,
+        back: Callable[[str], bool] | None = None,
+        batch_s: float = 0.004,
+        stall_s: float = 0.006,
+    ) -> PlayLog:
+        """Inject ``reports`` (t_s from 0, qdev id, dx, dy), each at its time, as one HID
+        motion into its mouse; counts beyond the HID report's +-127 are split into several
+        injections (QEMU's usb-mouse would split them at its polls anyway; totals stay
+        exact). Reports due within ``batch_s`` of each other go out as one pipelined QMP
+        write (``mouse_set`` + ``input-send-event`` each). Time is elastic: when the
+        injector falls more than ``stall_s`` behind (a busy host, QEMU's main loop busy with
+        the guest's 9p I/O), the rest of the run is shifted by that much, so the motion
+        pauses for every mouse at once rather than arriving in a burst (which the guest's
+        polls would coalesce differently per mouse: an inconsistency no real robot makes).
+
+        ``unplug`` (mouse, t_del, t_add): ``device_del`` at t_del (after a quiet 20 ms for
+        that mouse, so its last injection has been polled), ``device_add`` at t_add; the
+        mouse's reports in between are not injected (the mouse is not there to see them),
+        nor those after t_add until ``back(mouse)`` says the guest has it again.
+        Returns what was sent per mouse and when (host monotonic) things happened."""
+        assert self.qmp is not None
+        log = PlayLog(sent={m: [0, 0] for m in self.MICE})
+        pending = sorted(reports, key=lambda r: r[0])
+        state = "plugged"  # -> "quiet" -> "gone" -> "added" -> "plugged"
+        gone = unplug[0] if unplug else None
+        t0 = time.monotonic()
+        log.t0 = t0
+        i = 0
+        late: list[float] = []
+        while i < len(pending):
+            now = time.monotonic() - t0
+            if unplug is not None:
+                if state == "plugged" and log.t_add is None and now >= unplug[1] - 0.02:
+                    state = "quiet"
+                if state == "quiet" and now >= unplug[1]:
+                    self.qmp.cmd("device_del", id=gone)
+                    log.t_del = time.monotonic()
+                    self.index.pop(gone, None)
+                    self._current = None
+                    state = "gone"
+                if state == "gone" and now >= unplug[2]:
+                    self.qmp.wait_event("DEVICE_DELETED", device=gone)
+                    self.replug(gone)
+                    log.t_add = time.monotonic()
+                    state = "added"
+                if state == "added" and (back is None or back(gone)):
+                    log.t_back = time.monotonic()
+                    state = "plugged"
+            due = pending[i][0]
+            if due > now:
+                time.sleep(min(due - now, 0.05))
+                continue
+            if now - due > stall_s:
+                # The injector stalled (host or QEMU's main loop busy): pause the motion
+                # instead of bursting to catch up, so that all mice stay on one time line.
+                t0 += now - due
+                log.stalls += 1
+                log.stalled_s += now - due
+                now = due
+            commands: list[tuple[str, dict]] = []
+            while i < len(pending) and pending[i][0] <= now + batch_s:
+                _, mouse, dx, dy = pending[i]
+                i += 1
+                if mouse == gone and state != "plugged":
+                    log.skipped[mouse] = log.skipped.get(mouse, 0) + 1
+                    continue
+                commands += self._motion_commands(mouse, dx, dy)
+                log.sent[mouse][0] += dx
+                log.sent[mouse][1] += dy
+                log.injected += 1
+            if commands:
+                self.qmp.pipeline(commands)
+                late.append(time.monotonic() - t0 - due)
+        log.wall_s = time.monotonic() - t0
+        late.sort()
+        log.late_ms_median = 1e3 * late[len(late) // 2] if late else 0.0
+        log.late_ms_max = 1e3 * late[-1] if late else 0.0
+        return log
+
+    def _motion_commands(self, mouse: str, dx: int, dy: int) -> list[tuple[str, dict]]:
+        out: list[tuple[str, dict]] = []
+        if self._current != mouse:
+            select = f"mouse_set {self.index[mouse]}"
+            out.append(("human-monitor-command", {"command-line": select}))
+            self._current = mouse
+        while True:
+            sx = max(-HID_LIMIT, min(HID_LIMIT, dx))
+            sy = max(-HID_LIMIT, min(HID_LIMIT, dy))
+            out.append(
+                (
+                    "input-send-event",
+                    {
+                        "events": [
+                            {"type": "rel", "data": {"axis": "x", "value": sx}},
+                            {"type": "rel", "data": {"axis": "y", "value": sy}},
+                        ]
+                    },
+                )
+            )
+            dx, dy = dx - sx, dy - sy
+            if dx == 0 and dy == 0:
+                return out
+
+
+HID_LIMIT = 127  # one HID boot-protocol mouse report: int8 per axis
+
+
+@dataclass
+class PlayLog:
+    """What :meth:`Rig.play` did: counts sent per mouse, host monotonic times of the
+    unplug, replug and the guest having the mouse back, and how late injections went out."""
+
+    sent: dict[str, list[int]]
+    skipped: dict[str, int] = field(default_factory=dict)
+    injected: int = 0
+    t0: float = 0.0
+    t_del: float | None = None
+    t_add: float | None = None
+    t_back: float | None = None
+    stalls: int = 0
+    stalled_s: float = 0.0
+    wall_s: float = 0.0
+    late_ms_median: float = 0.0
+    late_ms_max: float = 0.0

@@ -1,0 +1,78 @@
+"""Shared helpers of the benchmarks: simulate, frame, run the three methods, score."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from devices.framer import frames_from_items  # noqa: E402
+from devices.simulator import SimConfig, simulate  # noqa: E402
+from estimator.methods import Gate, Method, StepResult, make_estimator  # noqa: E402
+from estimator.params import RobotParams  # noqa: E402
+from estimator.records import Frame  # noqa: E402
+
+METHODS = (Method.THESIS, Method.LSQ, Method.EKF)
+
+
+def default_gate(method: Method) -> Gate:
+    return Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
+
+
+@dataclass
+class Sim:
+    frames: list[Frame]
+    truth: np.ndarray  # (N, 4) t, x, y, phi
+    final: np.ndarray
+    result: object
+    params: RobotParams  # true parameters with the default estimator settings
+
+
+def run_sim(scenario: str, config: SimConfig, seed: int) -> Sim:
+    res = simulate(scenario, config, seed)
+    params = replace(res.true_params, estimator=config.nominal.estimator)
+    src = res.source()
+    frames = list(
+        frames_from_items(res.reports, params.estimator.frame_period_s, src.report_interval_s)
+    )
+    return Sim(frames, res.truth_array(), res.final_pose, res, params)
+
+
+def estimate(method: Method, sim: Sim, *, gate: Gate | None = None, params=None,
+             self_calibration: bool = True, keep=False):
+    params = params or sim.params
+    est = make_estimator(method, params, gate=gate or default_gate(method),
+                         self_calibration=self_calibration)
+    out = np.zeros((len(sim.frames), 4))
+    steps: list[StepResult] = []
+    for k, f in enumerate(sim.frames):
+        r = est.update(f)
+        out[k] = (r.pose.t_s, r.pose.x_mm, r.pose.y_mm, r.pose.phi_rad)
+        if keep:
+            steps.append(r)
+    return out, steps, est
+
+
+def return_error(traj: np.ndarray, sim: Sim) -> np.ndarray:
+    return traj[-1, 1:3] - sim.final[:2]
+
+
+def ate_mm(traj: np.ndarray, sim: Sim) -> float:
+    t = sim.truth[:, 0]
+    ex = np.interp(t, traj[:, 0], traj[:, 1]) - sim.truth[:, 1]
+    ey = np.interp(t, traj[:, 0], traj[:, 2]) - sim.truth[:, 2]
+    return float(np.sqrt(np.mean(ex**2 + ey**2)))
+
+
+def e_max(cw: list[np.ndarray], ccw: list[np.ndarray]) -> float:
+    return float(max(np.linalg.norm(np.mean(cw, axis=0)), np.linalg.norm(np.mean(ccw, axis=0))))
+
+
+def table(rows: list[list[str]], head: list[str]) -> str:
+    w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    line = lambda r: "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, rows)])
