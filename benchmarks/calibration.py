@@ -27,9 +27,13 @@ number divided by the closed form's):
 Run (2 cores; BLAS is pinned to one thread per process, because oversubscribed BLAS
 threads make scipy's SVDs ~100x slower on a loaded 2-core box)::
 
-    .venv/bin/python benchmarks/calibration.py            # 3 seeds, ~4-6 min on 2 cores
+    .venv/bin/python benchmarks/calibration.py            # 3 seeds, flat (~5-6 min)
     .venv/bin/python benchmarks/calibration.py --quick    # 2 seeds, UMBmark on 1 robot
     .venv/bin/python benchmarks/calibration.py --seeds 5 --jobs 2 --carpet --outliers
+
+Measured on 2 cores shared with other jobs (load ~4): ``--quick --outliers`` 85 s;
+``--carpet --outliers`` (3 seeds) 13 min wall, 8.5 min CPU. Most of it is the UMBmark:
+per robot 10 simulated 54 s squares, each replayed 6 times (the EKF ~2 s a replay).
 """
 
 from __future__ import annotations

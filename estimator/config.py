@@ -111,14 +111,9 @@ class EstimatorConfig:
     calib_step_window_s: float = _setting(
         0.5,
         "s",
-        "Window over which a sensor must be persistently isolated, with a consistent "
-        "similarity (scale, rotation) between its counts and the others' prediction, "
-        "before its isolation is read as a calibration step rather than a fault.",
-    )
-    calib_step_fraction: float = _setting(
-        0.5,
-        "1",
-        "Fraction of the moving frames of that window in which the sensor was isolated.",
+        "Time constant over which one sensor's parity relations must stay raised, with "
+        "a consistent similarity (scale, rotation) between its counts and their "
+        "prediction, before it is read as a calibration step rather than a fault.",
     )
     calib_step_max_rel: float = _setting(
         0.3,

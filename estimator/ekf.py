@@ -5,24 +5,36 @@ twist :math:`\xi = (v_x, v_y, \omega)`, per sensor i the log resolution ratios
 :math:`a_i = (a_{x,i}, a_{y,i})` (:math:`k_i = k_{0,i} e^{a_i}` counts/mm) and the
 misalignment :math:`b_i` (:math:`\psi_i = \psi_{0,i} + b_i`); T the frame period.
 
+Quantisation is modelled where it happens. A mouse reports the integer part of its
+accumulated motion, so a frame's count is the difference of two cumulative quantisation
+errors: consecutive frames' errors are anti-correlated and do not add up over a run. The
+state therefore carries the count residual :math:`\rho` (6,), the predicted minus the
+measured cumulative count of each axis: the frame's counts measure :math:`\rho` with
+white noise of one edge (:math:`\sigma_q^2/2`, 0.29 count rms), while the errors that do
+add up (distance, jitter, asynchrony: :mod:`estimator.noise`) are process noise on it.
+
 One frame, in this order:
 
-1. **Process** (white-noise acceleration, random-walk calibration): :math:`\xi` and the
-   calibration keep their mean; :math:`P_{\xi\xi} \mathrel{+}= \mathrm{diag}(q_v, q_v,
-   q_\omega)\,T`, :math:`P_{cc} \mathrel{+}= \Pi Q_c \Pi\, s` with s the metres driven in the
-   frame and :math:`\Pi` the projector that keeps noise out of the unobservable
-   calibration directions (see "Observability").
-2. **Measurement** (exact, DESIGN.md): :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i
-   k_{y,i})\,R(-\psi_i)\,(v + \omega J p_i)\,T`; Jacobians :math:`\partial z/\partial\xi =
-   H_v T`, :math:`\partial z_{x,i}/\partial a_{x,i} = \hat z_{x,i}`, :math:`\partial
-   z_{y,i}/\partial a_{y,i} = \hat z_{y,i}`, :math:`\partial z_i/\partial b_i = (s_i
-   \tfrac{k_x}{k_y}\hat z_{y,i},\ -s_i\tfrac{k_y}{k_x}\hat z_{x,i})`. Noise: the count
-   model of :mod:`estimator.noise` (quantisation, distance, jitter, asynchrony).
-3. **Gate before gain**: innovation :math:`y = z - \hat z` and :math:`S = HPH^\top + R`
-   are computed here, the gate (:mod:`estimator.gate`) tests the parity vector with
-   :math:`BSB^\top` (the calibration uncertainty included) and chooses the sensors; then
-   the update with those rows only, Joseph form
-   :math:`P = (I-KH)P(I-KH)^\top + KRK^\top`, symmetrised.
+1. **Process**: white-noise acceleration on the twist, :math:`P_{\xi\xi} \mathrel{+}=
+   \mathrm{diag}(q_v, q_v, q_\omega)\,T`; calibration random walk :math:`P_{cc}
+   \mathrel{+}= \Pi Q_c \Pi\, s` (s the metres driven, :math:`\Pi` the projector that
+   keeps noise out of the unobservable directions, see "Observability"); then the
+   residual integrates the frame's predicted counts (exact model, DESIGN.md)
+   :math:`\rho \mathrel{+}= \hat z`, :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i
+   k_{y,i})\,R(-\psi_i)\,(v + \omega J p_i)\,T`, with Jacobians
+   :math:`\partial \hat z/\partial\xi = H_v T`, :math:`\partial \hat z_{x,i}/\partial
+   a_{x,i} = \hat z_{x,i}`, :math:`\partial \hat z_{y,i}/\partial a_{y,i} = \hat
+   z_{y,i}`, :math:`\partial \hat z_i/\partial b_i = (s_i \tfrac{k_x}{k_y}\hat z_{y,i},\
+   -s_i\tfrac{k_y}{k_x}\hat z_{x,i})`, plus the process noise of :mod:`estimator.noise`.
+2. **Gate before gain**: innovation :math:`y = z - \rho` and :math:`S = P_{\rho\rho} +
+   R` are computed here; the gate (:mod:`estimator.gate`) tests the parity vector
+   :math:`By` with :math:`BSB^\top` (twist uncertainty cancels, calibration uncertainty
+   stays) and chooses the sensors.
+3. **Update** with those rows only, Joseph form :math:`P = (I-KH)P(I-KH)^\top + KRK^\top`
+   (H selects rows of :math:`\rho`; expanded to thin products), symmetrised; then
+   :math:`\rho \mathrel{-}= z` (re-anchored on the measured counts). A sensor left out
+   (isolated, coasted, absent) restarts its residual from the prior, uncorrelated: its
+   sub-count phase is lost, and a fault's counts never linger in the state.
 4. **Pose**: :math:`(x,y,\varphi) \leftarrow (x,y,\varphi) \oplus \exp(\xi T)` with the
    posterior twist (the frame's own motion), :math:`P \leftarrow F P F^\top`.
 
@@ -51,12 +63,13 @@ takes any extra measurement (z, h, H, R) over the full state.
 
 Calibration steps
 -----------------
-A floor change or a knocked sensor is a step, not a drift. A step first shows as that
-sensor being isolated by the gate frame after frame, while the similarity (scale and
-rotation) between its counts and the counts the other two predict for it is consistent
-(random readings scatter; a lift-off reads as scale 0). When, over
-``calib_step_window_s``, the sensor was isolated in at least ``calib_step_fraction`` of
-the moving frames with a consistent similarity within ``calib_step_max_rel``, a step is
+A floor change or a knocked sensor is a step, not a drift (the random walk is kept small
+so that poorly excited axes do not wander). A step shows as the parity relations that
+contain one sensor being persistently raised while the relation without it is not
+(the gate's leave-one-out test ratios, filtered over ``calib_step_window_s``), with a
+consistent similarity (scale and rotation) between that sensor's counts and the counts
+the state predicts for it (random readings scatter; a lift-off reads as scale -1, beyond
+``calib_step_max_rel``; changes under 2 % are left to the random walk). Then a step is
 declared: that sensor's calibration covariance is inflated by ``calib_step_res_std`` and
 ``calib_step_misalign_std_rad`` (on that sensor alone: the prior says the others did not
 change, which is what resolves the step's share of the unobservable scale) and the gate
@@ -295,6 +308,7 @@ class EkfOdometry:
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
         self._step_hist = [deque() for _ in range(N_SENSORS)]
         self._slow_ratios = np.zeros(N_SENSORS)
+        self._sampling = False
         self._step_quiet_until = -math.inf
         self._backend = backend
         self._kf = None
@@ -598,6 +612,13 @@ class EkfOdometry:
             return
         lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
         self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(outcome.ratios, 4.0)
+        if self._slow_ratios.max() < _STEP_OTHER_RATIO:
+            if self._sampling:
+                for h in self._step_hist:
+                    h.clear()
+                self._sampling = False
+            return  # nothing suspicious: no similarity samples (the common, cheap case)
+        self._sampling = True
         kk, psi = self._model.calibration(self.x, True)
         hv = self._model.twist_matrix(kk, psi)
         zp_all = hv @ self.x[S.twist] * dt

@@ -1,5 +1,12 @@
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: on a 2-core machine two BLAS threads per solve fight with the other tests
+# and the QEMU guest (scipy's trf SVD measured up to ~100x slower). Set before numpy loads.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import subprocess
 import sys
 from pathlib import Path
