@@ -25,7 +25,9 @@ def _sinc_terms(theta: float) -> tuple[float, float]:
     if abs(theta) < _SMALL_ANGLE:
         t2 = theta * theta
         return 1.0 - t2 / 6.0, theta / 2.0 - theta * t2 / 24.0
-    return math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta
+    half = 0.5 * theta
+    # 1 - cos(theta) = 2 sin^2(theta/2): no cancellation just above the series' range
+    return math.sin(theta) / theta, 2.0 * math.sin(half) ** 2 / theta
 
 
 def left_jacobian(theta: float) -> np.ndarray:

@@ -238,3 +238,15 @@ def test_thesis_disorientation_is_clockwise_along_the_circle():
     assert math.isclose(s1.x_mm, 60 * math.sin(d), rel_tol=1e-12)
     assert math.isclose(s1.y_mm, 60 * math.cos(d), rel_tol=1e-12)
     assert math.isclose(s1.orientation_rad, -d, rel_tol=1e-12)
+
+
+def test_se2_left_jacobian_is_accurate_across_the_series_switch():
+    # (1 - cos t)/t computed directly loses ~1e-4 relative accuracy just above 1e-6;
+    # reference: its Taylor series sum_k (-1)^(k+1) t^(2k-1)/(2k)!, summed exactly (fsum)
+    for theta in (3e-7, 9.9e-7, 1.01e-6, 3e-6, 1e-5, 1e-3, 0.5, 3.0):
+        terms = [
+            (-1) ** (k + 1) * theta ** (2 * k - 1) / math.factorial(2 * k) for k in range(1, 30)
+        ]
+        exact = math.fsum(terms)
+        got = se2.left_jacobian(theta)[1, 0]
+        assert abs(got - exact) <= 1e-14 * abs(exact), (theta, got, exact)
