@@ -1,0 +1,60 @@
+"""The README stays true: its settings table, its commands, its set-up lines."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from conftest import run_trimouse
+
+from trimouse.cli import build_parser
+from trimouse.cmd_params import settings_markdown
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+INSTALL = (
+    "python3 -m venv .venv && .venv/bin/pip install -e '.[test]' "
+    "&& .venv/bin/trimouse demo --out demo"
+)
+TEST = ".venv/bin/python -m pytest"
+
+
+def test_settings_table_is_the_generated_one():
+    start = README.index("<!-- settings:start -->\n") + len("<!-- settings:start -->\n")
+    end = README.index("<!-- settings:end -->")
+    assert README[start:end] == settings_markdown(), "run: trimouse params settings"
+
+
+def test_the_two_setup_commands_are_there_and_ci_runs_the_test_command():
+    setup = README[README.index("## Set up") : README.index("## Conventions")]
+    commands = [line.strip() for line in setup.splitlines() if line.startswith("    ")]
+    assert commands == [INSTALL, TEST]
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert TEST in ci and "pip install --quiet -e '.[test]'" in ci
+
+
+def test_every_trimouse_command_in_the_readme_exists():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    known = set(sub.choices)
+    used = set(re.findall(r"`?trimouse ([a-z][a-z-]+)", README))
+    assert "live" in used and "calibrate" in used  # the search finds them at all
+    assert used <= known, used - known
+
+
+def test_every_benchmark_named_in_the_readme_exists():
+    for script in re.findall(r"benchmarks/([a-z_]+\.py)", README):
+        assert (ROOT / "benchmarks" / script).exists(), script
+
+
+def test_the_main_job_runs(tmp_path):
+    result = run_trimouse("demo", "--out", tmp_path / "demo", timeout=600)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    rows = {line.split()[0]: line for line in lines if line.startswith(("thesis ", "ekf "))}
+    assert set(rows) == {"thesis", "ekf"}
+    for row in rows.values():
+        error_mm = float(row.split()[5])
+        assert 0.0 <= error_mm < 1000.0  # a 16 m square on a flat floor, true parameters
+    png = tmp_path / "demo" / "paths.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
