@@ -7,7 +7,8 @@ spot, a 90 deg arc of 400 mm radius; perfect floor, 125 Hz mice, the rig's xHCI 
 - ``clean``: every report injected;
 - ``unplug``: the same, with one mouse unplugged (``device_del``) during the straight and
   plugged back (``device_add``) 1.5 s later; what it would have seen meanwhile is not
-  injected (it is not there to see it).
+  injected (it is not there to see it). The whole motion pauses from ``device_add`` until
+  QEMU has moved its input focus to the new mouse (about 0.5 s; Rig.await_focus).
 
 Slow motion: QMP injection (``mouse_set`` + ``input-send-event`` per report, pipelined)
 does not reach the 375 reports/s of three 125 Hz mice, so the run is played ``SLOW`` times
@@ -23,8 +24,11 @@ Tolerances (stated once, used below):
   <= 2 x the host replay's + 8 mm, heading <= 2 x the host replay's + 1 deg. The added
   part is the rig's timing, which the simulation does not have: every report time is
   quantised to an 8 ms poll against a 32 ms report interval (the parameters state it as
-  ``report_jitter_s`` = 8 ms / sqrt(12)); measured on the rig about 5 mm / 0.6 deg over
-  this 2.2 m run, against about 1 mm / 0.1 deg for the host replay;
+  ``report_jitter_s`` = 8 ms / sqrt(12)). Measured: that quantisation alone, simulated on
+  the host (mice jitter 2 ms / sqrt(12) in sim time), costs 1.25 mm / 0.16 deg over this
+  2.2 m run; the rig gives 11-19 mm / 0.8-4 deg, the excess from the injector's stalls
+  (motion paused for every mouse at once; the host replay with those pauses alone gives
+  about 10 mm / 1.7 deg), hence still xfail (see the test);
 - live TUM vs replay of its recording: <= 0.5 mm and 0.05 deg all along (the same frames;
   only the framer's timer flushes differ);
 - unplugged run vs the uninterrupted (clean) rig run: error <= 2 x + 1 mm / 0.1 deg (the
@@ -167,18 +171,25 @@ def _scenario(work: Path, result: SimulationResult) -> dict:
     return r
 
 
-def _pose_errors(est: np.ndarray, result: SimulationResult, offset_s: float) -> np.ndarray:
+def _pose_errors(
+    est: np.ndarray, result: SimulationResult, offset_s: float, log: object = None
+) -> np.ndarray:
     """Errors (mm, deg) of ``est`` (TUM rows t, x, y, phi) against the truth at each rest:
-    the middle of the pause after every move (alignment-insensitive), the last row = end."""
+    the middle of the pause after every move (alignment-insensitive), the last row = end.
+    ``log`` (the rig's PlayLog): its time-line shifts (stalls, the replug pause) delay
+    each rest by the shifts made before it."""
     plan = result.plan
     rests = [
         plan.t_stop_s[m] + 0.5 * move.pause_after_s for m, move in enumerate(result.scenario.moves)
     ]
     truth = result.truth_array()
+    first = min(r.t_s for r in result.reports if isinstance(r, Report)) * SLOW
+    shifts = getattr(log, "shifts", [])
     rows = []
     for t_sim in rests:
         tt = truth[np.searchsorted(truth[:, 0], t_sim)]
-        e = est[min(np.searchsorted(est[:, 0], t_sim * SLOW + offset_s), len(est) - 1)]
+        t_est = t_sim * SLOW + offset_s + sum(d for at, d in shifts if at <= t_sim * SLOW - first)
+        e = est[min(np.searchsorted(est[:, 0], t_est), len(est) - 1)]
         rows.append((math.hypot(e[1] - tt[1], e[2] - tt[2]), abs(math.degrees(e[3] - tt[3]))))
     end = result.final_pose
     e = est[-1]
@@ -239,8 +250,9 @@ def motion_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         r[name]["poses"] = _poses(work, name)
         first = next(i.t_s for i in items if isinstance(i, Report))
         r[name]["offset_s"] = first - reports[0].t_s
-        r[name]["errors"] = _pose_errors(r[name]["replay"], result, r[name]["offset_s"])
-        r[name]["live_errors"] = _pose_errors(r[name]["live"], result, r[name]["offset_s"])
+        log = r[name]["log"]
+        r[name]["errors"] = _pose_errors(r[name]["replay"], result, r[name]["offset_s"], log)
+        r[name]["live_errors"] = _pose_errors(r[name]["live"], result, r[name]["offset_s"], log)
     return r
 
 
@@ -274,8 +286,10 @@ def test_recording_holds_every_injected_count_of_the_motion(motion_run):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="rig timing on a shared 2-core host (injector stalls to 150 ms, 8 ms polls vs "
-    "32 ms reports) trips the EKF parity gate: rig replay 5-17 mm vs host 1 mm",
+    reason="rig timing: the injector's stalls (to 100-230 ms on a loaded 2-core host) pause "
+    "the motion for every mouse at once, an instant stop-and-go the estimator does not "
+    "follow: the same reports on the host with those pauses give ~10 mm / 1.7 deg, with "
+    "only the 8 ms poll quantisation 1.25 mm / 0.16 deg; rig replay 11-19 mm vs host 1.3 mm",
 )
 def test_replay_of_the_rig_recording_matches_the_simulated_truth(motion_run):
     # GIVEN the recording of the clean run, and the host replay of the same simulated reports
@@ -287,11 +301,6 @@ def test_replay_of_the_rig_recording_matches_the_simulated_truth(motion_run):
     assert np.all(rig[:, 1] <= PHI_FACTOR * host[:, 1] + PHI_FLOOR_DEG), (rig, host)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="guest live pipeline at 70-85 % CPU under TCG: timer flushes meet late reports, "
-    "live departs from the replay by up to 15 mm (not yet fixed)",
-)
 def test_live_trajectory_matches_the_replay_of_its_recording(motion_run):
     for name in ("clean", "unplug"):
         live, rep = motion_run[name]["live"], motion_run[name]["replay"]
@@ -335,16 +344,25 @@ def test_unplug_the_estimate_goes_on_with_two_mice_and_takes_the_mouse_back(moti
     assert recorded[GONE_SENSOR] == sent[GONE_SENSOR]
 
 
+def test_unplug_run_recording_holds_every_count_sent(motion_run):
+    # every count sent to every mouse recorded on its sensor, also those of the mice that
+    # stayed plugged while the other was plugged back: the rig waits for QEMU's input focus
+    # to move to the new mouse before it injects again (Rig.await_focus; without that, a
+    # report meant for another mouse could land in the new one and be lost)
+    log = motion_run["unplug"]["log"]
+    assert 0.0 < log.focus_s <= log.replug_pause_s, log
+    assert _totals(motion_run["unplug"]["items"]) == _sent(motion_run, "unplug")
+    stats = motion_run["unplug"]["stats"]
+    assert all(
+        st.syn_dropped == 0 and st.discarded_dx == st.discarded_dy == 0 for st in stats.values()
+    )
+
+
 @pytest.mark.xfail(
     strict=False,
-    reason="once in 3 runs 52 counts of sensor 1 (a mouse NOT unplugged) were missing from "
-    "the unplug run's recording; not yet understood",
+    reason="as the rig replay accuracy test: the stalls differ between the two runs "
+    "(passes in about half the runs)",
 )
-def test_unplug_run_recording_holds_every_count_sent(motion_run):
-    assert _totals(motion_run["unplug"]["items"]) == _sent(motion_run, "unplug")
-
-
-@pytest.mark.xfail(strict=False, reason="as the rig replay accuracy test: rig timing noise")
 def test_unplug_pose_error_stays_within_twice_the_uninterrupted_run(motion_run):
     r = motion_run
     clean = r["clean"]["errors"]
@@ -378,6 +396,9 @@ def test_event_to_pose_latency_on_the_rig_and_figures(motion_run):
         "play_wall_s": round(r["clean"]["log"].wall_s, 2),
         "injection_late_ms_median": round(r["clean"]["log"].late_ms_median, 2),
         "injection_late_ms_max": round(r["clean"]["log"].late_ms_max, 2),
+        "stalls_clean_n_s": [r["clean"]["log"].stalls, round(r["clean"]["log"].stalled_s, 3)],
+        "replug_focus_s": round(r["unplug"]["log"].focus_s, 3),
+        "replug_pause_s": round(r["unplug"]["log"].replug_pause_s, 3),
         "host_replay_end_error_mm_deg": [round(float(v), 3) for v in host[-1]],
         "rig_replay_end_error_mm_deg": [round(float(v), 3) for v in clean[-1]],
         "rig_replay_max_rest_error_mm_deg": [round(float(v), 3) for v in clean.max(axis=0)],

@@ -342,9 +342,11 @@ class Rig:
         self.index.pop(mouse, None)
         self._current = None
 
-    def replug(self, mouse: str) -> None:
+    def replug(self, mouse: str) -> float:
         """Plug the mouse back (same port and serial). Its new QEMU index is the one that was
-        not there before (the guest's mice are grabbed by then, so it cannot be probed)."""
+        not there before (the guest's mice are grabbed by then, so it cannot be probed).
+        Returns once QEMU's input focus has moved to it (:meth:`await_focus`; the seconds
+        that took): only then may anything be injected again."""
         assert self.qmp is not None
         i = int(mouse[-1])
         known = {m["index"] for m in self.qmp.cmd("query-mice")}  # type: ignore[union-attr]
@@ -357,6 +359,34 @@ class Rig:
             raise RuntimeError(f"replug {mouse}: cannot tell its index ({known} -> {now})")
         self.index[mouse] = new[0]
         self._current = None
+        return self.await_focus(mouse)
+
+    def await_focus(self, mouse: str, timeout_s: float = 15.0) -> float:
+        """Wait until QEMU's input focus has moved to the just plugged ``mouse``; returns how
+        long that took (s).
+
+        QEMU's usb-hid makes a mouse the target of ``input-send-event`` by itself, as a
+        ``mouse_set`` to it would, the first time the guest polls it (hw/input/hid.c,
+        ``hid_pointer_activate``): about 0.5 s after ``device_add``, during the guest's
+        enumeration, whatever ``mouse_set`` said before and with nobody in the guest reading
+        it yet. An injection meant for another mouse that goes out after that moment, before
+        the next ``mouse_set``, lands in the new mouse, whose queued reports the guest's
+        usbhid then throws away when the node is first opened: counts of a mouse that was
+        never unplugged, lost (measured: query-mice ``current`` flips to the new index
+        0.43-0.50 s after ``device_add``, and a count sent after it without a new
+        ``mouse_set`` reaches the new mouse, or nobody). So nothing is injected until the
+        flip has been seen (``query-mice``); ``mouse_set`` is sent afresh after it."""
+        assert self.qmp is not None
+        index = self.index[mouse]
+        t = time.monotonic()
+        while True:
+            mice = self.qmp.cmd("query-mice")
+            if any(m["index"] == index and m["current"] for m in mice):  # type: ignore[union-attr]
+                self._current = None
+                return time.monotonic() - t
+            if time.monotonic() - t > timeout_s:
+                raise RuntimeError(f"{mouse} (index {index}) never took QEMU's input focus: {mice}")
+            time.sleep(0.005)
 
     # -- a simulated rigid motion ---------------------------------------------------------
     def play(
@@ -381,8 +411,10 @@ class Rig:
         ``unplug`` (mouse, t_del, t_add): ``device_del`` at t_del (after a quiet 20 ms for
         that mouse, so its last injection has been polled), ``device_add`` at t_add; the
         mouse's reports in between are not injected (the mouse is not there to see them),
-        nor those after t_add until ``back(mouse)`` says the guest has it again.
-        Returns what was sent per mouse and when (host monotonic) things happened."""
+        nor those after t_add until ``back(mouse)`` says the guest has it again. The whole
+        motion pauses from ``device_add`` until QEMU's input focus has moved to the new
+        mouse (:meth:`await_focus`): an injection in that window could land in the wrong
+        mouse. Returns what was sent per mouse and when (host monotonic) things happened."""
         assert self.qmp is not None
         log = PlayLog(sent={m: [0, 0] for m in self.MICE})
         pending = sorted(reports, key=lambda r: r[0])
@@ -405,9 +437,17 @@ class Rig:
                     state = "gone"
                 if state == "gone" and now >= unplug[2]:
                     self.qmp.wait_event("DEVICE_DELETED", device=gone)
-                    self.replug(gone)
+                    t_replug = time.monotonic()
+                    log.focus_s = self.replug(gone)  # waits for QEMU's focus to move to it
                     log.t_add = time.monotonic()
+                    # the motion pauses (every mouse at once) while the focus was moving:
+                    # nothing may be injected then (see await_focus)
+                    pause = log.t_add - t_replug
+                    t0 += pause
+                    log.shifts.append((now, pause))
+                    log.replug_pause_s = pause
                     state = "added"
+                    continue
                 if state == "added" and (back is None or back(gone)):
                     log.t_back = time.monotonic()
                     state = "plugged"
@@ -419,6 +459,7 @@ class Rig:
                 # The injector stalled (host or QEMU's main loop busy): pause the motion
                 # instead of bursting to catch up, so that all mice stay on one time line.
                 t0 += now - due
+                log.shifts.append((due, now - due))
                 log.stalls += 1
                 log.stalled_s += now - due
                 now = due
@@ -484,6 +525,11 @@ class PlayLog:
     t_back: float | None = None
     stalls: int = 0
     stalled_s: float = 0.0
+    focus_s: float = 0.0  # device_add -> QEMU's input focus on the new mouse
+    replug_pause_s: float = 0.0  # how long the motion was paused for the replug
+    # every shift of the time line: (play time at which it happened, shift s), so that a
+    # play time t is reached at wall t + the shifts before it (stalls and the replug pause)
+    shifts: list[tuple[float, float]] = field(default_factory=list)
     wall_s: float = 0.0
     late_ms_median: float = 0.0
     late_ms_max: float = 0.0
