@@ -1,12 +1,13 @@
 """Accuracy benchmark: EKF beside lsq and the thesis method, same simulated data, same run.
 
-    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--quick]
+    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--faults-only]
 
 Prints ratios against the thesis baseline: UMBmark E_max (Borenstein: 5 cw + 5 ccw runs,
 E_max = max(|r_cg,cw|, |r_cg,ccw|)) and ATE on flat and carpet (true parameters given);
 then a faulty sensor (random bursts ~3 % of the time + a 0.3 s lift-off): gate detection,
-isolation, false alarms, E_max with gate vs none; then a +8 % resolution step of one
-sensor mid-run: time to within 1 %, ATE with and without self-calibration.
+isolation, false alarms (on the frames of fault-free runs, the issue's definition; also
+on the frames away from faults of the faulty runs), E_max with gate vs none; then a +8 %
+resolution step of one sensor mid-run: time to within 1 %, ATE with and without self-calibration.
 """
 
 from __future__ import annotations
@@ -93,11 +94,27 @@ def fault_scores(sim: Sim, sensor: int):
     return faulty, detected, named, tested_clean, alarms, traj
 
 
+def clean_alarms(sim: Sim) -> tuple[int, int]:
+    """(tested frames, alarms) of the parity gate on a fault-free run."""
+    _, steps, _ = estimate(Method.EKF, sim, keep=True)
+    dec = [r.gate.decision for r in steps if r.gate.decision is not Decision.IDLE]
+    return len(dec), sum(d is not Decision.ACCEPT for d in dec)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way")
+    ap.add_argument("--faults-only", action="store_true", help="only the faulty-sensor part")
     args = ap.parse_args()
     runs = args.runs
+    if not args.faults_only:
+        main_umbmark(runs)
+    main_faults(runs)
+    if not args.faults_only:
+        main_resolution_step()
+
+
+def main_umbmark(runs: int) -> None:
     variants = {m.value: (m, {}) for m in METHODS}
     variants["ekf no-self-cal"] = (Method.EKF, {"self_calibration": False})
 
@@ -112,6 +129,9 @@ def main() -> None:
                          f"{a / base_a:.3f}"])
     print(table(rows, ["surface", "method", "E_max mm", "E_max/thesis", "ATE mm", "ATE/thesis"]))
 
+
+
+def main_faults(runs: int) -> None:
     print("\n== Faulty sensor 2 (bursts ~3 % of time + 0.3 s lift-off), flat ==")
     faults = FaultConfig(burst_rate_hz=0.6, burst_mean_s=0.05, sensors=(2,),
                          liftoffs=(Interval(2, 12.0, 12.3),))
@@ -136,13 +156,20 @@ def main() -> None:
     print(f"fault time fraction {np.mean(frac_time) * 100:.1f} %; faulty frames (error > 5"
           f" sigma) {int(f)}: detected {d / max(f, 1) * 100:.2f} %, named right"
           f" {n / max(d, 1) * 100:.2f} %; false alarms {a / max(c, 1):.2e} per frame"
-          f" (given {p:.0e}, ratio {a / max(c, 1) / p:.2f}) over {int(c)} clean frames")
+          f" (given {p:.0e}, ratio {a / max(c, 1) / p:.2f}) over {int(c)} frames away from"
+          f" faults of the faulty runs")
+    c0, a0 = np.sum([clean_alarms(sim) for _, sim in sims_0], axis=0)
+    print(f"false alarms on fault-free runs {a0 / max(c0, 1):.2e} per frame (given {p:.0e},"
+          f" ratio {a0 / max(c0, 1) / p:.2f}) over {int(c0)} frames")
     base = sc0["ekf"][0]
     rows = [["ekf fault-free", f"{base:.1f}", "1.000", f"{sc0['ekf'][1]:.1f}"]]
     for name, (e, at) in scf.items():
         rows.append([name, f"{e:.1f}", f"{e / base:.3f}", f"{at:.1f}"])
     print(table(rows, ["variant", "E_max mm", "/ekf fault-free", "ATE mm"]))
 
+
+
+def main_resolution_step() -> None:
     print("\n== +8 % resolution step of sensor 2 at 20 s, flat, random drive ==")
     rows = []
     step_t = 20.0

@@ -147,14 +147,17 @@ class EstimatorConfig:
     gate_isolation_prob: float = _setting(
         1.0e-3,
         "1/frame",
-        "Probability with which a consistent pair of sensors fails its 1-relation "
-        "leave-one-out test: the isolation threshold (chi-squared, 1 degree of freedom).",
+        "Isolation: probability with which the four counts of the good sensors fail their "
+        "test (innovation with the motion prior, chi-squared, 4 degrees of freedom); the "
+        "best leave-one-out hypothesis must also beat the second by 2 ln(1/p). Without a "
+        "prior (lsq) the 1-relation parity test at this probability decides.",
     )
     gate_memory_frames: float = _setting(
         4.0,
         "frames",
-        "Time constant of the filtered leave-one-out test ratios (PX4-style) that break "
-        "single-frame ambiguities in isolation; detection itself is never delayed.",
+        "Time constant of the filtered leave-one-out parity ratios (PX4-style): ties of the "
+        "parity-only isolation and the calibration-step detector; detection itself is "
+        "never delayed.",
     )
     # --- standing still -----------------------------------------------------------------
     standstill_frames: int = _setting(

@@ -90,9 +90,14 @@ After ``standstill_frames`` all-zero frames in a row, with the twist predicting 
 pose and covariance are held, and each further all-zero frame costs a comparison (a
 zero-velocity assumption: counts that stay exactly zero mean no motion).
 
-Backends: ``backend="numpy"`` (default) is the fast path; ``backend="filterpy"`` runs the
-same filter on filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` (its predict and
-its Joseph-form update) and is the reference the fast path is tested against (1e-9).
+Backends: ``backend="numba"`` (the default ``"auto"`` when numba is importable) runs a
+moving frame in one compiled kernel (:mod:`estimator._ekf_kernels`: process, parity
+statistic, Joseph update, pose, health) and hands the rare frames (isolation, coast, an
+absent sensor, the distance gate) to the numpy path after the process model;
+``backend="numpy"`` is the numpy-only fast path (the fallback without numba);
+``backend="filterpy"`` runs the same filter on filterpy's
+:class:`~filterpy.kalman.ExtendedKalmanFilter` (its predict and
+its Joseph-form update) and is the reference the fast paths are tested against (1e-9).
 """
 
 from __future__ import annotations
@@ -107,11 +112,17 @@ from estimator.config import EstimatorConfig
 from estimator.gate import DistanceGate, GateOutcome, ParityGate
 from estimator.kinematics import Geometry
 from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.noise import CountNoise
+from estimator.noise import FLOOR_COUNT2, CountNoise
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS, Frame, PoseSample
 from estimator.state import S
 
+try:  # the per-frame kernels (estimator._ekf_kernels); without numba, the numpy path
+    from estimator import _ekf_kernels as _kern
+except ImportError:  # pragma: no cover - numba missing
+    _kern = None
+
+HAVE_NUMBA = _kern is not None
 _N_CALIB = S.dim_calib
 
 try:  # numpy's raw LAPACK gufuncs: the public wrappers cost ~10 us per 6x6 call
@@ -238,10 +249,16 @@ class EkfOdometry:
         gate: Gate = Gate.PARITY,
         self_calibration: bool = True,
         start_time_s: float = 0.0,
-        backend: str = "numpy",
+        backend: str = "auto",
     ) -> None:
-        if backend not in ("numpy", "filterpy"):
-            raise ValueError(f"backend must be 'numpy' or 'filterpy', got {backend!r}")
+        if backend == "auto":
+            backend = "numba" if HAVE_NUMBA else "numpy"
+        if backend not in ("numpy", "numba", "filterpy"):
+            raise ValueError(
+                f"backend must be 'auto', 'numpy', 'numba' or 'filterpy', got {backend!r}"
+            )
+        if backend == "numba" and not HAVE_NUMBA:
+            raise ValueError("backend 'numba' needs numba (pip install numba)")
         cfg: EstimatorConfig = params.estimator
         self.config = cfg
         self.params = params
@@ -314,6 +331,53 @@ class EkfOdometry:
         self._kf = None
         if backend == "filterpy":
             self._kf = _make_filterpy(self.n)
+        self._fast = backend == "numba"
+        if self._fast:
+            self._init_kernel()
+
+    def _init_kernel(self) -> None:
+        cfg = self.config
+        kn = _kern
+        c = np.zeros(kn.N_CFG)
+        c[kn.C_QV], c[kn.C_QW] = self._q_twist[0], self._q_twist[2]
+        c[kn.C_RADIUS] = self._model.mean_radius_mm
+        nz = self._noise
+        c[kn.C_DIST], c[kn.C_JITTER] = nz.dist, nz.jitter_s or 0.0
+        c[kn.C_ASYNC], c[kn.C_INTERVAL] = nz.async_gain or 0.0, nz.interval_s
+        c[kn.C_QUANT2], c[kn.C_FLOOR] = nz.quant2, FLOOR_COUNT2
+        c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
+        # the kernel runs the parity gate's accept branch only; its other decisions, and
+        # every other gate, stay with the gate object (kind 2: kernel for the process only)
+        if self._gate is None:
+            self._gate_kind = 0
+        elif type(self._gate) is ParityGate:
+            self._gate_kind = 1
+            c[kn.C_THR3] = self._gate.threshold3
+            c[kn.C_THR1] = self._gate.threshold1
+            c[kn.C_MEMORY] = self._gate.memory
+        else:
+            self._gate_kind = 2
+        self._kcfg = c
+        m = self._model
+        self._k_args = (
+            np.ascontiguousarray(m.k0, dtype=float),
+            np.ascontiguousarray(m.psi0, dtype=float),
+            np.ascontiguousarray(m.signs, dtype=float),
+            np.ascontiguousarray(m.jp, dtype=float),
+            np.ascontiguousarray(self._q_calib_per_m, dtype=float),
+            np.ascontiguousarray(
+                self._gate.directions if self._gate is not None else np.zeros((3, 2)),
+                dtype=float,
+            ),
+            c,
+        )
+        self._zhat_buf = np.zeros(2 * N_SENSORS)
+        self._r_buf = np.zeros(2 * N_SENSORS)
+        self._ratios_buf = np.zeros(N_SENSORS)
+        self._out_buf = np.zeros(kn.N_OUT)
+        self._prev_buf = np.zeros(2 * N_SENSORS)
+        self._no_filter = np.zeros(N_SENSORS)
+        self._all3 = np.ones(N_SENSORS, dtype=bool)
 
     # ------------------------------------------------------------------ public
     @property
@@ -344,7 +408,7 @@ class EkfOdometry:
         dt = frame.t_end_s - frame.t_start_s
         z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
         self.t_s = frame.t_end_s
-        if not z.any():
+        if not np.count_nonzero(z):
             self._zero_run += 1
             if self._standing:
                 return self._idle_result(frame)
@@ -356,6 +420,8 @@ class EkfOdometry:
         else:
             self._zero_run = 0
             self._standing = False
+        if self._fast:
+            return self._step_kernel(frame, z, dt)
         return self._step(frame, z, dt)
 
     def update_measurement(
@@ -395,13 +461,77 @@ class EkfOdometry:
             rec = GateRecord(frame.t_end_s, self._gate.name, 0.0, 0.0, Decision.IDLE)
         return StepResult(pose, rec, None)
 
-    def _step(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
+    def _step_kernel(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
+        """A frame on the numba kernel; the rare decisions go on to :meth:`_step`."""
+        present = frame.present
+        all_present = bool(present.all()) if isinstance(present, np.ndarray) else all(present)
+        prev = self._prev_zhat_rate
+        have_prev = prev is not None
+        if prev is None:
+            prev = self._prev_buf
+        gk = self._gate_kind
+        gate = self._gate
+        filtered = gate.filtered if gk == 1 else self._no_filter
+        cal = self.self_calibration
+        out = self._out_buf
+        code = _kern.frame_step(
+            self.x, self.P, z, dt, cal, gk, all_present, have_prev, prev,
+            *self._k_args, filtered, self._slow_ratios,
+            self._zhat_buf, self._r_buf, self._ratios_buf, out,
+        )
+        if code != _kern.ACCEPTED:
+            return self._step(frame, z, dt, predicted=True)
+        self._prev_zhat_rate = prev
+        self.last_nis = float(out[_kern.O_NIS])
+        self.last_nis_dof = 2 * N_SENSORS
+        steps = self.calibration_steps
+        if cal and gk == 1 and (self._sampling or self._slow_ratios.max() >= _STEP_OTHER_RATIO):
+            self._watch_steps_tail(z, dt)
+        if self.calibration_steps != steps:
+            health_ok = self._health()  # a step changed P: the full check
+        else:
+            health_ok = self._health(bool(out[_kern.O_HEALTH]))
+        self.updates += 1
+        xx = self.x
+        pose = PoseSample(
+            frame.t_end_s, float(xx[0]), float(xx[1]), float(xx[2]), self.P[:3, :3].copy()
+        )
+        rec = None
+        if gk == 1:
+            detail: dict = {"nis": self.last_nis}
+            if not health_ok:
+                detail["health"] = "fail"
+            rec = GateRecord(
+                frame.t_end_s, gate.name, float(out[_kern.O_STAT]),  # type: ignore[union-attr]
+                self._kcfg[_kern.C_THR3], Decision.ACCEPT, None, detail,
+            )
+        calib = xx[S.calib].copy() if cal else None
+        return StepResult(pose, rec, calib)
+
+    def _step(
+        self, frame: Frame, z: np.ndarray, dt: float, predicted: bool = False
+    ) -> StepResult:
+        """A frame on the numpy (or filterpy) path; ``predicted``: the kernel did step 1."""
         model = self._model
         cfg_cal = self.self_calibration
         x = self.x
         k, psi = model.calibration(x, cfg_cal)
         hv = model.twist_matrix(k, psi)
         tw = x[S.twist]
+        if predicted:
+            r = self._r_buf.copy()
+        else:
+            r = self._predict(x, z, dt, k, hv, tw)
+            x = self.x
+        return self._gate_update(frame, z, dt, k, psi, hv, r)
+
+    def _predict(
+        self, x: np.ndarray, z: np.ndarray, dt: float, k: np.ndarray, hv: np.ndarray,
+        tw: np.ndarray,
+    ) -> np.ndarray:
+        """Step 1 (process) on the numpy or filterpy path; returns the counts' variance R."""
+        model = self._model
+        cfg_cal = self.self_calibration
         # 1. process: twist random walk, calibration random walk (per metre driven)
         qtw = self._q_twist * dt
         qc = None
@@ -432,7 +562,16 @@ class EkfOdometry:
             x[rr_] += zhat
         else:
             self._predict_filterpy(qtw, qc, g, q_rho, zhat)
-            x = self.x
+        return r
+
+    def _gate_update(
+        self, frame: Frame, z: np.ndarray, dt: float, k: np.ndarray, psi: np.ndarray,
+        hv: np.ndarray, r: np.ndarray,
+    ) -> StepResult:
+        """Steps 2-4 (innovation, gate, update, pose) on the numpy or filterpy path."""
+        model = self._model
+        cfg_cal = self.self_calibration
+        x = self.x
         # 2. innovation and its covariance, before any gain
         rho = x[S.residual]
         y = z - rho
@@ -587,9 +726,16 @@ class EkfOdometry:
             self.x = kf.x
             self.P = 0.5 * (kf.P + kf.P.T)
 
-    def _health(self) -> bool:
+    def _health(self, cheap_ok: bool | None = None) -> bool:
+        """The health check; ``cheap_ok``: its finite/diagonal part, already computed."""
         p = self.P
-        ok = math.isfinite(float(self.x.sum()) + float(p.sum())) and float(p.diagonal().min()) >= 0
+        if cheap_ok is None:
+            ok = (
+                math.isfinite(float(self.x.sum()) + float(p.sum()))
+                and float(p.diagonal().min()) >= 0
+            )
+        else:
+            ok = cheap_ok
         if ok and self.updates % self.config.pd_check_every_frames == 0:
             try:
                 # PD up to the exactly-zero rows (pose at the start): add nothing, test the
@@ -607,11 +753,16 @@ class EkfOdometry:
     def _watch_steps(self, outcome: GateOutcome, z: np.ndarray, k: np.ndarray, dt: float) -> None:
         """Calibration-step detector (module docstring, "Calibration steps")."""
         cfg = self.config
-        t = self.t_s
         if outcome.ratios is None:
             return
         lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
         self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(outcome.ratios, 4.0)
+        self._watch_steps_tail(z, dt)
+
+    def _watch_steps_tail(self, z: np.ndarray, dt: float) -> None:
+        """The detector after its filtered ratios were updated (by the kernel or above)."""
+        cfg = self.config
+        t = self.t_s
         if self._slow_ratios.max() < _STEP_OTHER_RATIO:
             if self._sampling:
                 for h in self._step_hist:

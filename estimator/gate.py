@@ -19,12 +19,24 @@ covariance (the full noise model of :mod:`estimator.noise`, plus, in the EKF, th
 calibration uncertainty :math:`H_c P_{cc} H_c^\top`), :math:`\chi^2 = r^\top C^{-1} r`
 against the :math:`\chi^2_3` quantile of the false-alarm probability per frame.
 
-Isolation: when the test fails, sensor j is a candidate when its leave-one-out statistic
-:math:`r_j^2 / C_{jj}` passes the :math:`\chi^2_1` isolation threshold. One candidate:
-isolate it at once (no delay). Several (one relation can be satisfied by chance): the
-filtered test ratios (an exponential memory of each leave-one-out ratio, PX4-style) choose
-the one that has been consistent (filtered ratio below 1 before this frame); if that
-leaves not exactly one, coast. None: coast.
+Isolation: when the test fails, each hypothesis "sensor j is faulty" is scored by the
+innovation of the four other counts against their own covariance, prior included,
+:math:`T_j = y_{-j}^\top S_{-j}^{-1} y_{-j}` (:math:`\chi^2_4` when j is the faulty one:
+its one parity relation plus the three directions the motion prior checks). The parity
+relation alone cannot name the sensor when a fault is nearly orthogonal to one of its two
+relations (a random reading, a lift-off's zero counts: both remaining pairs pass, and at a
+burst's start the filtered ratios cannot tell them apart); the predicted counts can, since
+the faulty sensor's own counts disagree with the predicted motion. The best hypothesis is
+isolated at once (no delay) when the others pass :math:`\chi^2_4` at
+``gate_isolation_prob`` and the second best is worse by at least the margin
+:math:`2\ln(1/p_\mathrm{iso})` (a likelihood ratio of :math:`1/p_\mathrm{iso}` between
+the two hypotheses, both with a free 2-vector fault). Otherwise (and when the covariance
+carries no motion prior, as lsq's :math:`\Sigma = R`) the parity relations alone decide:
+the one sensor whose leave-one-out relation passes :math:`\chi^2_1` at
+``gate_isolation_prob``, ties broken by the filtered ratios (the one below 1 before this
+frame), else coast. The leave-one-out parity ratios :math:`r_j^2 / (C_{jj}\,
+\chi^2_1(p_\mathrm{iso}))` and their exponential memory (PX4-style ``filtered``) also
+feed the calibration-step detector.
 
 The thesis's :math:`\pm 0.5` mm distance rule (:class:`DistanceGate`) uses the same
 relations: :math:`r_{il}` is the first-order change of the distance between sensors i and
@@ -62,6 +74,8 @@ def pair_directions(positions_mm: np.ndarray) -> np.ndarray:
         out[j] = dp / norm
     return out
 
+
+_KEEP = tuple(np.array([a for a in range(2 * N_SENSORS) if a // 2 != j]) for j in range(N_SENSORS))
 
 _SIGNS = np.zeros((len(PAIRS), N_SENSORS))
 for _j, (_i, _l) in enumerate(PAIRS):
@@ -116,6 +130,8 @@ class ParityGate:
         self.threshold3 = float(chi2.isf(config.gate_false_alarm_prob, 3))
         self.threshold1_detect = float(chi2.isf(config.gate_false_alarm_prob, 1))
         self.threshold1 = float(chi2.isf(config.gate_isolation_prob, 1))
+        self.threshold4 = float(chi2.isf(config.gate_isolation_prob, 4))
+        self.margin = 2.0 * math.log(1.0 / config.gate_isolation_prob)
         self.memory = math.exp(-1.0 / max(config.gate_memory_frames, 1e-9))
         self.filtered = np.zeros(len(PAIRS))
         self._all = np.ones(N_SENSORS, dtype=bool)
@@ -143,14 +159,11 @@ class ParityGate:
             self.filtered = lam * previous + (1.0 - lam) * np.minimum(ratios, _CAP)
             if stat <= self.threshold3:
                 return GateOutcome(Decision.ACCEPT, stat, self.threshold3, None, self._all, ratios)
-            cand = np.flatnonzero(ratios <= 1.0)
-            if cand.size > 1:
-                # One relation can pass by chance: keep the candidates whose leave-one-out
-                # test has also passed recently (filtered ratio below 1 before this frame).
-                cand = cand[previous[cand] < _RECENT]
-            if cand.size != 1:
+            j = self.isolate(z, cov)
+            if j is None:
+                j = self._isolate_by_parity(ratios, previous)
+            if j is None:
                 return self._coast(stat, self.threshold3, ratios)
-            j = int(cand[0])
             use = self._all.copy()
             use[j] = False
             return GateOutcome(Decision.ISOLATE, stat, self.threshold3, j + 1, use, ratios)
@@ -161,6 +174,33 @@ class ParityGate:
                 return GateOutcome(Decision.ACCEPT, stat, self.threshold1_detect, None, present)
             return GateOutcome(Decision.COAST, stat, self.threshold1_detect, None, present & False)
         return GateOutcome(Decision.ACCEPT, float("nan"), float("nan"), None, present)
+
+    def leave_one_out(self, z: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """T_j (3,): the innovation statistic of the four counts without sensor j."""
+        out = np.empty(N_SENSORS)
+        for j in range(N_SENSORS):
+            keep = _KEEP[j]
+            zk = z[keep]
+            out[j] = float(zk @ np.linalg.solve(cov[np.ix_(keep, keep)], zk))
+        return out
+
+    def isolate(self, z: np.ndarray, cov: np.ndarray) -> int | None:
+        """The faulty sensor (0-based) when one hypothesis clearly explains the data."""
+        t = self.leave_one_out(z, cov)
+        order = np.argsort(t)
+        best, second = t[order[0]], t[order[1]]
+        if best <= self.threshold4 and second - best >= self.margin:
+            return int(order[0])
+        return None
+
+    @staticmethod
+    def _isolate_by_parity(ratios: np.ndarray, previous: np.ndarray) -> int | None:
+        """Fallback without a usable prior (e.g. lsq, Sigma = R): the one sensor whose
+        leave-one-out parity relation passes, ties broken by the filtered ratios."""
+        cand = np.flatnonzero(ratios <= 1.0)
+        if cand.size > 1:
+            cand = cand[previous[cand] < _RECENT]
+        return int(cand[0]) if cand.size == 1 else None
 
     def _coast(self, stat: float, thr: float, ratios: np.ndarray) -> GateOutcome:
         return GateOutcome(

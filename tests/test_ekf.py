@@ -7,7 +7,7 @@ import pytest
 from estimator_frames import make_run, robot, smooth_twists
 
 from estimator import se2
-from estimator.ekf import EkfOdometry, _Model, exp_jacobian
+from estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
 from estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
 from estimator.methods import Decision, Gate, Method, make_estimator
 from estimator.records import Frame
@@ -166,3 +166,52 @@ def test_extra_measurement_door() -> None:
         np.array([run.truth[-1, 2]]), ekf.x[[S.heading]], h, np.array([[1e-6]])
     )
     assert np.isfinite(nis) and ekf.P[S.heading, S.heading] < before
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize(
+    ("self_cal", "gate"),
+    [(True, Gate.PARITY), (False, Gate.PARITY), (True, Gate.NONE), (True, Gate.DISTANCE)],
+)
+def test_numba_kernel_matches_numpy_path(self_cal: bool, gate: Gate) -> None:
+    # The compiled per-frame kernel against the numpy path, with a fault (isolation) and
+    # an absent sensor (the kernel's fallback), to 1e-9.
+    p, run = _run(seed=3)
+    fast = EkfOdometry(p, self_calibration=self_cal, gate=gate, backend="numba")
+    ref = EkfOdometry(p, self_calibration=self_cal, gate=gate, backend="numpy")
+    frames = list(run.frames)
+    z = frames[600].counts.copy()
+    z[2] += 40.0
+    frames[600] = Frame(frames[600].t_start_s, frames[600].t_end_s, z, frames[600].present)
+    for k in range(900, 910):
+        f = frames[k]
+        counts = f.counts.copy()
+        counts[1] = 0.0
+        frames[k] = Frame(f.t_start_s, f.t_end_s, counts, np.array([True, False, True]))
+    for f in frames:
+        a, b = fast.update(f), ref.update(f)
+        if b.gate is not None:
+            assert a.gate.decision is b.gate.decision
+            assert a.gate.sensor == b.gate.sensor
+            assert a.gate.statistic == pytest.approx(b.gate.statistic, rel=1e-9, abs=1e-12)
+        assert a.pose.x_mm == pytest.approx(b.pose.x_mm, rel=1e-9, abs=1e-9)
+    scale = np.abs(ref.P).max()
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-9 * scale)
+    assert fast.updates == ref.updates and fast.health_failures == ref.health_failures == 0
+    assert fast.last_nis == pytest.approx(ref.last_nis, rel=1e-9)
+
+
+def test_without_numba_the_numpy_path_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    import estimator.ekf as ekf_mod
+
+    monkeypatch.setattr(ekf_mod, "_kern", None)
+    monkeypatch.setattr(ekf_mod, "HAVE_NUMBA", False)
+    p, run = _run(n=200)
+    ekf = EkfOdometry(p)
+    assert not ekf._fast
+    for f in run.frames:
+        ekf.update(f)
+    assert ekf.health_failures == 0
+    with pytest.raises(ValueError, match="numba"):
+        EkfOdometry(p, backend="numba")

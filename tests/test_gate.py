@@ -174,3 +174,32 @@ def test_lsq_with_gate_runs_fault_free() -> None:
     rate = _false_alarm_rate(LeastSquaresOdometry(p), run.frames)
     assert rate < 2.0 * p.estimator.gate_false_alarm_prob
     assert replace  # keep import used
+
+
+@pytest.mark.parametrize("sensor", [1, 2, 3])
+def test_prior_names_a_fault_that_one_parity_relation_misses(sensor: int) -> None:
+    # GIVEN counts with a motion prior (twist covariance P_v) and a fault of sensor j
+    # orthogonal to one of its two parity relations (the other pair passes by chance),
+    # WHEN the gate tests them with fresh memory, THEN it isolates j (the parity relations
+    # alone would leave two candidates and coast).
+    rng = np.random.default_rng(10 + sensor)
+    p = robot()
+    g = Geometry.from_params(p)
+    hv = twist_jacobian(g)
+    pv = np.diag([0.05**2, 0.05**2, 0.001**2])
+    cov = hv @ pv @ hv.T + np.eye(6) * 0.3**2
+    j = sensor - 1
+    hits = 0
+    for _ in range(100):
+        gate = ParityGate(g.positions_mm, p.estimator)
+        b = gate.matrix(g.counts_per_mm, g.orientations_rad, g.y_signs)
+        z = hv @ rng.multivariate_normal(np.zeros(3), pv) + rng.normal(0, 0.3, 6)
+        other = [k for k in range(3) if k != j][0]  # a relation containing sensor j
+        row = b[other, 2 * j : 2 * j + 2]
+        f = np.array([-row[1], row[0]]) / np.hypot(*row)  # invisible to that relation
+        z[2 * j : 2 * j + 2] += f * rng.uniform(10, 30)
+        out = gate.test(b, z, cov, np.ones(3, bool))
+        assert out.decision is not Decision.ACCEPT
+        assert out.decision is Decision.COAST or out.sensor == sensor
+        hits += out.decision is Decision.ISOLATE
+    assert hits >= 99

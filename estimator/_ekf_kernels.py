@@ -1,0 +1,411 @@
+r"""numba kernels of the EKF's per-frame hot path (see :mod:`estimator.ekf`).
+
+One call, :func:`frame_step`, does a whole moving frame on plain float64 arrays, in place:
+the process model, the innovation and its covariance, the parity test's statistic and
+leave-one-out ratios, and, in the common case (all three sensors present, the parity test
+accepts, or no gate), the Joseph update with all six rows, the re-anchoring of the count
+residual, the pose propagation and the cheap health check. Anything else (isolation,
+coasting, an absent sensor, the distance gate, a non-PD innovation covariance) returns
+after the process model with :data:`FALLBACK`, and :class:`~estimator.ekf.EkfOdometry`
+finishes the frame on its numpy path with the gate object (the decisions stay in
+:mod:`estimator.gate`). The arithmetic is the numpy path's, operation for operation up to
+summation order (tested to 1e-9 against it and against filterpy).
+
+Why numba: a frame is ~40 small numpy calls on 21 x 21 matrices, each ~1-3 us of call
+overhead; the target (issue 3) is 20,000 frames/s on one core, 50 us per frame.
+``cache=True`` keeps the compile (a few seconds) to the first run on a machine.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ACCEPTED = 0  # the frame is done: update, pose, health
+FALLBACK = 1  # only the process model was applied: the caller finishes the frame
+
+# Layout of ``cfg`` (float64 vector), built by EkfOdometry.
+C_QV, C_QW, C_RADIUS, C_DIST, C_JITTER, C_ASYNC, C_INTERVAL = 0, 1, 2, 3, 4, 5, 6
+C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR = 7, 8, 9, 10, 11, 12
+N_CFG = 13
+# Layout of ``out`` (float64 vector).
+O_STAT, O_NIS, O_HEALTH = 0, 1, 2
+N_OUT = 3
+
+_POSE, _TW, _CAL, _RHO, _N = 0, 3, 6, 15, 21
+_SMALL_ANGLE = 1e-6  # as estimator.se2
+_CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
+_STEP_CAP = 4.0  # as EkfOdometry._watch_steps
+
+
+@njit(cache=True)
+def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
+    """out = a^{-1} for SPD a (n x n) via Cholesky; False if not PD."""
+    low = np.zeros((n, n))
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= low[j, k] * low[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= low[i, k] * low[j, k]
+            low[i, j] = v / d
+    # inverse of the lower factor
+    li = np.zeros((n, n))
+    for j in range(n):
+        li[j, j] = 1.0 / low[j, j]
+        for i in range(j + 1, n):
+            v = 0.0
+            for k in range(j, i):
+                v -= low[i, k] * li[k, j]
+            li[i, j] = v / low[i, i]
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.0
+            for k in range(j, n):
+                v += li[k, i] * li[k, j]
+            out[i, j] = v
+            out[j, i] = v
+    return True
+
+
+@njit(cache=True)
+def _exp_jacobian(ux, uy, th, ej):  # noqa: ANN001, ANN202
+    """estimator.ekf.exp_jacobian into ej (3, 3)."""
+    if abs(th) < 1e-2:
+        t2 = th * th
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = th * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+        da = th * (-1.0 / 3.0 + t2 / 30.0)
+        db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0
+    else:
+        sn, cs = math.sin(th), math.cos(th)
+        half = math.sin(0.5 * th)
+        one_minus_cos = 2.0 * half * half
+        a, b = sn / th, one_minus_cos / th
+        da = (th * cs - sn) / (th * th)
+        db = (th * sn - one_minus_cos) / (th * th)
+    ej[0, 0] = a
+    ej[0, 1] = -b
+    ej[0, 2] = da * ux - db * uy
+    ej[1, 0] = b
+    ej[1, 1] = a
+    ej[1, 2] = db * ux + da * uy
+    ej[2, 0] = 0.0
+    ej[2, 1] = 0.0
+    ej[2, 2] = 1.0
+
+
+@njit(cache=True)
+def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
+    """Pose <- pose (+) exp(twist dt), P <- F P F^T, symmetrised (EkfOdometry._propagate_pose)."""
+    n = x.shape[0]
+    ux, uy, th = x[_TW] * dt, x[_TW + 1] * dt, x[_TW + 2] * dt
+    if abs(th) < _SMALL_ANGLE:
+        t2 = th * th
+        sa, sb = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
+    else:
+        half = 0.5 * th
+        sa, sb = math.sin(th) / th, 2.0 * math.sin(half) ** 2 / th
+    dx, dy = sa * ux - sb * uy, sb * ux + sa * uy
+    phi = x[2]
+    c, s = math.cos(phi), math.sin(phi)
+    fp = np.eye(3)
+    fp[0, 2] = -s * dx - c * dy
+    fp[1, 2] = c * dx - s * dy
+    ej = np.empty((3, 3))
+    _exp_jacobian(ux, uy, th, ej)
+    ft = np.empty((3, 3))
+    for j in range(3):
+        ft[0, j] = (c * ej[0, j] - s * ej[1, j]) * dt
+        ft[1, j] = (s * ej[0, j] + c * ej[1, j]) * dt
+        ft[2, j] = ej[2, j] * dt
+    nx0 = x[0] + c * dx - s * dy
+    nx1 = x[1] + s * dx + c * dy
+    nx2 = phi + th
+    # rows: P[pose] = fp P[pose] + ft P[twist]
+    g = np.empty((3, n))
+    for i in range(3):
+        for j in range(n):
+            v = 0.0
+            for k in range(3):
+                v += fp[i, k] * p[k, j] + ft[i, k] * p[_TW + k, j]
+            g[i, j] = v
+    for i in range(3):
+        for j in range(n):
+            p[i, j] = g[i, j]
+    # columns: P[:, pose] = P[:, pose] fp^T + P[:, twist] ft^T (with the new rows)
+    col = np.empty((n, 3))
+    for i in range(n):
+        for j in range(3):
+            v = 0.0
+            for k in range(3):
+                v += p[i, k] * fp[j, k] + p[i, _TW + k] * ft[j, k]
+            col[i, j] = v
+    for i in range(n):
+        for j in range(3):
+            p[i, j] = col[i, j]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = v
+            p[j, i] = v
+    x[0] = nx0
+    x[1] = nx1
+    x[2] = nx2
+
+
+@njit(cache=True)
+def frame_step(  # noqa: ANN201, PLR0913
+    x, p, z, dt, self_cal, gate_kind, all_present, have_prev, prev_rate,  # noqa: ANN001
+    k0, psi0, signs, jp, qcal, dirs, cfg, filtered, slow,  # noqa: ANN001
+    zhat_out, r_out, ratios_out, out,  # noqa: ANN001
+):
+    """One frame; returns ACCEPTED or FALLBACK (module docstring).
+
+    gate_kind: 0 no gate, 1 parity, 2 other (always FALLBACK after the process model).
+    ``prev_rate`` (6,) is read (the previous frame's predicted count rate, when
+    ``have_prev``) and, on ACCEPTED, overwritten with this frame's. ``filtered`` (the
+    gate's filtered ratios) and ``slow`` (the step detector's) are updated on ACCEPTED.
+    """
+    n = x.shape[0]
+    # --- calibration and the twist matrix H_v (6, 3)
+    k = np.empty((3, 2))
+    psi = np.empty(3)
+    for i in range(3):
+        if self_cal:
+            k[i, 0] = k0[i, 0] * math.exp(x[_CAL + 3 * i])
+            k[i, 1] = k0[i, 1] * math.exp(x[_CAL + 3 * i + 1])
+            psi[i] = psi0[i] + x[_CAL + 3 * i + 2]
+        else:
+            k[i, 0] = k0[i, 0]
+            k[i, 1] = k0[i, 1]
+            psi[i] = psi0[i]
+    hv = np.empty((6, 3))
+    for i in range(3):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        kx = k[i, 0]
+        ky = signs[i] * k[i, 1]
+        jx, jy = jp[i, 0], jp[i, 1]
+        hv[2 * i, 0] = kx * c
+        hv[2 * i, 1] = kx * s
+        hv[2 * i, 2] = kx * (c * jx + s * jy)
+        hv[2 * i + 1, 0] = -ky * s
+        hv[2 * i + 1, 1] = ky * c
+        hv[2 * i + 1, 2] = ky * (-s * jx + c * jy)
+    tw0, tw1, tw2 = x[_TW], x[_TW + 1], x[_TW + 2]
+    # --- 1. process noise: twist, calibration (per metre driven)
+    p[_TW, _TW] += cfg[C_QV] * dt
+    p[_TW + 1, _TW + 1] += cfg[C_QV] * dt
+    p[_TW + 2, _TW + 2] += cfg[C_QW] * dt
+    if self_cal:
+        dist_m = (math.hypot(tw0, tw1) + abs(tw2) * cfg[C_RADIUS]) * dt
+        f = dist_m * 1e-3
+        for i in range(9):
+            for j in range(9):
+                p[_CAL + i, _CAL + j] += qcal[i, j] * f
+    zrate = np.empty(6)
+    zhat = np.empty(6)
+    for i in range(6):
+        zrate[i] = hv[i, 0] * tw0 + hv[i, 1] * tw1 + hv[i, 2] * tw2
+        zhat[i] = zrate[i] * dt
+    # G (6, 12): d zhat / d (twist, calibration)
+    nm = 12
+    g = np.zeros((6, nm))
+    for i in range(6):
+        for j in range(3):
+            g[i, j] = hv[i, j] * dt
+    if self_cal:
+        for i in range(3):
+            zx, zy = zhat[2 * i], zhat[2 * i + 1]
+            ratio = k[i, 0] / k[i, 1]
+            g[2 * i, 3 + 3 * i] = zx
+            g[2 * i + 1, 3 + 3 * i + 1] = zy
+            g[2 * i, 3 + 3 * i + 2] = signs[i] * ratio * zy
+            g[2 * i + 1, 3 + 3 * i + 2] = -signs[i] * zx / ratio
+    # process variance of the residual (estimator.noise.CountNoise.process_variance)
+    q_rho = np.empty(6)
+    jit = math.sqrt(2.0) * cfg[C_JITTER] / dt if cfg[C_JITTER] != 0.0 else 0.0
+    ga = 0.0
+    if have_prev and cfg[C_ASYNC] != 0.0:
+        ga = cfg[C_ASYNC] * cfg[C_INTERVAL] / dt if dt > 0 else 0.0
+    half_q = cfg[C_QUANT2] * 0.5
+    for i in range(6):
+        a = abs(zhat[i])
+        v = cfg[C_DIST] * a
+        if cfg[C_JITTER] != 0.0:
+            v += (jit * a) ** 2
+        if have_prev and cfg[C_ASYNC] != 0.0:
+            v += (ga * ((zrate[i] - prev_rate[i]) * dt)) ** 2
+        q_rho[i] = v
+        m = max(a, abs(z[i]))
+        r_out[i] = min(m, half_q) + cfg[C_FLOOR]
+        zhat_out[i] = zhat[i]
+    # rows of the residual: P[rho] += G P[motion]
+    tmp = np.empty((6, n))
+    for i in range(6):
+        for j in range(n):
+            v = 0.0
+            for l in range(nm):
+                v += g[i, l] * p[_TW + l, j]
+            tmp[i, j] = v
+    for i in range(6):
+        for j in range(n):
+            p[_RHO + i, j] += tmp[i, j]
+    # columns: P[:, rho] += P[:, motion] G^T (with the new rows)
+    tmp2 = np.empty((n, 6))
+    for i in range(n):
+        for j in range(6):
+            v = 0.0
+            for l in range(nm):
+                v += p[i, _TW + l] * g[j, l]
+            tmp2[i, j] = v
+    for i in range(n):
+        for j in range(6):
+            p[i, _RHO + j] += tmp2[i, j]
+    for i in range(6):
+        p[_RHO + i, _RHO + i] += q_rho[i]
+        x[_RHO + i] += zhat[i]
+    if gate_kind == 2 or not all_present:
+        return FALLBACK
+    # --- 2. innovation and its covariance
+    y = np.empty(6)
+    sm = np.empty((6, 6))
+    for i in range(6):
+        y[i] = z[i] - x[_RHO + i]
+        for j in range(6):
+            sm[i, j] = p[_RHO + i, _RHO + j]
+        sm[i, i] += r_out[i]
+    # --- 3. the parity test (estimator.gate.ParityGate.test, its accept branch)
+    if gate_kind == 1:
+        b = np.zeros((3, 6))
+        for i in range(3):
+            c, s = math.cos(psi[i]), math.sin(psi[i])
+            ix = 1.0 / k[i, 0]
+            iy = signs[i] / k[i, 1]
+            m00, m01, m10, m11 = c * ix, -s * iy, s * ix, c * iy
+            for j in range(3):
+                # relation j is the pair without sensor j: (1, 2), (0, 2), (0, 1)
+                if i == j:
+                    continue
+                sg = 1.0 if i == (1 if j == 0 else 0) else -1.0
+                b[j, 2 * i] = sg * (dirs[j, 0] * m00 + dirs[j, 1] * m10)
+                b[j, 2 * i + 1] = sg * (dirs[j, 0] * m01 + dirs[j, 1] * m11)
+        rr = np.zeros(3)
+        bs = np.zeros((3, 6))
+        for j in range(3):
+            for i in range(6):
+                rr[j] += b[j, i] * y[i]
+                v = 0.0
+                for l in range(6):
+                    v += b[j, l] * sm[l, i]
+                bs[j, i] = v
+        cc = np.zeros((3, 3))
+        for j in range(3):
+            for i in range(3):
+                v = 0.0
+                for l in range(6):
+                    v += bs[j, l] * b[i, l]
+                cc[j, i] = v
+        ci = np.empty((3, 3))
+        if not _chol_inv(cc, 3, ci):
+            return FALLBACK
+        stat = 0.0
+        for j in range(3):
+            for i in range(3):
+                stat += rr[j] * ci[j, i] * rr[i]
+        out[O_STAT] = stat
+        if not stat <= cfg[C_THR3]:
+            return FALLBACK
+        for j in range(3):
+            ratios_out[j] = rr[j] * rr[j] / (cc[j, j] * cfg[C_THR1])
+    si = np.empty((6, 6))
+    if not _chol_inv(sm, 6, si):
+        return FALLBACK
+    # the gate accepted: its memory of the leave-one-out ratios, the step detector's
+    if gate_kind == 1:
+        lam = cfg[C_MEMORY]
+        for j in range(3):
+            filtered[j] = lam * filtered[j] + (1.0 - lam) * min(ratios_out[j], _CAP)
+        if self_cal:
+            w = cfg[C_STEP_WINDOW]
+            lam2 = math.exp(-dt / max(w, dt))
+            for j in range(3):
+                slow[j] = lam2 * slow[j] + (1.0 - lam2) * min(ratios_out[j], _STEP_CAP)
+    # --- Joseph update with all six rows (thin form, as the numpy path)
+    nis = 0.0
+    for i in range(6):
+        for j in range(6):
+            nis += y[i] * si[i, j] * y[j]
+    out[O_NIS] = nis
+    kg = np.empty((n, 6))
+    for i in range(n):
+        for j in range(6):
+            v = 0.0
+            for l in range(6):
+                v += p[i, _RHO + l] * si[l, j]
+            kg[i, j] = v
+    ks = np.empty((n, 6))
+    for i in range(n):
+        for j in range(6):
+            v = 0.0
+            for l in range(6):
+                v += kg[i, l] * sm[l, j]
+            ks[i, j] = v
+    dx = np.empty(n)
+    for i in range(n):
+        v = 0.0
+        for l in range(6):
+            v += kg[i, l] * y[l]
+        dx[i] = v
+    pn = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            kp_ij = 0.0
+            kp_ji = 0.0
+            kk = 0.0
+            for l in range(6):
+                kp_ij += kg[i, l] * p[j, _RHO + l]
+                kp_ji += kg[j, l] * p[i, _RHO + l]
+                kk += ks[i, l] * kg[j, l]
+            a_ij = p[i, j] - kp_ij - kp_ji + kk
+            if i == j:
+                pn[i, i] = a_ij
+            else:
+                kk2 = 0.0
+                for l in range(6):
+                    kk2 += ks[j, l] * kg[i, l]
+                a_ji = p[j, i] - kp_ji - kp_ij + kk2
+                v = 0.5 * (a_ij + a_ji)
+                pn[i, j] = v
+                pn[j, i] = v
+    for i in range(n):
+        for j in range(n):
+            p[i, j] = pn[i, j]
+    for i in range(n):
+        x[i] += dx[i]
+    # re-anchor the residual on the counts
+    for i in range(6):
+        x[_RHO + i] -= z[i]
+    # --- 4. the pose with the posterior twist
+    propagate_pose(x, p, dt)
+    for i in range(6):
+        prev_rate[i] = hv[i, 0] * x[_TW] + hv[i, 1] * x[_TW + 1] + hv[i, 2] * x[_TW + 2]
+    # --- health: finite, non-negative diagonal
+    tot = 0.0
+    dmin = np.inf
+    for i in range(n):
+        tot += x[i]
+        for j in range(n):
+            tot += p[i, j]
+        if p[i, i] < dmin:
+            dmin = p[i, i]
+    out[O_HEALTH] = 1.0 if (math.isfinite(tot) and dmin >= 0.0) else 0.0
+    return ACCEPTED
