@@ -183,9 +183,7 @@ def exp_jacobian(u: np.ndarray) -> np.ndarray:
         a, b = sn / th, one_minus_cos / th
         da = (th * cs - sn) / (th * th)
         db = (th * sn - one_minus_cos) / (th * th)
-    return np.array(
-        [[a, -b, da * ux - db * uy], [b, a, db * ux + da * uy], [0.0, 0.0, 1.0]]
-    )
+    return np.array([[a, -b, da * ux - db * uy], [b, a, db * ux + da * uy], [0.0, 0.0, 1.0]])
 
 
 class _Model:
@@ -322,6 +320,7 @@ class EkfOdometry:
         self.last_nis_dof = 0
         self._zero_run = 0
         self._standing = False
+        self._held_pose: tuple | None = None
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
         self._step_hist = [deque() for _ in range(N_SENSORS)]
         self._slow_ratios = np.zeros(N_SENSORS)
@@ -406,9 +405,9 @@ class EkfOdometry:
     def update(self, frame: Frame) -> StepResult:
         """Advance by one frame: process, gate, update, pose (see the module docstring)."""
         dt = frame.t_end_s - frame.t_start_s
-        z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
         self.t_s = frame.t_end_s
-        if not np.count_nonzero(z):
+        counts = frame.counts
+        if not (counts.any() if isinstance(counts, np.ndarray) else np.any(counts)):
             self._zero_run += 1
             if self._standing:
                 return self._idle_result(frame)
@@ -420,6 +419,8 @@ class EkfOdometry:
         else:
             self._zero_run = 0
             self._standing = False
+            self._held_pose = None
+        z = np.asarray(counts, dtype=float).reshape(2 * N_SENSORS)
         if self._fast:
             return self._step_kernel(frame, z, dt)
         return self._step(frame, z, dt)
@@ -436,6 +437,7 @@ class EkfOdometry:
         H = np.atleast_2d(np.asarray(H, dtype=float))[:, : self.n]
         R = np.atleast_2d(np.asarray(R, dtype=float))
         y = z - h
+        self._held_pose = None  # the pose may move
         s = H @ self.P @ H.T + R
         nis = float(y @ np.linalg.solve(s, y))
         self._joseph(H, R, y, s)
@@ -449,17 +451,18 @@ class EkfOdometry:
         return bool(np.abs(zhat).max() < self.config.standstill_counts)
 
     def _idle_result(self, frame: Frame) -> StepResult:
-        pose = PoseSample(
-            frame.t_end_s,
-            float(self.x[0]),
-            float(self.x[1]),
-            float(self.x[2]),
-            self.P[S.pose, S.pose].copy(),
+        # Standing, the pose and its covariance are held: build them once per standstill
+        # (the covariance read-only, since every frame's sample shares it).
+        held = self._held_pose
+        if held is None:
+            cov = self.P[S.pose, S.pose].copy()
+            cov.flags.writeable = False
+            held = self._held_pose = (float(self.x[0]), float(self.x[1]), float(self.x[2]), cov)
+        t = frame.t_end_s
+        rec = (
+            None if self._gate is None else GateRecord(t, self._gate.name, 0.0, 0.0, Decision.IDLE)
         )
-        rec = None
-        if self._gate is not None:
-            rec = GateRecord(frame.t_end_s, self._gate.name, 0.0, 0.0, Decision.IDLE)
-        return StepResult(pose, rec, None)
+        return StepResult(PoseSample(t, *held), rec, None)
 
     def _step_kernel(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
         """A frame on the numba kernel; the rare decisions go on to :meth:`_step`."""
@@ -475,9 +478,22 @@ class EkfOdometry:
         cal = self.self_calibration
         out = self._out_buf
         code = _kern.frame_step(
-            self.x, self.P, z, dt, cal, gk, all_present, have_prev, prev,
-            *self._k_args, filtered, self._slow_ratios,
-            self._zhat_buf, self._r_buf, self._ratios_buf, out,
+            self.x,
+            self.P,
+            z,
+            dt,
+            cal,
+            gk,
+            all_present,
+            have_prev,
+            prev,
+            *self._k_args,
+            filtered,
+            self._slow_ratios,
+            self._zhat_buf,
+            self._r_buf,
+            self._ratios_buf,
+            out,
         )
         if code != _kern.ACCEPTED:
             return self._step(frame, z, dt, predicted=True)
@@ -502,15 +518,18 @@ class EkfOdometry:
             if not health_ok:
                 detail["health"] = "fail"
             rec = GateRecord(
-                frame.t_end_s, gate.name, float(out[_kern.O_STAT]),  # type: ignore[union-attr]
-                self._kcfg[_kern.C_THR3], Decision.ACCEPT, None, detail,
+                frame.t_end_s,
+                gate.name,
+                float(out[_kern.O_STAT]),  # type: ignore[union-attr]
+                self._kcfg[_kern.C_THR3],
+                Decision.ACCEPT,
+                None,
+                detail,
             )
         calib = xx[S.calib].copy() if cal else None
         return StepResult(pose, rec, calib)
 
-    def _step(
-        self, frame: Frame, z: np.ndarray, dt: float, predicted: bool = False
-    ) -> StepResult:
+    def _step(self, frame: Frame, z: np.ndarray, dt: float, predicted: bool = False) -> StepResult:
         """A frame on the numpy (or filterpy) path; ``predicted``: the kernel did step 1."""
         model = self._model
         cfg_cal = self.self_calibration
@@ -526,7 +545,12 @@ class EkfOdometry:
         return self._gate_update(frame, z, dt, k, psi, hv, r)
 
     def _predict(
-        self, x: np.ndarray, z: np.ndarray, dt: float, k: np.ndarray, hv: np.ndarray,
+        self,
+        x: np.ndarray,
+        z: np.ndarray,
+        dt: float,
+        k: np.ndarray,
+        hv: np.ndarray,
         tw: np.ndarray,
     ) -> np.ndarray:
         """Step 1 (process) on the numpy or filterpy path; returns the counts' variance R."""
@@ -565,8 +589,14 @@ class EkfOdometry:
         return r
 
     def _gate_update(
-        self, frame: Frame, z: np.ndarray, dt: float, k: np.ndarray, psi: np.ndarray,
-        hv: np.ndarray, r: np.ndarray,
+        self,
+        frame: Frame,
+        z: np.ndarray,
+        dt: float,
+        k: np.ndarray,
+        psi: np.ndarray,
+        hv: np.ndarray,
+        r: np.ndarray,
     ) -> StepResult:
         """Steps 2-4 (innovation, gate, update, pose) on the numpy or filterpy path."""
         model = self._model
@@ -610,8 +640,12 @@ class EkfOdometry:
                 hsel[np.arange(idx.size), idx] = 1.0
                 kf = self._kf
                 kf.x, kf.P = self.x, self.P
-                kf.update(yr + hsel @ self.x, lambda _x, h=hsel: h, lambda _x, h=hsel: h @ _x,
-                          R=np.diag(rr))
+                kf.update(
+                    yr + hsel @ self.x,
+                    lambda _x, h=hsel: h,
+                    lambda _x, h=hsel: h @ _x,
+                    R=np.diag(rr),
+                )
                 self.x = kf.x
                 self.P = 0.5 * (kf.P + kf.P.T)
             self.last_nis_dof = int(yr.size)
@@ -657,7 +691,11 @@ class EkfOdometry:
         return StepResult(pose, rec, calib)
 
     def _predict_filterpy(
-        self, qtw: np.ndarray, qc: np.ndarray | None, g: np.ndarray, q_rho: np.ndarray,
+        self,
+        qtw: np.ndarray,
+        qc: np.ndarray | None,
+        g: np.ndarray,
+        q_rho: np.ndarray,
         zhat: np.ndarray,
     ) -> None:
         kf = self._kf

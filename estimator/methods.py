@@ -9,8 +9,9 @@ is one call and one record.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-from typing import Protocol
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -37,8 +38,12 @@ class Decision(enum.Enum):
     IDLE = "idle"  # nothing moved: no test needed
 
 
-@dataclass(frozen=True)
-class GateRecord:
+_NO_DETAIL: Mapping[str, object] = MappingProxyType({})
+
+
+# The per-frame values are NamedTuples, not frozen dataclasses: as immutable, and a quarter
+# of the cost to build (0.26 us against 1.0 us), which is most of a standing frame's cost.
+class GateRecord(NamedTuple):
     """One frame's gate decision (the gate log's JSON Lines row).
 
     ``statistic`` and ``threshold`` are in the gate's own unit (chi-squared for parity,
@@ -52,7 +57,7 @@ class GateRecord:
     threshold: float
     decision: Decision
     sensor: int | None = None
-    detail: dict = field(default_factory=dict)
+    detail: Mapping[str, object] = _NO_DETAIL
 
     def to_json_dict(self) -> dict:
         out = {
@@ -67,8 +72,7 @@ class GateRecord:
         return out
 
 
-@dataclass(frozen=True)
-class StepResult:
+class StepResult(NamedTuple):
     """What one frame gave: the pose after it, and the gate's record (None without gate)."""
 
     pose: PoseSample

@@ -9,6 +9,7 @@ right-handed sensor frame, see :mod:`estimator.kinematics`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -88,9 +89,11 @@ class Frame:
         return bool(np.any(self.counts != 0.0))
 
 
-@dataclass(frozen=True, slots=True)
-class PoseSample:
-    """An estimated or true pose in the field frame at ``t_s``: mm, rad (CCW positive)."""
+class PoseSample(NamedTuple):
+    """An estimated or true pose in the field frame at ``t_s``: mm, rad (CCW positive).
+
+    A NamedTuple (immutable, cheap to build: one per frame, also while standing).
+    """
 
     t_s: float
     x_mm: float
