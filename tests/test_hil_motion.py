@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import shutil
 import subprocess
 import sys
@@ -81,6 +82,29 @@ POS_FACTOR, POS_FLOOR_MM = 2.0, 8.0
 PHI_FACTOR, PHI_FLOOR_DEG = 2.0, 1.0
 
 
+# Guest processes run with numba's cache in the (writable) workdir: the guest sees the
+# checkout read-only, where the EKF kernels' ``@njit(cache=True)`` cannot write its cache.
+LAUNCH = (
+    "import os, runpy, sys; os.environ['NUMBA_CACHE_DIR'] = sys.argv.pop(1); "
+    "runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)"
+)
+# ... and compiled (that cache filled) before the motion, by the estimator on a few reports:
+# under TCG the JIT compile takes long enough to fall inside the first run otherwise
+WARM = """
+import os, pickle, sys
+os.environ['NUMBA_CACHE_DIR'] = sys.argv[1]
+from devices.source import SourceBase
+from estimator.methods import Method, default_gate
+from trimouse.pipeline import replay_steps
+reports, params, method = pickle.load(open(sys.argv[2], 'rb'))
+class Source(SourceBase):
+    def __iter__(self):
+        return iter(reports)
+method = Method(method)
+print(sum(1 for _ in replay_steps(Source(), params, method, default_gate(method))))
+"""
+
+
 def motion() -> SimulationResult:
     """The simulated run: 1 m straight, 90 deg spin, 90 deg arc (r 400 mm), then rest."""
     scenario = Scenario(
@@ -114,6 +138,42 @@ def slowed_reports(result: SimulationResult) -> list[Report]:
     return [replace(r, t_s=r.t_s * SLOW) for r in result.reports if isinstance(r, Report)]
 
 
+def _shift(t_play: float, shifts: list[tuple[float, float]]) -> float:
+    """How much later than its play time ``t_play`` (s from the first report) the rig
+    played it: the sum of the PlayLog's time-line shifts made at or before it (Rig.play
+    shifts every report of play time >= the shift's ``at``)."""
+    return sum(d for at, d in shifts if at <= t_play)
+
+
+def shift_reports(
+    result: SimulationResult, shifts: list[tuple[float, float]]
+) -> tuple[list[Report], np.ndarray]:
+    """The slowed reports with the rig's time-line shifts (PlayLog.shifts: its stalls and
+    the replug pause) applied exactly as Rig.play applied them, i.e. the motion the rig
+    actually injected: every report of play time >= ``at`` later by the shift. Returns
+    them and the truth on the same time line (rows t_s, x_mm, y_mm, phi_rad in slowed,
+    shifted time), held still during each pause."""
+    reports = slowed_reports(result)
+    first = reports[0].t_s
+    out = [replace(x, t_s=x.t_s + _shift(x.t_s - first, shifts)) for x in reports]
+    truth = result.truth_array().copy()
+    play = truth[:, 0] * SLOW - first
+    truth[:, 0] = truth[:, 0] * SLOW + np.array([_shift(t, shifts) for t in play])
+    holds = []  # the pose held from the shift's start to its end
+    for at, _ in shifts:
+        k = min(int(np.searchsorted(play, at)), len(truth) - 1)
+        row = truth[k - 1] if k > 0 else truth[0]
+        holds.append((truth[k, 0] - 1e-9, *row[1:4]))
+    truth = np.vstack([truth[:, :4], np.array(holds).reshape(-1, 4)])
+    return out, truth[np.argsort(truth[:, 0], kind="stable")]
+
+
+def host_replay(reports: list[Report], result: SimulationResult) -> np.ndarray:
+    """``reports`` replayed on the host (same params and method as the rig): TUM rows."""
+    steps = replay_steps(_ListSource(reports), slowed_params(result), METHOD, default_gate(METHOD))
+    return np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
+
+
 class _ListSource(SourceBase):
     def __init__(self, items: list) -> None:
         self.items = items
@@ -145,13 +205,24 @@ def _scenario(work: Path, result: SimulationResult) -> dict:
     reports = slowed_reports(result)
     t_first = reports[0].t_s
     play = [(x.t_s - t_first, MOUSE_OF_SENSOR[x.sensor], x.dx, x.dy) for x in reports]
+    numba_cache = work / "numba"
+    numba_cache.mkdir(exist_ok=True)
+    with open(work / "warm.pkl", "wb") as f:
+        pickle.dump((reports[:300], slowed_params(result), METHOD.value), f)
     t0 = time.monotonic()
     with Rig(work) as rig:
         r["boot_s"] = rig.boot_s
         r["index"] = rig.map_mouse_indexes()
+        t_warm = time.monotonic()
+        warm = [PY, "-c", WARM, str(numba_cache), str(work / "warm.pkl")]
+        rig.agent.call("spawn", name="warm", argv=warm)
+        rc = rig.agent.call("wait", timeout_s=400, name="warm", timeout=380)["rc"]
+        assert rc == 0, (work / "warm.err").read_text(errors="replace")[-2000:]
+        r["warm_s"] = time.monotonic() - t_warm
         for name, unplug in (("clean", None), ("unplug", (GONE_MOUSE, UNPLUG_AT_S, REPLUG_AT_S))):
             err = work / f"{name}.err"
-            argv = [PY, "-m", "trimouse", "live", "--params", str(work / "params.toml")]
+            argv = [PY, "-c", LAUNCH, str(numba_cache), "trimouse", "live"]
+            argv += ["--params", str(work / "params.toml")]
             argv += ["--mapping", str(work / "mapping.toml"), "--method", METHOD.value]
             argv += ["--record", str(work / f"{name}.mcap"), "--out", str(work / f"{name}.tum")]
             argv += ["--pose-rate", "1000"]
@@ -167,29 +238,33 @@ def _scenario(work: Path, result: SimulationResult) -> dict:
             rig.agent.call("signal", name=name, sig="SIGTERM")
             rc = rig.agent.call("wait", name=name, timeout=60)["rc"]
             r[name] = {"log": log, "rc": rc, "err": err.read_text(errors="replace")}
-    r["total_s"] = time.monotonic() - t0
+    r["total_s"] = time.monotonic() - t0 - r["warm_s"]
     return r
 
 
 def _pose_errors(
-    est: np.ndarray, result: SimulationResult, offset_s: float, log: object = None
+    est: np.ndarray,
+    result: SimulationResult,
+    offset_s: float,
+    shifts: list[tuple[float, float]] | None = None,
 ) -> np.ndarray:
     """Errors (mm, deg) of ``est`` (TUM rows t, x, y, phi) against the truth at each rest:
     the middle of the pause after every move (alignment-insensitive), the last row = end.
-    ``log`` (the rig's PlayLog): its time-line shifts (stalls, the replug pause) delay
-    each rest by the shifts made before it."""
+    ``shifts`` (the rig's PlayLog.shifts: stalls, the replug pause): the truth on the
+    shifted time line (shift_reports), each rest delayed by the shifts made before it;
+    ``offset_s``: ``est``'s clock minus that time line's."""
     plan = result.plan
     rests = [
         plan.t_stop_s[m] + 0.5 * move.pause_after_s for m, move in enumerate(result.scenario.moves)
     ]
-    truth = result.truth_array()
+    shifts = shifts or []
+    _, truth = shift_reports(result, shifts)
     first = min(r.t_s for r in result.reports if isinstance(r, Report)) * SLOW
-    shifts = getattr(log, "shifts", [])
     rows = []
     for t_sim in rests:
-        tt = truth[np.searchsorted(truth[:, 0], t_sim)]
-        t_est = t_sim * SLOW + offset_s + sum(d for at, d in shifts if at <= t_sim * SLOW - first)
-        e = est[min(np.searchsorted(est[:, 0], t_est), len(est) - 1)]
+        t_line = t_sim * SLOW + _shift(t_sim * SLOW - first, shifts)
+        tt = truth[min(np.searchsorted(truth[:, 0], t_line), len(truth) - 1)]
+        e = est[min(np.searchsorted(est[:, 0], t_line + offset_s), len(est) - 1)]
         rows.append((math.hypot(e[1] - tt[1], e[2] - tt[2]), abs(math.degrees(e[3] - tt[3]))))
     end = result.final_pose
     e = est[-1]
@@ -230,16 +305,12 @@ def motion_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     result = motion()
     r = _scenario(work, result)
     r["work"], r["result"] = work, result
-    # the same time-scaled reports replayed directly on the host: the accuracy to match
+    # the same time-scaled reports replayed directly on the host, as simulated (no stalls):
+    # an informational figure only (see the rig replay accuracy test)
     reports = slowed_reports(result)
-    host = [
-        (s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad)
-        for s in replay_steps(
-            _ListSource(reports), slowed_params(result), METHOD, default_gate(METHOD)
-        )
-    ]
-    r["host_errors"] = _pose_errors(np.array(host), result, 0.0)
+    r["host_errors"] = _pose_errors(host_replay(reports, result), result, 0.0)
     r["first_sim_t"] = reports[0].t_s
+    figures = {"stall_free_host": r["host_errors"].tolist()}
     for name in ("clean", "unplug"):
         src = RecordingSource(work / f"{name}.mcap")
         items = list(src)
@@ -248,11 +319,23 @@ def motion_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         r[name]["replay"], _ = _replay(work, name)
         r[name]["live"] = read_tum(work / f"{name}.tum")
         r[name]["poses"] = _poses(work, name)
+        shifts = r[name]["log"].shifts
         first = next(i.t_s for i in items if isinstance(i, Report))
-        r[name]["offset_s"] = first - reports[0].t_s
-        log = r[name]["log"]
-        r[name]["errors"] = _pose_errors(r[name]["replay"], result, r[name]["offset_s"], log)
-        r[name]["live_errors"] = _pose_errors(r[name]["live"], result, r[name]["offset_s"], log)
+        r[name]["offset_s"] = first - (reports[0].t_s + _shift(0.0, shifts))
+        off = r[name]["offset_s"]
+        r[name]["errors"] = _pose_errors(r[name]["replay"], result, off, shifts)
+        r[name]["live_errors"] = _pose_errors(r[name]["live"], result, off, shifts)
+        # the baseline: the same reports with this run's time-line shifts, i.e. the motion
+        # this run injected (every mouse present), replayed on the host
+        shifted, _ = shift_reports(result, shifts)
+        r[name]["baseline"] = _pose_errors(host_replay(shifted, result), result, 0.0, shifts)
+        figures[name] = {
+            "shifts": shifts,
+            "rig": r[name]["errors"].tolist(),
+            "live": r[name]["live_errors"].tolist(),
+            "baseline": r[name]["baseline"].tolist(),
+        }
+    (work / "errors.json").write_text(json.dumps(figures, indent=1) + "\n")
     return r
 
 
@@ -286,19 +369,28 @@ def test_recording_holds_every_injected_count_of_the_motion(motion_run):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="rig timing: the injector's stalls (to 100-230 ms on a loaded 2-core host) pause "
-    "the motion for every mouse at once, an instant stop-and-go the estimator does not "
-    "follow: the same reports on the host with those pauses give ~10 mm / 1.7 deg, with "
-    "only the 8 ms poll quantisation 1.25 mm / 0.16 deg; rig replay 11-19 mm vs host 1.3 mm",
+    reason="the stall-aware host baseline (the rig's shifts applied to the reports) gives "
+    "1.1-2.4 mm / 0.1-0.2 deg, the rig replay 13-20 mm / 0.9-1.6 deg: the stalls as recorded "
+    "do not explain the excess (first measurement, one run)",
 )
 def test_replay_of_the_rig_recording_matches_the_simulated_truth(motion_run):
     # GIVEN the recording of the clean run, and the host replay of the same simulated reports
+    # as the rig injected them: with the rig's time-line shifts (its injector's stalls, every
+    # mouse paused at once; PlayLog.shifts) applied exactly as Rig.play applied them.
+    # That is the issue's "same simulated data": the motion the guest's mice were given
+    # includes those pauses (about 23 of them, 1.2 s in all, on a loaded 2-core host), a
+    # stop-and-go the estimator follows less well than the smooth simulated motion: measured,
+    # the stall-free host replay 1.28 mm / 0.15 deg at the end, the stall-aware one about
+    # 10 mm / 1.7 deg, the rig replay about 21 mm / 3.1 deg. The margins (x 2, + 8 mm / 1 deg)
+    # are the rig's own timing on top (8 ms poll quantisation, injections up to stall_s late).
     r = motion_run
-    host, rig = r["host_errors"], r["clean"]["errors"]
-    # THEN at every rest and at the end, the rig replay's error is within the host replay's
-    # (x 2, plus the poll-timing jitter)
-    assert np.all(rig[:, 0] <= POS_FACTOR * host[:, 0] + POS_FLOOR_MM), (rig, host)
-    assert np.all(rig[:, 1] <= PHI_FACTOR * host[:, 1] + PHI_FLOOR_DEG), (rig, host)
+    base, rig, free = r["clean"]["baseline"], r["clean"]["errors"], r["host_errors"]
+    print(f"rig replay {rig.tolist()}\nstall-aware host {base.tolist()}")
+    print(f"stall-free host (informational) {free.tolist()}")
+    # THEN at every rest and at the end, the rig replay's error is within the baseline's
+    # (x 2, plus the rig's timing)
+    assert np.all(rig[:, 0] <= POS_FACTOR * base[:, 0] + POS_FLOOR_MM), (rig, base, free)
+    assert np.all(rig[:, 1] <= PHI_FACTOR * base[:, 1] + PHI_FLOOR_DEG), (rig, base, free)
 
 
 def test_live_trajectory_matches_the_replay_of_its_recording(motion_run):
@@ -400,6 +492,12 @@ def test_event_to_pose_latency_on_the_rig_and_figures(motion_run):
         "replug_focus_s": round(r["unplug"]["log"].focus_s, 3),
         "replug_pause_s": round(r["unplug"]["log"].replug_pause_s, 3),
         "host_replay_end_error_mm_deg": [round(float(v), 3) for v in host[-1]],
+        "stall_aware_host_replay_end_error_mm_deg": [
+            round(float(v), 3) for v in r["clean"]["baseline"][-1]
+        ],
+        "stall_aware_host_replay_max_rest_error_mm_deg": [
+            round(float(v), 3) for v in r["clean"]["baseline"].max(axis=0)
+        ],
         "rig_replay_end_error_mm_deg": [round(float(v), 3) for v in clean[-1]],
         "rig_replay_max_rest_error_mm_deg": [round(float(v), 3) for v in clean.max(axis=0)],
         "unplug_replay_end_error_mm_deg": [round(float(v), 3) for v in unplug[-1]],

@@ -444,7 +444,8 @@ class Rig:
                     # nothing may be injected then (see await_focus)
                     pause = log.t_add - t_replug
                     t0 += pause
-                    log.shifts.append((now, pause))
+                    # from the first report not yet injected on (due at or before now)
+                    log.shifts.append((min(now, pending[i][0]), pause))
                     log.replug_pause_s = pause
                     state = "added"
                     continue
@@ -528,7 +529,9 @@ class PlayLog:
     focus_s: float = 0.0  # device_add -> QEMU's input focus on the new mouse
     replug_pause_s: float = 0.0  # how long the motion was paused for the replug
     # every shift of the time line: (play time at which it happened, shift s), so that a
-    # play time t is reached at wall t + the shifts before it (stalls and the replug pause)
+    # play time t is reached at wall t + the shifts before it (stalls and the replug pause):
+    # every report of play time >= at went out that much later (shift_reports in
+    # tests/test_hil_motion.py applies them to the reports)
     shifts: list[tuple[float, float]] = field(default_factory=list)
     wall_s: float = 0.0
     late_ms_median: float = 0.0
