@@ -25,7 +25,7 @@ MODS="usb-common usbcore xhci-hcd xhci-pci ehci-hcd ehci-pci hid usbhid hid-gene
 
 if [ ! -s "$CACHE/vmlinuz" ] || [ ! -s "$CACHE/mods/order" ]; then
   [ $apt_updated = 1 ] || { apt-get update -qq || true; }
-  KPKG=$(apt-cache depends linux-image-amd64 | sed -n 's/.*Depends: \(linux-image-[0-9].*-amd64\)$/\1/p' | head -1)
+  KPKG=$(apt-cache depends linux-image-amd64 | sed -n 's/.*Depends: \(linux-image-[0-9].*-amd64\)$/\1/p' | sed -n 1p)
   [ -n "$KPKG" ] || { echo "setup.sh: cannot resolve the kernel package of linux-image-amd64" >&2; exit 1; }
   KV=${KPKG#linux-image-}
   rm -rf "$CACHE/debs" "$CACHE/kroot" "$CACHE/mods"; mkdir -p "$CACHE/debs" "$CACHE/mods"
@@ -51,7 +51,10 @@ if [ ! -s "$CACHE/vmlinuz" ] || [ ! -s "$CACHE/mods/order" ]; then
 fi
 
 # initramfs: rebuilt when init or the module set changes
-STAMP=$( (cat "$HERE/init" "$CACHE/mods/order"; /bin/busybox | head -1) | md5sum | cut -d' ' -f1)
+# sed reads all of busybox's usage text: `| head -1` would end busybox with SIGPIPE, which
+# pipefail turns into an abort of this script (seen: the initrd was never built)
+BB_VERSION=$(/bin/busybox 2>&1 | sed -n 1p || true)
+STAMP=$( (cat "$HERE/init" "$CACHE/mods/order"; echo "$BB_VERSION") | md5sum | cut -d' ' -f1)
 if [ ! -s "$CACHE/initrd.gz" ] || [ "$(cat "$CACHE/initrd.stamp" 2>/dev/null)" != "$STAMP" ]; then
   R=$CACHE/initrd_root
   rm -rf "$R"; mkdir -p "$R"/{bin,sbin,proc,sys,dev,host,mods,tmp}
