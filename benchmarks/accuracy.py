@@ -1,6 +1,6 @@
 """Accuracy benchmark: EKF beside lsq and the thesis method, same simulated data, same run.
 
-    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--faults-only]
+    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--faults-only | --step-only]
 
 Prints ratios against the thesis baseline: UMBmark E_max (Borenstein: 5 cw + 5 ccw runs,
 E_max = max(|r_cg,cw|, |r_cg,ccw|)) and ATE on flat and carpet (true parameters given);
@@ -105,8 +105,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way")
     ap.add_argument("--faults-only", action="store_true", help="only the faulty-sensor part")
+    ap.add_argument("--step-only", action="store_true", help="only the resolution-step part")
     args = ap.parse_args()
     runs = args.runs
+    if args.step_only:
+        main_resolution_step()
+        return
     if not args.faults_only:
         main_umbmark(runs)
     main_faults(runs)

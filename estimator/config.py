@@ -77,29 +77,30 @@ class EstimatorConfig:
         "White-noise angular acceleration of omega: spectral density, as accel_psd_mm2_s3.",
     )
     res_walk_per_sqrt_m: float = _setting(
-        0.0001,
+        1.0e-5,
         "1/sqrt(m)",
         "Random walk of each log resolution state (relative change of counts per mm) per "
         "square root of metre driven; projected onto the observable subspace (the global "
         "scale never receives process noise).",
     )
     misalign_walk_rad_per_sqrt_m: float = _setting(
-        0.0001,
+        1.0e-5,
         "rad/sqrt(m)",
         "Random walk of each misalignment state per square root of metre driven; "
         "projected so that the common orientation of the three sensors stays at its prior.",
     )
     res_prior_std: float = _setting(
-        0.0005,
+        1.0e-4,
         "1",
-        "Prior standard deviation of each log resolution state (relative, 0.0005 = 0.05 %): "
+        "Prior standard deviation of each log resolution state (relative, 1e-4 = 0.01 %): "
         "the uncertainty of the given (offline-calibrated) parameters. Small on purpose: "
         "a path that does not excite a sensor axis (UMBmark's runs along one body axis) "
         "leaves its state to the prior and the held global scale, and a loose prior lets "
-        "it absorb the others' errors; larger changes are met as steps (below).",
+        "it absorb the others' errors (a ratio error between sensors reads as a turn: UMBmark's "
+        "E_max doubles at 0.05 %); larger changes are met as steps (below).",
     )
     misalign_prior_std_rad: float = _setting(
-        0.0003, "rad", "Prior standard deviation of each sensor's misalignment state."
+        1.0e-4, "rad", "Prior standard deviation of each sensor's misalignment state."
     )
     twist_prior_std_mm_s: float = _setting(
         5.0, "mm/s", "Prior standard deviation of v_x and v_y at the start (robot at rest)."
@@ -111,9 +112,10 @@ class EstimatorConfig:
     calib_step_window_s: float = _setting(
         0.5,
         "s",
-        "Time constant over which one sensor's parity relations must stay raised, with "
-        "a consistent similarity (scale, rotation) between its counts and their "
-        "prediction, before it is read as a calibration step rather than a fault.",
+        "Window of the step detector: over it, each sensor's counts are regressed on the "
+        "counts predicted for it from the other two sensors (a direct least-squares "
+        "similarity: scale and rotation), in five chunks; a step is read when one sensor "
+        "explains the whole deviation, consistently over the window.",
     )
     calib_step_max_rel: float = _setting(
         0.3,
@@ -124,18 +126,18 @@ class EstimatorConfig:
     calib_step_scatter: float = _setting(
         0.03,
         "1",
-        "Largest scatter (median absolute deviation) of the per-frame similarity "
-        "estimates over the window for a step to be declared (random readings scatter).",
+        "Largest scatter (motion-weighted rms) of the per-chunk similarity estimates about "
+        "the window's for a step to be declared (random readings scatter).",
     )
     calib_step_res_std: float = _setting(
-        0.1,
+        0.01,
         "1",
-        "Standard deviation added to the stepped sensor's log resolution states when a "
-        "calibration step is declared (the covariance inflation that lets the filter learn "
-        "it in seconds).",
+        "Standard deviation of the stepped sensor's log resolution states after a "
+        "declared step re-initialises them at the direct estimate (their correlations "
+        "reset): what lets the filter refine it in seconds.",
     )
     calib_step_misalign_std_rad: float = _setting(
-        0.05, "rad", "As calib_step_res_std, for the stepped sensor's misalignment."
+        0.005, "rad", "As calib_step_res_std, for the stepped sensor's misalignment."
     )
     # --- the gate (estimator.gate) ------------------------------------------------------
     gate_false_alarm_prob: float = _setting(

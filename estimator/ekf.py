@@ -64,17 +64,22 @@ takes any extra measurement (z, h, H, R) over the full state.
 Calibration steps
 -----------------
 A floor change or a knocked sensor is a step, not a drift (the random walk is kept small
-so that poorly excited axes do not wander). A step shows as the parity relations that
-contain one sensor being persistently raised while the relation without it is not
-(the gate's leave-one-out test ratios, filtered over ``calib_step_window_s``), with a
-consistent similarity (scale and rotation) between that sensor's counts and the counts
-the state predicts for it (random readings scatter; a lift-off reads as scale -1, beyond
-``calib_step_max_rel``; changes under 2 % are left to the random walk). Then a step is
-declared: that sensor's calibration covariance is inflated by ``calib_step_res_std`` and
+so that poorly excited axes do not wander). The detector regresses, over a window of
+``calib_step_window_s`` (five chunks) of accepted frames, each sensor's counts on the counts
+predicted for it by the least-squares twist of the other two (second moments of 10-frame
+count sums, so that quantisation does not dilute the regression): a complex similarity
+:math:`q_i` (scale and rotation) per sensor. A step of sensor j is declared when
+:math:`|q_j - 1|` is at least 4 % (carpet texture stays below), beyond 5 standard
+deviations of that sensor's states, and within ``calib_step_max_rel`` (a lift-off reads as
+scale -1); when correcting sensor j by :math:`q_j` leaves the other two consistent (and
+no other hypothesis comes close); and when the per-chunk estimates agree within
+``calib_step_scatter`` (random readings scatter). Then that sensor's states are
+re-initialised at the direct estimate (per-axis scales and rotation from the 2x2 fit when
+both directions were excited, else the isotropic similarity), their correlations reset
+and their standard deviations set to ``calib_step_res_std`` and
 ``calib_step_misalign_std_rad`` (on that sensor alone: the prior says the others did not
-change, which is what resolves the step's share of the unobservable scale) and the gate
-then accepts it and the filter learns it within seconds. Counted in
-:attr:`EkfOdometry.calibration_steps`.
+change, which is what resolves the step's share of the unobservable scale); the filter
+refines it from there. Counted in :attr:`EkfOdometry.calibration_steps`.
 
 Health
 ------
@@ -140,11 +145,14 @@ try:  # numpy's raw LAPACK gufuncs: the public wrappers cost ~10 us per 6x6 call
 except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
     _inv = np.linalg.inv
     _cholesky = np.linalg.cholesky
-_MIN_STEP_COUNTS = 3.0
-_STEP_OWN_RATIO = 0.15  # slow leave-one-out ratio of the stepped sensor's own relation
-_STEP_OTHER_RATIO = 0.3  # ... and of the two relations that contain it (fault-free ~0.09)
-_STEP_MIN_SAMPLES = 20
-_STEP_MIN = 0.02  # smaller similarity changes are left to the random walk
+_STEP_MIN = 0.04  # smaller similarity changes (carpet: ~3 % texture) are not steps
+_STEP_BLOCK = 10  # frames summed before their second moments are taken
+_STEP_MIN_RATE = 1.0  # mean predicted counts per frame a window needs for the test
+_STEP_NSIGMA = 5.0  # a step: a similarity change beyond this many std of the states
+_STEP_OTHERS = 0.6  # the other sensors' similarity deviations, at most this share of it
+_STEP_COND = 0.05  # predicted-motion eigenvalue ratio for a per-axis (not isotropic) fit
+_STEP_CHUNKS = 5  # chunks per calib_step_window_s
+_KEEP_ROWS = [np.array([r for r in range(2 * N_SENSORS) if r // 2 != i]) for i in range(N_SENSORS)]
 _POSE0_VAR_MM2 = 1e-6
 _POSE0_VAR_RAD2 = 1e-12  # predicted counts a frame needs to give a similarity sample
 
@@ -322,9 +330,15 @@ class EkfOdometry:
         self._standing = False
         self._held_pose: tuple | None = None
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
-        self._step_hist = [deque() for _ in range(N_SENSORS)]
         self._slow_ratios = np.zeros(N_SENSORS)
-        self._sampling = False
+        self._step_szz = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
+        self._step_n = 0
+        self._step_chunk_t0: float | None = None
+        self._step_chunks: deque = deque()
+        self._step_n_chunks = _STEP_CHUNKS
+        self._step_chunk_s = cfg.calib_step_window_s / _STEP_CHUNKS
+        self._step_zsum = np.zeros(2 * N_SENSORS)
+        self._step_blocks = 0
         self._step_quiet_until = -math.inf
         self._backend = backend
         self._kf = None
@@ -501,7 +515,7 @@ class EkfOdometry:
         self.last_nis = float(out[_kern.O_NIS])
         self.last_nis_dof = 2 * N_SENSORS
         steps = self.calibration_steps
-        if cal and gk == 1 and (self._sampling or self._slow_ratios.max() >= _STEP_OTHER_RATIO):
+        if cal and gk == 1 and all_present:
             self._watch_steps_tail(z, dt)
         if self.calibration_steps != steps:
             health_ok = self._health()  # a step changed P: the full check
@@ -649,8 +663,6 @@ class EkfOdometry:
                 self.x = kf.x
                 self.P = 0.5 * (kf.P + kf.P.T)
             self.last_nis_dof = int(yr.size)
-            if cfg_cal and outcome is not None:
-                self._watch_steps(outcome, z, k, dt)
         else:
             self.last_nis = float("nan")
             self.last_nis_dof = 0
@@ -667,6 +679,8 @@ class EkfOdometry:
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]
+        if cfg_cal and outcome is not None and rows.any():
+            self._watch_steps(outcome, z, k, dt)
         health_ok = self._health()
         self.updates += 1
         xx = self.x
@@ -789,82 +803,162 @@ class EkfOdometry:
 
     # ------------------------------------------------------------------ steps
     def _watch_steps(self, outcome: GateOutcome, z: np.ndarray, k: np.ndarray, dt: float) -> None:
-        """Calibration-step detector (module docstring, "Calibration steps")."""
+        """Calibration-step detector (module docstring, "Calibration steps"), numpy path."""
         cfg = self.config
-        if outcome.ratios is None:
-            return
-        lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
-        self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(outcome.ratios, 4.0)
-        self._watch_steps_tail(z, dt)
+        if outcome.ratios is not None:  # the kernel's filtered ratios, kept alike
+            lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
+            self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(
+                outcome.ratios, 4.0
+            )
+        if outcome.decision is Decision.ACCEPT and outcome.use.all():
+            self._watch_steps_tail(z, dt)
 
     def _watch_steps_tail(self, z: np.ndarray, dt: float) -> None:
-        """The detector after its filtered ratios were updated (by the kernel or above)."""
-        cfg = self.config
+        """One accepted frame with all three sensors: accumulate its second moments; at
+        the end of each chunk, the direct similarity estimates and the step test."""
+        zs = self._step_zsum
+        zs += z
+        self._step_n += 1
+        if self._step_n < _STEP_BLOCK:
+            return
+        # the second moments of block sums: the quantisation error of a sum of counts is
+        # that of one count (it does not add up), so the regression is not diluted
+        self._step_szz += zs[:, None] * zs
+        self._step_blocks += 1
+        zs[:] = 0.0
+        self._step_n = 0
         t = self.t_s
-        if self._slow_ratios.max() < _STEP_OTHER_RATIO:
-            if self._sampling:
-                for h in self._step_hist:
-                    h.clear()
-                self._sampling = False
-            return  # nothing suspicious: no similarity samples (the common, cheap case)
-        self._sampling = True
+        if self._step_chunk_t0 is None:
+            self._step_chunk_t0 = t
+            return
+        if t - self._step_chunk_t0 < self._step_chunk_s:
+            return
+        self._close_step_chunk(t)
+
+    def _step_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(G (6, 6), ks (6,)) at the current calibration: G z = each sensor's counts as
+        predicted by the least-squares twist of the other two; ks z = the counts in mm in
+        each sensor's right-handed frame."""
         kk, psi = self._model.calibration(self.x, True)
         hv = self._model.twist_matrix(kk, psi)
-        zp_all = hv @ self.x[S.twist] * dt
+        g = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
         for i in range(N_SENSORS):
-            zp = zp_all[2 * i : 2 * i + 2]
-            sign = self._model.signs[i]
-            pc = complex(zp[0] / kk[i, 0], sign * zp[1] / kk[i, 1])
-            if abs(pc) * min(kk[i]) < _MIN_STEP_COUNTS:
-                continue
-            zm = z[2 * i : 2 * i + 2]
-            q = complex(zm[0] / kk[i, 0], sign * zm[1] / kk[i, 1]) / pc
-            steps = self._step_hist[i]
-            steps.append((t, abs(q) - 1.0, math.atan2(q.imag, q.real)))
-            while steps and steps[0][0] < t - cfg.calib_step_window_s:
-                steps.popleft()
-        if t < self._step_quiet_until:
-            return
-        slow = self._slow_ratios
-        j = int(np.argmin(slow))
-        others = np.delete(slow, j)
-        if not (slow[j] < _STEP_OWN_RATIO and others.min() > _STEP_OTHER_RATIO):
-            return
-        steps = self._step_hist[j]
-        span = steps[-1][0] - steps[0][0] if steps else 0.0
-        if len(steps) < _STEP_MIN_SAMPLES or span < 0.8 * cfg.calib_step_window_s:
-            return
-        rel = np.array([s_[1] for s_ in steps])
-        ang = np.array([s_[2] for s_ in steps])
-        mr, ma = float(np.median(rel)), float(np.median(ang))
-        if max(abs(mr), abs(ma)) > cfg.calib_step_max_rel:
-            return  # a lift-off (scale -1) or worse: a fault, not a floor
-        if max(abs(mr), abs(ma)) < _STEP_MIN:
-            return
-        if (
-            np.median(np.abs(rel - mr)) > cfg.calib_step_scatter
-            or np.median(np.abs(ang - ma)) > cfg.calib_step_scatter
-        ):
-            return  # random readings scatter
-        self._declare_step(j + 1, mr, ma)
-        self._step_quiet_until = t + 2.0 * cfg.calib_step_window_s
+            o = _KEEP_ROWS[i]
+            g[2 * i : 2 * i + 2, o] = hv[2 * i : 2 * i + 2] @ np.linalg.pinv(hv[o])
+        ks = np.empty(2 * N_SENSORS)
+        ks[0::2] = 1.0 / kk[:, 0]
+        ks[1::2] = self._model.signs / kk[:, 1]
+        return g, ks
 
-    def _declare_step(self, sensor: int, rel: float, ang: float) -> None:
+    def _close_step_chunk(self, t: float) -> None:
         cfg = self.config
-        idx_res = np.arange(S.res(sensor).start, S.res(sensor).stop)
+        self._step_chunks.append((self._step_szz.copy(), self._step_blocks))
+        self._step_szz[:] = 0.0
+        self._step_blocks = 0
+        self._step_chunk_t0 = t
+        n_win = self._step_n_chunks
+        while len(self._step_chunks) > n_win:
+            self._step_chunks.popleft()
+        if len(self._step_chunks) < n_win or t < self._step_quiet_until:
+            return
+        g, ks = self._step_maps()
+        chunks = np.array([c_[0] for c_ in self._step_chunks])  # (n, 6, 6) block moments
+        n_blocks = sum(c_[1] for c_ in self._step_chunks)
+        tot = chunks.sum(axis=0)
+        q, den, _, _ = _similarities(tot, g, ks)
+        # enough motion: on average _STEP_MIN_RATE predicted counts per frame (smaller k)
+        kmin = 1.0 / np.max(np.abs(ks).reshape(N_SENSORS, 2), axis=1)
+        if np.any(den * kmin**2 < n_blocks * (_STEP_BLOCK * _STEP_MIN_RATE) ** 2):
+            return
+        dev = np.abs(q - 1.0)
+        if dev.max() < _STEP_MIN:
+            return  # smaller changes are left to the random walk
+        # hypotheses: sensor j stepped by q_j; correct its counts, re-predict the others
+        resid = np.full(N_SENSORS, np.inf)
+        for j in range(N_SENSORS):
+            corr = np.eye(2 * N_SENSORS)
+            corr[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] /= q[j].real**2 + q[j].imag**2
+            c_, s_ = q[j].real, q[j].imag  # u' = conj(q) u / |q|^2 in the complex frame
+            blk = np.array([[c_, s_], [-s_, c_]])
+            ksj = ks[2 * j : 2 * j + 2]
+            corr[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = (
+                (blk / ksj[:, None]) * ksj[None, :] / (c_ * c_ + s_ * s_)
+            )
+            qh, _, _, _ = _similarities(tot, g @ corr, ks)
+            resid[j] = np.abs(np.delete(qh, j) - 1.0).max()
+        j = int(np.argmin(resid))
+        if resid[j] > _STEP_OTHERS * dev[j] or resid[j] > 0.5 * np.delete(resid, j).min():
+            return  # no single sensor explains it
+        pj = self.P.diagonal()[S.calib][3 * j : 3 * j + 3]
+        if dev[j] < _STEP_NSIGMA * math.sqrt(max(pj.max(), 0.0)):
+            return  # within what the filter still allows for that sensor: it learns it
+        qj = q[j]
+        rel, ang = abs(qj) - 1.0, math.atan2(qj.imag, qj.real)
+        if max(abs(rel), abs(ang)) > cfg.calib_step_max_rel:
+            return  # a lift-off (scale -1) or worse: a fault, not a floor
+        qc = np.empty(len(chunks), dtype=complex)
+        dc = np.empty(len(chunks))
+        for n_, ch in enumerate(chunks):
+            qq, dd, _, _ = _similarities(ch, g, ks)
+            qc[n_], dc[n_] = qq[j], dd[j]
+        scatter = math.sqrt(float(np.sum(dc * np.abs(qc - qj) ** 2) / np.sum(dc)))
+        if scatter > cfg.calib_step_scatter:
+            return  # not one consistent similarity over the window: random readings
+        # per-axis scales and rotation: A = C_uv C_vv^-1 = diag(e_x, e_y) R(-delta)
+        _, _, cuv_all, cvv_all = _similarities(tot, g, ks)
+        cuv, cvv = cuv_all[j], cvv_all[j]
+        w = np.linalg.eigvalsh(cvv)
+        if w[0] > _STEP_COND * w[1]:
+            amat = cuv @ np.linalg.inv(cvv)
+            ex, ey = math.hypot(*amat[0]), math.hypot(*amat[1])
+            delta = 0.5 * (
+                math.atan2(amat[0, 1], amat[0, 0]) + math.atan2(-amat[1, 0], amat[1, 1])
+            )
+            dax, day = math.log(ex), math.log(ey)
+        else:  # one direction barely excited: the isotropic similarity
+            dax = day = math.log1p(rel)
+            delta = -ang
+        self._declare_step(j + 1, dax, day, delta)
+        self._step_quiet_until = t + cfg.calib_step_window_s
+
+    def _declare_step(self, sensor: int, dax: float, day: float, delta: float) -> None:
+        """Re-initialise the sensor's calibration states at the direct estimate."""
+        cfg = self.config
+        idx = np.arange(S.res(sensor).start, S.res(sensor).stop)
         idx_mis = S.misalign(sensor).start
-        # Start the mean at the measured similarity (log scale, rotation: q = e^{-i b}
-        # on the sensor's right-handed frame) and inflate the covariance.
-        self.x[idx_res] += math.log1p(rel)
-        self.x[idx_mis] += -ang
-        self.P[idx_res, idx_res] += cfg.calib_step_res_std**2
-        self.P[idx_mis, idx_mis] += cfg.calib_step_misalign_std_rad**2
+        self.x[idx[0]] += dax
+        self.x[idx[1]] += day
+        self.x[idx_mis] += delta
+        allidx = np.append(idx, idx_mis)
+        self.P[allidx, :] = 0.0
+        self.P[:, allidx] = 0.0
+        self.P[idx, idx] = cfg.calib_step_res_std**2
+        self.P[idx_mis, idx_mis] = cfg.calib_step_misalign_std_rad**2
         self.calibration_steps += 1
-        for h in self._step_hist:
-            h.clear()
+        self._step_chunks.clear()
+        self._step_szz[:] = 0.0
+        self._step_zsum[:] = 0.0
+        self._step_n = 0
+        self._step_blocks = 0
+        self._step_chunk_t0 = None
         self._slow_ratios[:] = 0.0
-        if isinstance(self._gate, ParityGate):
-            self._gate.filtered[:] = 0.0
+
+
+def _similarities(szz: np.ndarray, g: np.ndarray, ks: np.ndarray):  # noqa: ANN202
+    """From the second moments of the counts: per sensor the complex similarity q (3,)
+    of its measured against its predicted motion (u = q v in its complex frame), sum
+    |v|^2 (3,), and the blocks sum u v^T, sum v v^T (3, 2, 2), all in mm."""
+    cmp_ = (ks[:, None] * (szz @ g.T)) * ks[None, :]
+    cpp = (ks[:, None] * (g @ szz @ g.T)) * ks[None, :]
+    cuv = np.empty((N_SENSORS, 2, 2))
+    cvv = np.empty((N_SENSORS, 2, 2))
+    for i in range(N_SENSORS):
+        sl = slice(2 * i, 2 * i + 2)
+        cuv[i], cvv[i] = cmp_[sl, sl], cpp[sl, sl]
+    den = cvv[:, 0, 0] + cvv[:, 1, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = (cuv[:, 0, 0] + cuv[:, 1, 1] + 1j * (cuv[:, 1, 0] - cuv[:, 0, 1])) / den
+    return q, den, cuv, cvv
 
 
 def _shift(x: np.ndarray, part: slice, delta: np.ndarray) -> np.ndarray:
