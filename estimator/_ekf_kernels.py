@@ -13,7 +13,9 @@ summation order (tested to 1e-9 against it and against filterpy).
 
 Why numba: a frame is ~40 small numpy calls on 21 x 21 matrices, each ~1-3 us of call
 overhead; the target (issue 3) is 20,000 frames/s on one core, 50 us per frame.
-``cache=True`` keeps the compile (a few seconds) to the first run on a machine.
+The compile (a few seconds) is cached on the first run on a machine; on a read-only
+system the cache goes to a temporary folder, or is skipped (see
+:func:`estimator.numba_cache_usable`).
 """
 
 from __future__ import annotations
@@ -21,7 +23,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from estimator import numba_cache_usable
+
+_CACHE = numba_cache_usable()  # before numba is imported: it reads NUMBA_CACHE_DIR once
+
+from numba import njit  # noqa: E402
 
 ACCEPTED = 0  # the frame is done: update, pose, health
 FALLBACK = 1  # only the process model was applied: the caller finishes the frame
@@ -40,7 +47,7 @@ _CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
 _STEP_CAP = 4.0  # as EkfOdometry._watch_steps
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
     """out = a^{-1} for SPD a (n x n) via Cholesky; False if not PD."""
     low = np.zeros((n, n))
@@ -76,7 +83,7 @@ def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
     return True
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def _exp_jacobian(ux, uy, th, ej):  # noqa: ANN001, ANN202
     """estimator.ekf.exp_jacobian into ej (3, 3)."""
     if abs(th) < 1e-2:
@@ -103,7 +110,7 @@ def _exp_jacobian(ux, uy, th, ej):  # noqa: ANN001, ANN202
     ej[2, 2] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
     """Pose <- pose (+) exp(twist dt), P <- F P F^T, symmetrised (EkfOdometry._propagate_pose)."""
     n = x.shape[0]
@@ -162,7 +169,7 @@ def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
     x[2] = nx2
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def frame_step(  # noqa: ANN201, PLR0913
     x, p, z, dt, self_cal, gate_kind, all_present, have_prev, prev_rate,  # noqa: ANN001
     k0, psi0, signs, jp, qcal, dirs, cfg, filtered, slow,  # noqa: ANN001
