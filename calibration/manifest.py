@@ -43,7 +43,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from estimator.errors import InputError
+from devices.source import open_reports
+from estimator.errors import InputError, read_text
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
 from estimator.records import SourceItem
@@ -311,14 +312,7 @@ def parse_manifest(text: str, path: str | Path) -> Manifest:
 
 def load_manifest(path: str | Path) -> Manifest:
     """Read and validate a manifest; every file it names must exist."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(path, f"cannot read ({err})") from None
-    return parse_manifest(text, path)
+    return parse_manifest(read_text(path), Path(path))
 
 
 def open_run(run: Run) -> Iterator[SourceItem]:
@@ -327,16 +321,6 @@ def open_run(run: Run) -> Iterator[SourceItem]:
 
 
 def iter_reports(file: Path) -> Iterator[SourceItem]:
-    """Items of a reports file: a native recording when devices.recording says so, else CSV."""
-    try:  # the recording reader is another module; support it when present
-        from devices import recording  # type: ignore[attr-defined]
-    except ImportError:
-        recording = None
-    if recording is not None and recording.is_recording(file):
-        with recording.RecordingSource(file) as source:
-            yield from source
-        return
-    from devices.reports_csv import ReportsCsvSource
-
-    with ReportsCsvSource(file) as source:
+    """Items of a reports file (a native recording or a reports CSV, told by content)."""
+    with open_reports(file) as source:
         yield from source

@@ -10,8 +10,10 @@ same way).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
+from estimator.errors import InputError
 from estimator.records import SourceItem
 
 
@@ -39,6 +41,17 @@ class ReportSource(Protocol):
     def __enter__(self) -> ReportSource: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+def open_reports(path: str | Path) -> ReportSource:
+    """A reports CSV or a native recording as a source, told apart by content (not suffix)."""
+    from devices.recording import RecordingSource, is_recording
+    from devices.reports_csv import ReportsCsvSource
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    return RecordingSource(path) if is_recording(path) else ReportsCsvSource(path)
 
 
 class SourceBase:

@@ -32,3 +32,14 @@ class InputError(ValueError):
             where = f"{where}:{self.line}"
         what = f"{self.field}: {self.reason}" if self.field else self.reason
         return f"{where}: {what}"
+
+
+def read_text(path: str | Path) -> str:
+    """A UTF-8 text file's content, or :class:`InputError` saying why it cannot be read."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read ({err})") from None

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from estimator.atomic import atomic_write
 from estimator.config import EstimatorConfig
-from estimator.errors import InputError
+from estimator.errors import InputError, read_text
 from estimator.params import RobotParams, SensorParams
 from estimator.records import N_SENSORS
 
@@ -223,14 +223,7 @@ def parse_params(text: str, path: str | Path = "<string>") -> RobotParams:
 
 def load_params(path: str | Path) -> RobotParams:
     """Read and validate a parameters TOML file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(path, f"cannot read ({err})") from None
-    return parse_params(text, path)
+    return parse_params(read_text(path), Path(path))
 
 
 def _toml_value(value: object) -> str:

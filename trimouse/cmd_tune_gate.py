@@ -21,12 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from devices.source import open_reports
 from devices.tum import read_tum
 from estimator.atomic import atomic_write
 from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
-from trimouse.pipeline import open_log, replay_steps
+from trimouse.pipeline import replay_steps
 
 NAME = "tune-gate"
 HELP = "sweep the parity gate's false-alarm probability over a log and score each setting"
@@ -94,7 +95,7 @@ def score(log: Path, params, method: Method, pfa: float, truth: np.ndarray | Non
         "false_alarms": 0,
     }
     poses = []
-    for step in replay_steps(open_log(log), tuned, method, Gate.PARITY):
+    for step in replay_steps(open_reports(log), tuned, method, Gate.PARITY):
         poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
         record = step.gate
         if record is None or record.decision is Decision.IDLE:

@@ -54,10 +54,11 @@ def _locate(run: str) -> tuple[Path, Path | None]:
 
 
 def _end_pose(reports: Path, params: object, method: Method, gate: Gate) -> np.ndarray:
-    from trimouse.pipeline import open_log, replay_steps
+    from devices.source import open_reports
+    from trimouse.pipeline import replay_steps
 
     last = None
-    for step in replay_steps(open_log(reports), params, method, gate):  # type: ignore[arg-type]
+    for step in replay_steps(open_reports(reports), params, method, gate):  # type: ignore[arg-type]
         last = step.pose
     if last is None:
         raise InputError(reports, "no reports")

@@ -11,28 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from devices.framer import Framer
-from devices.reports_csv import ReportsCsvSource
-from devices.source import ReportSource
+from devices.source import ReportSource, open_reports
 from devices.tum import tum_line
 from estimator.atomic import atomic_write
-from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
 from estimator.records import PoseSample
-
-
-def open_log(path: str | Path) -> ReportSource:
-    """A reports CSV or a native recording, told apart by content (not by suffix)."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "no such file")
-    try:
-        from devices.recording import RecordingSource, is_recording
-    except ImportError:  # recordings not available in this build
-        return ReportsCsvSource(path)
-    if is_recording(path):
-        return RecordingSource(path)
-    return ReportsCsvSource(path)
 
 
 def make_framer(params: RobotParams, source: ReportSource) -> Framer:
@@ -122,7 +106,12 @@ def replay_to_files(
         if covs is not None:
             covs.write(COVARIANCE_HEADER)
         steps = replay_steps(
-            open_log(log), params, method, gate, self_calibration=self_calibration, summary=summary
+            open_reports(log),
+            params,
+            method,
+            gate,
+            self_calibration=self_calibration,
+            summary=summary,
         )
         for step in steps:
             tum.write(tum_line(step.pose))
