@@ -235,7 +235,7 @@ class Rig:
             "-initrd",
             str(CACHE / "initrd.gz"),
             "-append",
-            f"console=ttyS0 quiet loglevel=4 hilcmd={HERE / 'guest_boot.sh'} "
+            f"console=ttyS0 quiet loglevel=4 hilcmd={HERE / 'guest_boot.sh'} hilrepo={REPO} "
             f"hilout={w} {self.kernel_args}",
             "-serial",
             f"file:{w / 'console.log'}",
