@@ -63,7 +63,7 @@ sys.path.insert(0, str(_HERE.parent))
 from calibration import lsq  # noqa: E402
 from calibration.closed_form import calibrate_closed_form  # noqa: E402
 from calibration.manifest import load_manifest  # noqa: E402
-from calibration.simulated import write_calibration_set  # noqa: E402
+from calibration.simulated import with_wild_frames, write_calibration_set  # noqa: E402
 from calibration.umbmark import UmbRun, return_error, umbmark  # noqa: E402
 from estimator.params import RobotParams  # noqa: E402
 
@@ -82,19 +82,6 @@ def errors(values: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
         "orientation deg": np.degrees(e[PSI]),
         "position mm": e[POS],
     }
-
-
-def _wild_frames(data: list, seed: int, per_run: int = 2, std: float = 300.0) -> list:
-    rng = np.random.default_rng(seed)
-    out = []
-    for d in data:
-        counts = d.counts.copy()
-        for f in rng.choice(np.arange(1, len(counts) - 1), size=per_run, replace=False):
-            s = int(rng.integers(3))
-            if d.present[f, s]:
-                counts[f, 2 * s : 2 * s + 2] += np.round(rng.normal(0.0, std, 2))
-        out.append(replace(d, counts=counts))
-    return out
 
 
 def calibrate_seed(job: tuple[int, str, bool, str]) -> dict:
@@ -119,7 +106,7 @@ def calibrate_seed(job: tuple[int, str, bool, str]) -> dict:
         "z": (res.values - truth) / res.std,
     }
     if outliers:
-        bad = _wild_frames(data, seed + 7)
+        bad = with_wild_frames(data, seed + 7)
         lin = lsq.calibrate_lsq(manifest, runs_data=bad)
         rob = lsq.calibrate_lsq(manifest, runs_data=bad, loss="soft_l1")
         row["err"]["LSQ wild"] = errors(lin.values, truth)

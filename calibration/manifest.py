@@ -38,13 +38,12 @@ the manifest is in mm and degrees).
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from devices.source import open_reports
-from estimator.errors import InputError, read_text
+from estimator.errors import InputError, parse_toml, read_text
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
 from estimator.records import SourceItem
@@ -280,11 +279,7 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
 def parse_manifest(text: str, path: str | Path) -> Manifest:
     """Parse a manifest text located at ``path`` (files are relative to its directory)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        line = getattr(err, "lineno", None)
-        raise InputError(path, f"not valid TOML ({err})", line=line) from None
+    data = parse_toml(text, path)
     where = _Lines(text)
     for key in data:
         if key not in _TOP_KEYS:

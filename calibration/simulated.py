@@ -189,3 +189,19 @@ def run_simulate_calibration(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def with_wild_frames(data: list, seed: int, per_run: int = 2, std: float = 300.0) -> list:
+    """Runs' frame data with random readings injected: in ``per_run`` frames of each run one
+    sensor's two counts are off by N(0, std) counts (a burst within the frame; the count
+    noise is about one count). For testing robust calibration."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for d in data:
+        counts = d.counts.copy()
+        for f in rng.choice(np.arange(1, len(counts) - 1), size=per_run, replace=False):
+            s = int(rng.integers(3))
+            if d.present[f, s]:
+                counts[f, 2 * s : 2 * s + 2] += np.round(rng.normal(0.0, std, 2))
+        out.append(replace(d, counts=counts))
+    return out

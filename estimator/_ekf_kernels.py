@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from estimator import numba_cache_usable
+from estimator.se2 import exp_jacobian_into
 
 _CACHE = numba_cache_usable()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 
@@ -83,31 +84,7 @@ def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
     return True
 
 
-@njit(cache=_CACHE)
-def _exp_jacobian(ux, uy, th, ej):  # noqa: ANN001, ANN202
-    """estimator.ekf.exp_jacobian into ej (3, 3)."""
-    if abs(th) < 1e-2:
-        t2 = th * th
-        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-        b = th * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
-        da = th * (-1.0 / 3.0 + t2 / 30.0)
-        db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0
-    else:
-        sn, cs = math.sin(th), math.cos(th)
-        half = math.sin(0.5 * th)
-        one_minus_cos = 2.0 * half * half
-        a, b = sn / th, one_minus_cos / th
-        da = (th * cs - sn) / (th * th)
-        db = (th * sn - one_minus_cos) / (th * th)
-    ej[0, 0] = a
-    ej[0, 1] = -b
-    ej[0, 2] = da * ux - db * uy
-    ej[1, 0] = b
-    ej[1, 1] = a
-    ej[1, 2] = db * ux + da * uy
-    ej[2, 0] = 0.0
-    ej[2, 1] = 0.0
-    ej[2, 2] = 1.0
+_exp_jacobian = njit(cache=_CACHE)(exp_jacobian_into)  # the one definition, compiled
 
 
 @njit(cache=_CACHE)

@@ -177,21 +177,9 @@ def observable_projector() -> np.ndarray:
 
 def exp_jacobian(u: np.ndarray) -> np.ndarray:
     """d se2.exp(u) / du, shape (3, 3), u = (v_x T, v_y T, omega T)."""
-    ux, uy, th = float(u[0]), float(u[1]), float(u[2])
-    if abs(th) < 1e-2:  # series: the closed forms cancel catastrophically near zero
-        t2 = th * th
-        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-        b = th * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
-        da = th * (-1.0 / 3.0 + t2 / 30.0)
-        db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0
-    else:
-        sn, cs = math.sin(th), math.cos(th)
-        half = math.sin(0.5 * th)
-        one_minus_cos = 2.0 * half * half
-        a, b = sn / th, one_minus_cos / th
-        da = (th * cs - sn) / (th * th)
-        db = (th * sn - one_minus_cos) / (th * th)
-    return np.array([[a, -b, da * ux - db * uy], [b, a, db * ux + da * uy], [0.0, 0.0, 1.0]])
+    out = np.empty((3, 3))
+    se2.exp_jacobian_into(float(u[0]), float(u[1]), float(u[2]), out)
+    return out
 
 
 class _Model:

@@ -43,3 +43,15 @@ def read_text(path: str | Path) -> str:
         raise InputError(path, "no such file") from None
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(path, f"cannot read ({err})") from None
+
+
+def parse_toml(text: str, path: str | Path) -> dict:
+    """A TOML text's tables, or :class:`InputError` with the line tomllib names."""
+    import tomllib
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(
+            path, f"not valid TOML ({err})", line=getattr(err, "lineno", None)
+        ) from None

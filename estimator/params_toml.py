@@ -10,13 +10,12 @@ as ``<key>_std``.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import fields
 from pathlib import Path
 
 from estimator.atomic import atomic_write
 from estimator.config import EstimatorConfig
-from estimator.errors import InputError, read_text
+from estimator.errors import InputError, parse_toml, read_text
 from estimator.params import RobotParams, SensorParams
 from estimator.records import N_SENSORS
 
@@ -173,11 +172,7 @@ def _parse_estimator(table: dict, path: Path, where: _Locator) -> EstimatorConfi
 def parse_params(text: str, path: str | Path = "<string>") -> RobotParams:
     """Parse a parameters TOML text; raises :class:`InputError` naming file, line and key."""
     path = Path(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        line = getattr(err, "lineno", None)
-        raise InputError(path, f"not valid TOML ({err})", line=line) from None
+    data = parse_toml(text, path)
     where = _Locator(text)
     for key in data:
         if key not in _TOP_KEYS:
@@ -241,6 +236,10 @@ def _toml_value(value: object) -> str:
     raise TypeError(f"cannot write {value!r} to TOML")
 
 
+def _degrees(angle_rad: float | None) -> float | None:
+    return None if angle_rad is None else math.degrees(angle_rad)
+
+
 def params_to_toml(params: RobotParams, *, comment: str = "") -> str:
     """The TOML text of ``params``; parse_params(params_to_toml(p)) == p (angles via degrees)."""
     lines: list[str] = []
@@ -251,23 +250,16 @@ def params_to_toml(params: RobotParams, *, comment: str = "") -> str:
     for s in params.sensors:
         lines.append("")
         lines.append("[[sensor]]")
-        lines.append(f"x_mm = {_toml_value(float(s.x_mm))}")
-        if s.x_mm_std is not None:
-            lines.append(f"x_mm_std = {_toml_value(float(s.x_mm_std))}")
-        lines.append(f"y_mm = {_toml_value(float(s.y_mm))}")
-        if s.y_mm_std is not None:
-            lines.append(f"y_mm_std = {_toml_value(float(s.y_mm_std))}")
-        lines.append(f"orientation_deg = {_toml_value(math.degrees(s.orientation_rad))}")
-        if s.orientation_rad_std is not None:
-            lines.append(
-                f"orientation_deg_std = {_toml_value(math.degrees(s.orientation_rad_std))}"
-            )
-        lines.append(f"res_x_mm = {_toml_value(float(s.res_x_mm))}")
-        if s.res_x_mm_std is not None:
-            lines.append(f"res_x_mm_std = {_toml_value(float(s.res_x_mm_std))}")
-        lines.append(f"res_y_mm = {_toml_value(float(s.res_y_mm))}")
-        if s.res_y_mm_std is not None:
-            lines.append(f"res_y_mm_std = {_toml_value(float(s.res_y_mm_std))}")
+        for key, value, std in (
+            ("x_mm", s.x_mm, s.x_mm_std),
+            ("y_mm", s.y_mm, s.y_mm_std),
+            ("orientation_deg", math.degrees(s.orientation_rad), _degrees(s.orientation_rad_std)),
+            ("res_x_mm", s.res_x_mm, s.res_x_mm_std),
+            ("res_y_mm", s.res_y_mm, s.res_y_mm_std),
+        ):
+            lines.append(f"{key} = {_toml_value(float(value))}")
+            if std is not None:
+                lines.append(f"{key}_std = {_toml_value(float(std))}")
         lines.append(f"flip_y = {_toml_value(s.flip_y)}")
         if s.device is not None:
             lines.append(f"device = {_toml_value(s.device)}")

@@ -74,3 +74,33 @@ def between(pose_a: np.ndarray, pose_b: np.ndarray) -> np.ndarray:
 def wrap_angle(angle_rad: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def exp_jacobian_into(ux: float, uy: float, theta: float, out: np.ndarray) -> None:
+    """d exp(u) / du for u = (ux, uy, theta), written into ``out`` (3, 3).
+
+    Plain arithmetic on scalars and an output array, so numba compiles this same function
+    for the EKF kernel (estimator._ekf_kernels) while the numpy path calls it as is.
+    """
+    if abs(theta) < 1e-2:  # series: the closed forms cancel catastrophically near zero
+        t2 = theta * theta
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = theta * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+        da = theta * (-1.0 / 3.0 + t2 / 30.0)
+        db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0
+    else:
+        sn, cs = math.sin(theta), math.cos(theta)
+        half = math.sin(0.5 * theta)
+        one_minus_cos = 2.0 * half * half
+        a, b = sn / theta, one_minus_cos / theta
+        da = (theta * cs - sn) / (theta * theta)
+        db = (theta * sn - one_minus_cos) / (theta * theta)
+    out[0, 0] = a
+    out[0, 1] = -b
+    out[0, 2] = da * ux - db * uy
+    out[1, 0] = b
+    out[1, 1] = a
+    out[1, 2] = db * ux + da * uy
+    out[2, 0] = 0.0
+    out[2, 1] = 0.0
+    out[2, 2] = 1.0

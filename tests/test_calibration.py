@@ -16,7 +16,7 @@ import pytest
 from calibration import lsq
 from calibration.closed_form import calibrate_closed_form
 from calibration.manifest import load_manifest
-from calibration.simulated import TRUTH_FILE, write_calibration_set
+from calibration.simulated import TRUTH_FILE, with_wild_frames, write_calibration_set
 from estimator import se2
 from estimator.params_toml import load_params
 
@@ -164,24 +164,6 @@ def _reduced(c: dict, data: list | None = None) -> tuple:
     return sub, [data[k] for k in REDUCED]
 
 
-def _with_wild_frames(data: list, seed: int, per_run: int = 2, std: float = 300.0) -> list:
-    """Random readings injected: in ``per_run`` frames of each run one sensor's two counts
-    are off by N(0, std) counts (a burst of random readings within the frame; the noise is
-    about one count)."""
-    from dataclasses import replace
-
-    rng = np.random.default_rng(seed)
-    out = []
-    for d in data:
-        counts = d.counts.copy()
-        for f in rng.choice(np.arange(1, len(counts) - 1), size=per_run, replace=False):
-            s = int(rng.integers(3))
-            if d.present[f, s]:
-                counts[f, 2 * s : 2 * s + 2] += np.round(rng.normal(0.0, std, 2))
-        out.append(replace(d, counts=counts))
-    return out
-
-
 def test_soft_l1_loss_recovers_on_a_reduced_set(calibrated: list[dict]) -> None:
     sub, data = _reduced(calibrated[2])
     result = lsq.calibrate_lsq(sub, runs_data=data, loss="soft_l1")
@@ -201,7 +183,7 @@ def test_soft_l1_rejects_wild_frames_where_linear_loss_degrades(
     calibrated: list[dict], index: int
 ) -> None:
     c = calibrated[index]
-    sub, data = _reduced(c, _with_wild_frames(c["data"], seed=7 + index))
+    sub, data = _reduced(c, with_wild_frames(c["data"], seed=7 + index))
     robust = lsq.calibrate_lsq(sub, runs_data=data, loss="soft_l1")
     linear = lsq.calibrate_lsq(sub, runs_data=data, loss="linear")
     err = np.abs(_errors(robust.values, c["truth"]))

@@ -42,21 +42,26 @@ def missing_prerequisite() -> str | None:
     return None
 
 
+def connect_unix(path: Path, timeout_s: float) -> socket.socket:
+    """Connect to a unix socket that QEMU creates when it gets to it (retry until then)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        sock = socket.socket(socket.AF_UNIX)
+        try:
+            sock.connect(str(path))
+            return sock
+        except OSError:
+            sock.close()
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
 class QMP:
     """Minimal QMP client over a unix socket (no dependencies)."""
 
     def __init__(self, path: Path, timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                self.sock = socket.socket(socket.AF_UNIX)
-                self.sock.connect(str(path))
-                break
-            except OSError:
-                self.sock.close()
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.05)
+        self.sock = connect_unix(path, timeout_s)
         self.file = self.sock.makefile("rwb", buffering=0)
         self.events: list[dict] = []
         self.greeting = self._read()
@@ -129,17 +134,7 @@ class Agent:
     """JSON-lines RPC to the guest agent over the guest's second serial port."""
 
     def __init__(self, path: Path, timeout_s: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                self.sock = socket.socket(socket.AF_UNIX)
-                self.sock.connect(str(path))
-                break
-            except OSError:
-                self.sock.close()
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.05)
+        self.sock = connect_unix(path, timeout_s)
         self._next = 1
         self._replies: dict[int, dict] = {}
         self._cv = threading.Condition()
