@@ -680,15 +680,7 @@ class EkfOdometry:
             detail: dict = {"nis": self.last_nis}
             if not health_ok:
                 detail["health"] = "fail"
-            rec = GateRecord(
-                frame.t_end_s,
-                self._gate.name,  # type: ignore[union-attr]
-                outcome.statistic,
-                outcome.threshold,
-                outcome.decision,
-                outcome.sensor,
-                detail,
-            )
+            rec = outcome.record(frame.t_end_s, self._gate.name, detail)  # type: ignore[union-attr]
         calib = xx[S.calib].copy() if cfg_cal else None
         return StepResult(pose, rec, calib)
 

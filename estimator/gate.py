@@ -53,7 +53,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from estimator.config import EstimatorConfig
-from estimator.methods import Decision
+from estimator.methods import Decision, GateRecord
 from estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
@@ -118,6 +118,18 @@ class GateOutcome:
     sensor: int | None  # the sensor left out (1-3) when isolated
     use: np.ndarray
     ratios: np.ndarray | None = None  # leave-one-out test ratios (3,) when tested
+
+    def record(self, t_s: float, gate_name: str, detail: dict | None = None) -> GateRecord:
+        """The frame's record for the gate log."""
+        return GateRecord(
+            t_s,
+            gate_name,
+            self.statistic,
+            self.threshold,
+            self.decision,
+            self.sensor,
+            detail if detail is not None else GateRecord._field_defaults["detail"],
+        )
 
 
 class ParityGate:
@@ -203,9 +215,7 @@ class ParityGate:
         return int(cand[0]) if cand.size == 1 else None
 
     def _coast(self, stat: float, thr: float, ratios: np.ndarray) -> GateOutcome:
-        return GateOutcome(
-            Decision.COAST, stat, thr, None, np.zeros(N_SENSORS, dtype=bool), ratios
-        )
+        return GateOutcome(Decision.COAST, stat, thr, None, np.zeros(N_SENSORS, dtype=bool), ratios)
 
 
 class DistanceGate:

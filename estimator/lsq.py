@@ -87,14 +87,7 @@ class LeastSquaresOdometry:
             u, cov = self._last_u, self._last_cov
         self._move(u, cov)
         if outcome is not None:
-            rec = GateRecord(
-                frame.t_end_s,
-                self._gate.name,  # type: ignore[union-attr]
-                outcome.statistic,
-                outcome.threshold,
-                outcome.decision,
-                outcome.sensor,
-            )
+            rec = outcome.record(frame.t_end_s, self._gate.name)  # type: ignore[union-attr]
         return StepResult(self._sample(frame.t_end_s), rec)
 
     def _move(self, u: np.ndarray, cov: np.ndarray) -> None:
