@@ -1,12 +1,12 @@
 """Accuracy benchmark: EKF beside lsq and the thesis method, same simulated data, same run.
 
-    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--faults-only | --step-only]
+    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--alarm-runs 20] [--faults-only | --step-only]
 
 Prints ratios against the thesis baseline: UMBmark E_max (Borenstein: 5 cw + 5 ccw runs,
 E_max = max(|r_cg,cw|, |r_cg,ccw|)) and ATE on flat and carpet (true parameters given);
 then a faulty sensor (random bursts ~3 % of the time + a 0.3 s lift-off): gate detection,
-isolation, false alarms (on the frames of fault-free runs, the issue's definition; also
-on the frames away from faults of the faulty runs), E_max with gate vs none; then a +8 %
+isolation, false alarms (on the frames of fault-free runs, the issue's definition, over
+``--alarm-runs`` runs each way; also on the frames away from faults of the faulty runs), E_max with gate vs none; then a +8 %
 resolution step of one sensor mid-run: time to within 1 %, ATE with and without self-calibration.
 """
 
@@ -58,32 +58,55 @@ def score_umbmark(sims, variants):
     return out
 
 
-def fault_scores(sim: Sim, sensor: int):
-    """Gate scores against the truth: a frame is faulty when the sensor's counts differ
-    from its true motion over the frame by more than 5 sigma of the count noise
-    (sigma = quantisation_count_rms per axis, so |error| > 5 sqrt(2) sigma)."""
-    traj, steps, est = estimate(Method.EKF, sim, keep=True)
+def _true_frame_counts(sim: Sim, sensor: int) -> np.ndarray:
+    """(N, 2) counts each frame would hold from the sensor's true motion (no noise)."""
     st = sim.result.sensors[sensor - 1]
     sp = sim.params.sensors[sensor - 1]
-    cfg = sim.params.estimator
-    true_counts = np.column_stack([
-        st.poll_true_travel_mm[:, 0] / sp.res_x_mm,
-        st.poll_true_travel_mm[:, 1] * sp.y_sign / sp.res_y_mm,
-    ])
-    limit = 5.0 * np.sqrt(2.0) * cfg.quantisation_count_rms
+    cum = np.column_stack([st.poll_true_travel_mm[:, 0] / sp.res_x_mm,
+                           st.poll_true_travel_mm[:, 1] * sp.y_sign / sp.res_y_mm])
+    t0 = np.array([f.t_start_s for f in sim.frames])
+    t1 = np.array([f.t_end_s for f in sim.frames])
+    return np.column_stack([np.interp(t1, st.poll_times_s, cum[:, a])
+                            - np.interp(t0, st.poll_times_s, cum[:, a]) for a in (0, 1)])
+
+
+def count_noise_by_travel(sim: Sim, sensors: tuple[int, ...]):
+    """The count noise as measured: rms per axis of (frame counts - true frame counts) of
+    healthy sensors, by the sensor's true travel per frame (it grows with speed: timing,
+    surface). Returns a function travel (counts) -> sigma (counts)."""
+    travel, err2 = [], []
+    counts = np.array([f.counts for f in sim.frames])  # (N, 3, 2)
+    for s in sensors:
+        true = _true_frame_counts(sim, s)
+        travel.append(np.hypot(true[:, 0], true[:, 1]))
+        err2.append(np.mean((counts[:, s - 1] - true) ** 2, axis=1))
+    travel, err2 = np.concatenate(travel), np.concatenate(err2)
+    edges = np.unique(np.quantile(travel[travel > 0.5], np.linspace(0, 1, 11)))
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    sig = [np.sqrt(np.mean(err2[(travel >= lo) & (travel <= hi)]))
+           for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    return lambda d: np.interp(d, mids, sig)
+
+
+def fault_scores(sim: Sim, sensor: int):
+    """Gate scores against the truth: a frame is faulty when the sensor's counts differ
+    from its true motion over the frame by more than 5 sigma of the count noise, sigma
+    measured per axis on the healthy sensors of the same run at the same travel per frame
+    (so |error| > 5 sqrt(2) sigma)."""
+    traj, steps, est = estimate(Method.EKF, sim, keep=True)
+    healthy = tuple(s for s in (1, 2, 3) if s != sensor)
+    sigma = count_noise_by_travel(sim, healthy)
+    true = _true_frame_counts(sim, sensor)
     faults = [f for f in sim.result.fault_intervals if f.sensor == sensor]
-    fp = cfg.frame_period_s
+    fp = sim.params.estimator.frame_period_s
     faulty = detected = named = tested_clean = alarms = 0
-    i0 = 2 * (sensor - 1)
-    for f, r in zip(sim.frames, steps, strict=True):
+    for k, (f, r) in enumerate(zip(sim.frames, steps, strict=True)):
         rec = r.gate
         near = any(iv.t_start_s - 2 * fp < f.t_end_s and f.t_start_s < iv.t_end_s + 2 * fp
                    for iv in faults)
         if near:
-            tc = [np.interp(f.t_end_s, st.poll_times_s, true_counts[:, a])
-                  - np.interp(f.t_start_s, st.poll_times_s, true_counts[:, a]) for a in (0, 1)]
-            err = np.hypot(*(f.counts.reshape(6)[i0 : i0 + 2] - np.array(tc)))
-            if err > limit:
+            err = np.hypot(*(f.counts[sensor - 1] - true[k]))
+            if err > 5.0 * np.sqrt(2.0) * sigma(np.hypot(*true[k])):
                 faulty += 1
                 if rec.decision not in (Decision.ACCEPT, Decision.IDLE):
                     detected += 1
@@ -106,6 +129,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way")
     ap.add_argument("--faults-only", action="store_true", help="only the faulty-sensor part")
     ap.add_argument("--step-only", action="store_true", help="only the resolution-step part")
+    ap.add_argument("--alarm-runs", type=int, default=20,
+                    help="fault-free UMBmark runs each way for the false-alarm rate")
     args = ap.parse_args()
     runs = args.runs
     if args.step_only:
@@ -113,7 +138,7 @@ def main() -> None:
         return
     if not args.faults_only:
         main_umbmark(runs)
-    main_faults(runs)
+    main_faults(runs, max(args.alarm_runs, runs))
     if not args.faults_only:
         main_resolution_step()
 
@@ -135,7 +160,7 @@ def main_umbmark(runs: int) -> None:
 
 
 
-def main_faults(runs: int) -> None:
+def main_faults(runs: int, alarm_runs: int = 20) -> None:
     print("\n== Faulty sensor 2 (bursts ~3 % of time + 0.3 s lift-off), flat ==")
     faults = FaultConfig(burst_rate_hz=0.6, burst_mean_s=0.05, sensors=(2,),
                          liftoffs=(Interval(2, 12.0, 12.3),))
@@ -162,9 +187,16 @@ def main_faults(runs: int) -> None:
           f" {n / max(d, 1) * 100:.2f} %; false alarms {a / max(c, 1):.2e} per frame"
           f" (given {p:.0e}, ratio {a / max(c, 1) / p:.2f}) over {int(c)} frames away from"
           f" faults of the faulty runs")
-    c0, a0 = np.sum([clean_alarms(sim) for _, sim in sims_0], axis=0)
+    # Alarms come in clusters (one awkward manoeuvre), so their rate varies a lot from run
+    # to run: measured on alarm_runs runs each way (cheap: the EKF alone), quartiles shown.
+    sims_a = sims_0 + [(d, run_sim(f"umbmark-{d}", SimConfig.for_surface("flat"), seed))
+                       for d in ("cw", "ccw") for seed in range(runs, alarm_runs)]
+    per_run = np.array([clean_alarms(sim) for _, sim in sims_a], dtype=float)
+    c0, a0 = per_run.sum(axis=0)
+    q1, q3 = np.percentile(per_run[:, 1] / per_run[:, 0], [25, 75]) / p
     print(f"false alarms on fault-free runs {a0 / max(c0, 1):.2e} per frame (given {p:.0e},"
-          f" ratio {a0 / max(c0, 1) / p:.2f}) over {int(c0)} frames")
+          f" ratio {a0 / max(c0, 1) / p:.2f}; per-run ratio quartiles {q1:.2f}-{q3:.2f}) over"
+          f" {int(c0)} frames of {len(sims_a)} runs")
     base = sc0["ekf"][0]
     rows = [["ekf fault-free", f"{base:.1f}", "1.000", f"{sc0['ekf'][1]:.1f}"]]
     for name, (e, at) in scf.items():

@@ -33,7 +33,8 @@ Pipeline of :func:`simulate`:
    above the sensor's maximum speed and in fault bursts; zero motion during lift-off and
    while unplugged; a step change of a resolution at a given time.
 4. **Polling.** Each mouse is polled on its own clock (:class:`MouseConfig`: rate, phase,
-   clipped gaussian jitter, USB latency). At each poll the sensor's accumulated count-space
+   clipped gaussian jitter, USB latency, and the firmware's sensor read some way before
+   the poll the report is stamped with). At each poll the sensor's accumulated count-space
    motion since its last report is split into the integer part (sent, saturated to
    ``count_limit``) and the fraction (kept), as a real sensor does; a poll with nothing to
    send produces no report.
@@ -274,6 +275,11 @@ class MouseConfig:
     count per axis in one report (32767 for 16-bit reports, 127 for 8-bit HID mice).
     saturation_carry: True keeps the excess of a saturated report for the next one; False
     (a sensor register overflowing) loses it, counted in ``SensorTruth.lost_counts``.
+    sample_lead_max_s: the mouse's firmware reads its sensor at an instant uniform in
+    this long before the poll, unsynchronised, while the report is stamped at the poll:
+    each report's motion is misplaced by up to this much (0.1 ms rms about its mean at
+    the default; at most a quarter period is used), which the estimator's ``report_jitter_s`` stands for. 0 samples at the
+    poll (a kinder mouse than most).
     """
 
     rate_hz: float = 1000.0
@@ -283,6 +289,7 @@ class MouseConfig:
     usb_latency_s: float = 0.0
     count_limit: int = 32767
     saturation_carry: bool = False
+    sample_lead_max_s: float = 0.35e-3
 
     @property
     def period_s(self) -> float:
@@ -451,8 +458,10 @@ class SensorTruth:
     reported_counts (2,) int: sum of the reports. lost_counts (2,) int: lost to saturation.
     poll_times_s (M,): every poll (also those with nothing to send), on the report clock
     minus the USB latency. poll_counts (M, 2) int: what each poll sent (zero: no report).
-    poll_true_travel_mm (M, 2) and poll_measured_counts (M, 2): the cumulative true travel
-    and measured count-space travel at each poll.
+    poll_true_travel_mm (M, 2): the cumulative true travel at each poll.
+    poll_sample_times_s (M,): when the firmware read the sensor for each poll (up to
+    ``MouseConfig.sample_lead_max_s`` before it); poll_measured_counts (M, 2): the
+    cumulative measured count-space travel at those instants, what the poll reports from.
     """
 
     sensor: int
@@ -464,6 +473,7 @@ class SensorTruth:
     poll_counts: np.ndarray
     poll_true_travel_mm: np.ndarray
     poll_measured_counts: np.ndarray
+    poll_sample_times_s: np.ndarray
     report_interval_s: float
     usb_latency_s: float
     faults: tuple[FaultInterval, ...]
@@ -628,7 +638,8 @@ def build_scenario(name: str, nominal_params: RobotParams, seed: int = 0) -> Sce
 # The simulation
 # ----------------------------------------------------------------------------------------
 
-_STREAMS = ("scenario", "robot", "phase", "jitter", "height", "noise", "random", "faults")
+_STREAMS = ("scenario", "robot", "phase", "jitter", "height", "noise", "random", "faults",
+            "lead")
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -864,7 +875,11 @@ def simulate(scenario: Scenario | str, config: SimConfig | None = None,
 
         polls = _poll_times(mouse, duration, rngs["phase"], rngs["jitter"])
         polls = polls[~_mask(polls, faults.unplugs, sid)]
-        q_polls = np.stack([np.interp(polls, t_grid, q_cum[:, a]) for a in (0, 1)], axis=1)
+        # at most a quarter period, so that the sensor reads stay in poll order
+        lead_max = min(mouse.sample_lead_max_s, 0.25 * mouse.period_s)
+        lead = rngs["lead"].uniform(0.0, lead_max, polls.size)
+        sampled = np.maximum(polls - lead, 0.0)
+        q_polls = np.stack([np.interp(sampled, t_grid, q_cum[:, a]) for a in (0, 1)], axis=1)
         tr_polls = np.stack([np.interp(polls, t_grid, true_cum[:, a]) for a in (0, 1)], axis=1)
         counts, lost = _readout(q_polls, mouse.count_limit, mouse.saturation_carry)
         timelines.append((polls + mouse.usb_latency_s, sid, counts, mouse.usb_latency_s))
@@ -872,6 +887,7 @@ def simulate(scenario: Scenario | str, config: SimConfig | None = None,
             sensor=sid, true_travel_mm=true_cum[-1].copy(), measured_counts=q_cum[-1].copy(),
             reported_counts=counts.sum(axis=0), lost_counts=lost, poll_times_s=polls,
             poll_counts=counts, poll_true_travel_mm=tr_polls, poll_measured_counts=q_polls,
+            poll_sample_times_s=sampled,
             report_interval_s=mouse.period_s, usb_latency_s=mouse.usb_latency_s,
             faults=tuple(sorted(fault_list, key=lambda f: f.t_start_s)),
         ))

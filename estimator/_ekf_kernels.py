@@ -223,7 +223,7 @@ def frame_step(  # noqa: ANN201, PLR0913
     half_q = cfg[C_QUANT2] * 0.5
     for i in range(6):
         a = abs(zhat[i])
-        v = cfg[C_DIST] * a
+        v = cfg[C_DIST] * math.hypot(zhat[2 * (i // 2)], zhat[2 * (i // 2) + 1])
         if cfg[C_JITTER] != 0.0:
             v += (jit * a) ** 2
         if have_prev and cfg[C_ASYNC] != 0.0:

@@ -33,27 +33,35 @@ class EstimatorConfig:
     )
     # --- measurement noise (estimator.noise) -------------------------------------------
     quantisation_count_rms: float = _setting(
-        0.41,
+        0.33,
         "count",
         "Quantisation noise of one frame's count on a moving axis. A mouse reports the "
         "integer part of its accumulated motion, so a frame's count is the difference of "
-        "two cumulative quantisation errors (each ~U(0,1), 0.29 rms): sqrt(2/12) = 0.41. "
-        "On an axis moving less than a count per frame the variance falls to about the "
-        "expected count |z| (a count appears in a fraction |z| of the frames).",
+        "two cumulative quantisation errors; the framer interpolates each frame edge "
+        "between two reports' whole cumulative counts (each off by U(0,1)), variance "
+        "1/18 on average: sqrt(2/18) = 0.33 (0.41 where mice report less often than "
+        "frames). On an axis moving less than a count per frame the variance falls to "
+        "about the expected count |z| (a count appears in a fraction |z| of the frames).",
     )
     distance_noise_count2_per_count: float = _setting(
-        0.005,
+        0.002,
         "count^2/count",
-        "Variance added per count of motion on an axis (surface texture, height): the "
-        "part of the error proportional to the distance covered, so that summed over "
-        "frames it grows like a random walk in distance.",
+        "Variance added per count a sensor travels, on both its axes (surface texture, "
+        "height): the part of the error proportional to the distance covered, so that "
+        "summed over frames it grows like a random walk in distance. The simulated flat "
+        "floor's white part is 0.0039 at 400 CPI, but the report_jitter_s term already "
+        "covers part of it at speed: 0.002 puts the parity gate's false alarms on 40 "
+        "fault-free simulated UMBmark runs at 0.74x the given probability.",
     )
     report_jitter_s: float = _setting(
         0.0001,
         "s",
-        "Timestamp jitter of one mouse report (USB polling, kernel). Misplacing a report "
-        "window edge by this much moves count rate x jitter between frames: a noise whose "
-        "rms is proportional to the speed, sqrt(2) * jitter / T * |z|.",
+        "Timing error of one mouse report: how far the instant its motion was read lies "
+        "from its timestamp (the firmware reads the sensor some way before the USB poll; "
+        "the kernel stamps the poll). It moves count rate x error between frames: a noise "
+        "whose rms is proportional to the speed, sqrt(2) * jitter / T * |z|, taken as "
+        "process noise on the count residual, so that it also covers the floor's slow "
+        "scale ripple (estimator.noise).",
     )
     asynchrony_gain: float = _setting(
         0.3,

@@ -93,7 +93,10 @@ Standing still
 After ``standstill_frames`` all-zero frames in a row, with the twist predicting less than
 ``standstill_counts`` on every axis, the robot is standing: its twist mean is set to zero,
 pose and covariance are held, and each further all-zero frame costs a comparison (a
-zero-velocity assumption: counts that stay exactly zero mean no motion).
+zero-velocity assumption: counts that stay exactly zero mean no motion). The count
+residual's covariance is reset to an unknown sub-count phase (1/12 per axis, as at the
+start): the stop's zero-count frames pinned it far below what the mice's hidden
+remainders allow, and the first count after the rest then raised false alarms.
 
 Backends: ``backend="numba"`` (the default ``"auto"`` when numba is importable) runs a
 moving frame in one compiled kernel (:mod:`estimator._ekf_kernels`: process, parity
@@ -117,7 +120,7 @@ from estimator.config import EstimatorConfig
 from estimator.gate import DistanceGate, GateOutcome, ParityGate
 from estimator.kinematics import Geometry
 from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.noise import FLOOR_COUNT2, CountNoise
+from estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS, Frame, PoseSample
 from estimator.state import S
@@ -128,6 +131,8 @@ except ImportError:  # pragma: no cover - numba missing
     _kern = None
 
 HAVE_NUMBA = _kern is not None
+_new_tuple = tuple.__new__
+_NO_DETAIL = GateRecord._field_defaults["detail"]
 _N_CALIB = S.dim_calib
 
 try:  # numpy's raw LAPACK gufuncs: the public wrappers cost ~10 us per 6x6 call
@@ -291,7 +296,7 @@ class EkfOdometry:
             v = np.zeros((_N_CALIB, 0))  # calibration held: no calibration coordinates
         p0[S.residual] = 0.0
         self.P[S.residual, S.residual] = np.diag(
-            np.full(2 * N_SENSORS, self._noise.quant2 / 2.0)
+            np.full(2 * N_SENSORS, PHASE_UNKNOWN_COUNT2)
         )  # the sub-count phase of each axis at the start: unknown, ~U(0, 1)
         c0_ = S.calib.start
         nr = 2 * N_SENSORS
@@ -409,7 +414,7 @@ class EkfOdometry:
         dt = frame.t_end_s - frame.t_start_s
         self.t_s = frame.t_end_s
         counts = frame.counts
-        if not (counts.any() if isinstance(counts, np.ndarray) else np.any(counts)):
+        if not np.count_nonzero(counts):  # a quarter of ndarray.any()'s call cost
             self._zero_run += 1
             if self._standing:
                 return self._idle_result(frame)
@@ -417,6 +422,7 @@ class EkfOdometry:
                 self._standing = True
                 self.x[S.twist] = 0.0
                 self._prev_zhat_rate = None
+                self._forget_phase()
                 return self._idle_result(frame)
         else:
             self._zero_run = 0
@@ -452,19 +458,34 @@ class EkfOdometry:
         zhat = self._model.twist_matrix(k, psi) @ self.x[S.twist] * dt
         return bool(np.abs(zhat).max() < self.config.standstill_counts)
 
+    def _forget_phase(self) -> None:
+        # Come to rest, each axis's sub-count remainder is unknown within a count again
+        # (as at the start): the zero-count frames of the stop pinned the residual to
+        # their tiny variance, and the first count after the rest then tripped the gate
+        # (40x its false-alarm rate on those frames). Mean kept, variance reset, uncorrelated.
+        rr = self._rho_idx
+        self.P[rr, :] = 0.0
+        self.P[:, rr] = 0.0
+        self.P[rr, rr] = PHASE_UNKNOWN_COUNT2
+
     def _idle_result(self, frame: Frame) -> StepResult:
         # Standing, the pose and its covariance are held: build them once per standstill
-        # (the covariance read-only, since every frame's sample shares it).
+        # (the covariance read-only, since every frame's sample shares it). The tuples are
+        # made with tuple.__new__: a NamedTuple's own __new__ costs twice as much, and a
+        # standing frame is nothing but this overhead.
         held = self._held_pose
         if held is None:
             cov = self.P[S.pose, S.pose].copy()
             cov.flags.writeable = False
             held = self._held_pose = (float(self.x[0]), float(self.x[1]), float(self.x[2]), cov)
         t = frame.t_end_s
+        gate = self._gate
         rec = (
-            None if self._gate is None else GateRecord(t, self._gate.name, 0.0, 0.0, Decision.IDLE)
+            None
+            if gate is None
+            else _new_tuple(GateRecord, (t, gate.name, 0.0, 0.0, Decision.IDLE, None, _NO_DETAIL))
         )
-        return StepResult(PoseSample(t, *held), rec, None)
+        return _new_tuple(StepResult, (_new_tuple(PoseSample, (t, *held)), rec, None))
 
     def _step_kernel(self, frame: Frame, z: np.ndarray, dt: float) -> StepResult:
         """A frame on the numba kernel; the rare decisions go on to :meth:`_step`."""
@@ -663,7 +684,7 @@ class EkfOdometry:
             self.x[lost] = 0.0
             self.P[lost, :] = 0.0
             self.P[:, lost] = 0.0
-            self.P[lost, lost] = self._noise.quant2 / 2.0
+            self.P[lost, lost] = PHASE_UNKNOWN_COUNT2
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]

@@ -5,21 +5,31 @@ Symbols: :math:`\hat z` predicted counts of the frame (6,), :math:`z` measured c
 period, :math:`T_i` the mice's report interval, all counts raw.
 
 .. math::
-    \sigma^2 = \min(\sigma_q^2,\ m) + \sigma_0^2 + c_d\,|\hat z|
+    \sigma^2 = \min(\sigma_q^2,\ m) + \sigma_0^2 + c_d\,\hat d_i
              + \big(\sqrt2\,\tau_j / T\,|\hat z|\big)^2
              + \big(g\,(T_i/T)\,|\Delta\hat z|\big)^2,
-    \qquad m = \max(|\hat z|, |z|)
+    \qquad m = \max(|\hat z|, |z|),\quad \hat d_i = \big|(\hat z_{x,i}, \hat z_{y,i})\big|
 
-- quantisation: a frame's count is the difference of two cumulative quantisation errors,
-  :math:`\sigma_q = \sqrt{2/12} = 0.41` count on a moving axis; the framer spreads a
-  report over its poll window, which does not change the cumulative error at a frame edge
-  (it interpolates between two reports' cumulative counts). On an axis moving less than a
+- quantisation: a frame's count is the difference of two cumulative quantisation errors.
+  The framer spreads each report over its poll window, so the cumulative count at a frame
+  edge is interpolated between two reports' whole cumulative counts, each off by U(0, 1):
+  at fraction w of the window its error has variance :math:`(w^2 + (1-w)^2)/12`, 1/18 on
+  average, so :math:`\sigma_q = \sqrt{2/18} = 0.33` count on a moving axis (1/12 per
+  edge, 0.41, where a mouse reports less often than the frame). On an axis moving less than a
   count per frame a count appears in a fraction :math:`m` of frames: variance about m.
   The measured :math:`|z|` enters only through this bounded term, so a faulty reading
   can raise its own variance to at most :math:`\sigma_q^2` (the gate stays sharp);
 - a floor :math:`\sigma_0^2` (:data:`FLOOR_COUNT2`) keeps R positive definite at rest;
-- distance: variance :math:`c_d` per count covered (surface, height);
-- report-time jitter :math:`\tau_j`: count rate times the misplaced window edge;
+- distance: variance :math:`c_d` per count the sensor travels, :math:`\hat d_i`, on both
+  of its axes: the floor's texture and height disturb the sensor's reading along and
+  across its motion alike, so an axis that does not move (the radial axis in a spin)
+  still gets the noise of the sensor's travel;
+- report-time jitter :math:`\tau_j`: count rate times the misplaced window edge (a
+  mouse's firmware reads its sensor some way before the USB poll the report is stamped
+  with). It is process noise on the residual, as if it added up: an error proportional
+  to the count rate, it also stands for the slow scale ripple of the floor's height,
+  which no white per-frame model expresses. As per-edge noise (its literal form) the
+  simulated flat floor's UMBmark E_max doubled and the pose NEES rose to 12 (3 expected);
 - asynchrony of separate USB mice: each mouse's frame counts stand for a window shifted by
   up to :math:`T_i`, wrong by about that shift times the change of the count rate.
 """
@@ -33,6 +43,13 @@ import numpy as np
 from estimator.config import EstimatorConfig
 
 FLOOR_COUNT2 = 1.0e-3
+PHASE_UNKNOWN_COUNT2 = 1.0 / 12.0  # variance of a sub-count remainder nothing pins: U(0, 1)
+
+
+def sensor_travel(z: np.ndarray) -> np.ndarray:
+    """Each sensor's travel in counts, |(z_x, z_y)|, on both of its axes: (6,) from (6,)."""
+    zz = np.asarray(z, dtype=float).reshape(-1, 2)
+    return np.repeat(np.hypot(zz[:, 0], zz[:, 1]), 2)
 
 
 class CountNoise:
@@ -61,7 +78,7 @@ class CountNoise:
     ) -> np.ndarray:
         """Variance (6,) of the errors that do add up over frames: distance, jitter, asynchrony."""
         a = np.abs(z_pred)
-        var = self.dist * a
+        var = self.dist * sensor_travel(z_pred)
         if self.jitter_s:
             jit = math.sqrt(2.0) * self.jitter_s / dt_s
             var += (jit * a) ** 2
@@ -85,7 +102,7 @@ class CountNoise:
         a = np.abs(z_pred)
         m = np.maximum(a, np.abs(z_meas))
         var = np.minimum(m, self.quant2)
-        var += FLOOR_COUNT2 + self.dist * a
+        var += FLOOR_COUNT2 + self.dist * sensor_travel(z_pred)
         if self.jitter_s:
             jit = math.sqrt(2.0) * self.jitter_s / dt_s
             var += (jit * a) ** 2

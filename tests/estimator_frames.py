@@ -18,6 +18,10 @@ from estimator.kinematics import Geometry, twist_jacobian
 from estimator.params import RobotParams, nominal
 from estimator.records import Frame
 
+# make_run quantises at the frame edge itself (no framer interpolating between reports), so
+# each edge is off by U(0, 1): a frame's count is sqrt(2/12) rms, not the framer's 0.33.
+EDGE_QUANTISED_RMS = float(np.sqrt(2.0 / 12.0))
+
 
 def robot(radius_mm: float = 60.0, cpi: float = 400.0, **est: object) -> RobotParams:
     from dataclasses import replace
@@ -87,8 +91,9 @@ def make_run(
             pose = se2.compose(pose, se2.exp(tw * dt / substeps))
             mean_tw[k] += tw / substeps
         prev = twists[k]
-        if distance_noise:  # surface: white count noise of variance c_d |dz| per frame
-            step = step + rng.normal(size=6) * np.sqrt(distance_noise * np.abs(step))
+        if distance_noise:  # surface: white count noise of variance c_d per count each
+            travel = np.repeat(np.hypot(step[0::2], step[1::2]), 2)  # sensor travels, both axes
+            step = step + rng.normal(size=6) * np.sqrt(distance_noise * travel)
         cum = cum + step
         if quantise:
             now = np.floor(cum)

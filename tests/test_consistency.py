@@ -9,7 +9,7 @@ the filter's algebra and its noise bookkeeping, not the tuning to some other mot
 from __future__ import annotations
 
 import numpy as np
-from estimator_frames import make_run, robot
+from estimator_frames import EDGE_QUANTISED_RMS, make_run, robot
 from scipy.stats import chi2
 
 from estimator.ekf import EkfOdometry, observable_projector
@@ -46,7 +46,7 @@ def draw_truth(p: RobotParams, rng: np.random.Generator) -> RobotParams:
 
 
 def test_nees_and_nis_inside_95_percent_bounds() -> None:
-    p = robot(report_jitter_s=0.0, asynchrony_gain=0.0)
+    p = robot(report_jitter_s=0.0, asynchrony_gain=0.0, quantisation_count_rms=EDGE_QUANTISED_RMS)
     cfg = p.estimator
     dt = cfg.frame_period_s
     q = np.array([cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3])

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 from estimator_frames import make_run, robot, smooth_twists
 
 from estimator import se2
 from estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
 from estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
-from estimator.methods import Decision, Gate, Method, make_estimator
-from estimator.records import Frame
+from estimator.methods import Decision, Gate, GateRecord, Method, make_estimator
+from estimator.records import Frame, PoseSample
 from estimator.state import S
 
 
@@ -148,9 +149,44 @@ def test_standstill_then_moving_again() -> None:
     dt = p.estimator.frame_period_s
     ekf = make_estimator(Method.EKF, p, gate=Gate.PARITY)
     zero = Frame(0.0, dt, np.zeros((3, 2)), np.ones(3, bool))
-    recs = [ekf.update(zero).gate.decision for _ in range(50)]
-    assert recs[-1] is Decision.IDLE
+    steps = [ekf.update(zero) for _ in range(50)]
+    assert steps[-1].gate.decision is Decision.IDLE
     assert ekf.updates <= p.estimator.standstill_frames
+    # the standing fast path builds the same records as everywhere else
+    last = steps[-1]
+    assert last.gate == GateRecord(0.0 + dt, "parity", 0.0, 0.0, Decision.IDLE)
+    assert last.gate.to_json_dict()["decision"] == "idle"
+    assert type(last.pose) is PoseSample and last.pose.covariance.shape == (3, 3)
+
+
+def test_first_counts_after_a_rest_are_not_alarms() -> None:
+    # GIVEN a drive, then a stop long enough to be standing
+    p = robot()
+    dt = p.estimator.frame_period_s
+    rng = np.random.default_rng(4)
+    tw = smooth_twists(rng, 400, dt)
+    tw[250:] = 0.0
+    run = make_run(p, tw, dt, rng=rng)
+    thr = chi2.isf(p.estimator.gate_false_alarm_prob, 3)
+
+    def after_rest(counts: list[float]) -> float:
+        ekf = EkfOdometry(p)
+        for f in run.frames:
+            ekf.update(f)
+        assert ekf.update(run.frames[-1]).gate.decision is Decision.IDLE
+        # THEN each axis's sub-count remainder counts as unknown again (1/12) ...
+        rho = ekf.P[S.residual, S.residual]
+        np.testing.assert_allclose(np.diag(rho), 1.0 / 12.0)
+        assert np.count_nonzero(rho - np.diag(np.diag(rho))) == 0
+        f = Frame(run.frames[-1].t_end_s, run.frames[-1].t_end_s + dt,
+                  np.reshape(counts, (3, 2)), np.ones(3, bool))
+        return ekf.update(f).gate.statistic
+
+    # ... so the first counts after the rest, which the mice's hidden remainders deliver
+    # one axis at a time, pass the gate (they tripped it when the stop had pinned them)
+    assert after_rest([1, 0, 0, 0, 0, -1]) < thr
+    # AND a frame no rigid motion explains is still caught
+    assert after_rest([6, 0, 0, 0, 0, -6]) > thr
 
 
 def test_extra_measurement_door() -> None:

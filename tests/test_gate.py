@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from estimator_frames import make_run, mouse_reports, robot, smooth_twists
+from estimator_frames import EDGE_QUANTISED_RMS, make_run, mouse_reports, robot, smooth_twists
 
 from estimator.ekf import EkfOdometry
 from estimator.gate import DistanceGate, ParityGate
@@ -138,7 +138,7 @@ def _false_alarm_rate(estimator, frames) -> float:
 
 
 def test_chi2_law_on_constructed_fault_free_frames() -> None:
-    p = robot()
+    p = robot(quantisation_count_rms=EDGE_QUANTISED_RMS)
     dt = p.estimator.frame_period_s
     rng = np.random.default_rng(3)
     run = make_run(p, smooth_twists(rng, 20000, dt), dt, rng=rng)
@@ -167,7 +167,7 @@ def test_timing_of_mixed_mice_raises_no_false_alarms() -> None:
 
 
 def test_lsq_with_gate_runs_fault_free() -> None:
-    p = robot()
+    p = robot(quantisation_count_rms=EDGE_QUANTISED_RMS)
     dt = p.estimator.frame_period_s
     rng = np.random.default_rng(5)
     run = make_run(p, smooth_twists(rng, 5000, dt), dt, rng=rng)

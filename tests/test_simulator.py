@@ -248,7 +248,7 @@ def test_kinematics_model_agrees_with_the_simulator_on_constant_twist(scenario: 
     checked = 0
     for t_from, t_to, twist in result.plan.cruise_windows():
         for truth in result.sensors:
-            polls = truth.poll_times_s
+            polls = truth.poll_sample_times_s  # the instants the sensor was read
             inside = np.flatnonzero((polls >= t_from) & (polls <= t_to))
             if inside.size < 3:
                 continue
@@ -313,7 +313,9 @@ def _ideal_in(result: SimulationResult, sensor: int, t0: float, t1: float) -> np
 def test_fault_burst_gives_random_readings_where_configured() -> None:
     # GIVEN a burst of random readings on sensor 2 over [2.0, 2.4) s of a straight run
     faults = FaultConfig(bursts=(Interval(2, 2.0, 2.4),))
-    result = simulate("straight", SimConfig.perfect(faults=faults), seed=3)
+    # (each sensor read at its poll, so that the healthy ones match the truth at the poll)
+    config = SimConfig.perfect(faults=faults).with_mice(sample_lead_max_s=0.0)
+    result = simulate("straight", config, seed=3)
     # THEN sensor 2's counts there are far from its true motion, and sensors 1, 3 are exact
     err = _counts_in(result, 2, 2.0, 2.4) - _ideal_in(result, 2, 2.0, 2.4)
     assert np.abs(err).sum(axis=0).min() > 200
@@ -349,6 +351,7 @@ def test_over_speed_gives_random_readings_only_above_the_maximum_speed() -> None
                                    motion=MotionConfig(speed_mm_s=1200.0, accel_mm_s2=1000.0))
     config = replace(config, surface=replace(SURFACES["flat"], res_std_frac=0.0,
                                              height_std_frac=0.0, noise_mm2_per_mm=0.0))
+    config = config.with_mice(sample_lead_max_s=0.0)  # read at the poll: exact below 1016
     result = simulate("straight", config, seed=6)
     over = [f for f in result.fault_intervals if f.kind is FaultKind.OVERSPEED]
     # THEN every sensor has one over-speed interval, starting where the ramp passes 1016 mm/s
