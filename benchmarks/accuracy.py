@@ -1,13 +1,15 @@
 """Accuracy benchmark: EKF beside lsq and the thesis method, same simulated data, same run.
 
-    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--alarm-runs 20] [--faults-only | --step-only]
+    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--alarm-runs 20]
+                                            [--faults-only | --step-only]
 
 Prints ratios against the thesis baseline: UMBmark E_max (Borenstein: 5 cw + 5 ccw runs,
 E_max = max(|r_cg,cw|, |r_cg,ccw|)) and ATE on flat and carpet (true parameters given);
 then a faulty sensor (random bursts ~3 % of the time + a 0.3 s lift-off): gate detection,
 isolation, false alarms (on the frames of fault-free runs, the issue's definition, over
-``--alarm-runs`` runs each way; also on the frames away from faults of the faulty runs), E_max with gate vs none; then a +8 %
-resolution step of one sensor mid-run: time to within 1 %, ATE with and without self-calibration.
+``--alarm-runs`` runs each way; also on the frames away from faults of the faulty runs),
+E_max with gate vs none; then a +8 % resolution step of one sensor mid-run: time to
+within 1 %, ATE with and without self-calibration.
 """
 
 from __future__ import annotations

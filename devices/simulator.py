@@ -278,8 +278,8 @@ class MouseConfig:
     sample_lead_max_s: the mouse's firmware reads its sensor at an instant uniform in
     this long before the poll, unsynchronised, while the report is stamped at the poll:
     each report's motion is misplaced by up to this much (0.1 ms rms about its mean at
-    the default; at most a quarter period is used), which the estimator's ``report_jitter_s`` stands for. 0 samples at the
-    poll (a kinder mouse than most).
+    the default; at most a quarter period is used), which the estimator's
+    ``report_jitter_s`` stands for. 0 samples at the poll (a kinder mouse than most).
     """
 
     rate_hz: float = 1000.0

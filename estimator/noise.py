@@ -99,14 +99,6 @@ class CountNoise:
         ``z_pred``, ``z_meas``: (6,) counts; ``dz_pred``: (6,) change of the predicted
         counts since the previous frame, or None (no asynchrony term, e.g. lsq).
         """
-        a = np.abs(z_pred)
-        m = np.maximum(a, np.abs(z_meas))
-        var = np.minimum(m, self.quant2)
-        var += FLOOR_COUNT2 + self.dist * sensor_travel(z_pred)
-        if self.jitter_s:
-            jit = math.sqrt(2.0) * self.jitter_s / dt_s
-            var += (jit * a) ** 2
-        if dz_pred is not None and self.async_gain:
-            g = self.async_gain * self.interval_s / dt_s if dt_s > 0 else 0.0
-            var += (g * dz_pred) ** 2
-        return var
+        m = np.maximum(np.abs(z_pred), np.abs(z_meas))
+        quant = np.minimum(m, self.quant2)
+        return quant + FLOOR_COUNT2 + self.process_variance(z_pred, dz_pred, dt_s)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 from estimator_frames import make_run, robot, smooth_twists
+from scipy.stats import chi2
 
 from estimator import se2
 from estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
