@@ -422,6 +422,9 @@ class EkfOdometry:
                 self._standing = True
                 self.x[S.twist] = 0.0
                 self._prev_zhat_rate = None
+                # come to rest, each axis's remainder is unknown within a count again: the
+                # stop's zero-count frames had pinned the residual, and the first count
+                # after the rest then tripped the gate (40x its false-alarm rate there)
                 self._forget_phase()
                 return self._idle_result(frame)
         else:
@@ -458,12 +461,10 @@ class EkfOdometry:
         zhat = self._model.twist_matrix(k, psi) @ self.x[S.twist] * dt
         return bool(np.abs(zhat).max() < self.config.standstill_counts)
 
-    def _forget_phase(self) -> None:
-        # Come to rest, each axis's sub-count remainder is unknown within a count again
-        # (as at the start): the zero-count frames of the stop pinned the residual to
-        # their tiny variance, and the first count after the rest then tripped the gate
-        # (40x its false-alarm rate on those frames). Mean kept, variance reset, uncorrelated.
-        rr = self._rho_idx
+    def _forget_phase(self, rows: np.ndarray | None = None) -> None:
+        """The sub-count phase of these residual rows (all by default) becomes unknown:
+        variance 1/12, uncorrelated; the mean is the caller's."""
+        rr = self._rho_idx if rows is None else rows
         self.P[rr, :] = 0.0
         self.P[:, rr] = 0.0
         self.P[rr, rr] = PHASE_UNKNOWN_COUNT2
@@ -682,9 +683,7 @@ class EkfOdometry:
         if not rows.all():
             lost = self._rho_idx[~rows]
             self.x[lost] = 0.0
-            self.P[lost, :] = 0.0
-            self.P[:, lost] = 0.0
-            self.P[lost, lost] = PHASE_UNKNOWN_COUNT2
+            self._forget_phase(lost)
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]
