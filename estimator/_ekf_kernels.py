@@ -36,8 +36,8 @@ FALLBACK = 1  # only the process model was applied: the caller finishes the fram
 
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
 C_QV, C_QW, C_RADIUS, C_DIST, C_JITTER, C_ASYNC, C_INTERVAL = 0, 1, 2, 3, 4, 5, 6
-C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR = 7, 8, 9, 10, 11, 12
-N_CFG = 13
+C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_SCALE = 7, 8, 9, 10, 11, 12, 13
+N_CFG = 14
 # Layout of ``out`` (float64 vector).
 O_STAT, O_NIS, O_HEALTH = 0, 1, 2
 N_OUT = 3
@@ -216,7 +216,7 @@ def frame_step(  # noqa: ANN201, PLR0913
             g[2 * i + 1, 3 + 3 * i + 2] = -signs[i] * zx / ratio
     # process variance of the residual (estimator.noise.CountNoise.process_variance)
     q_rho = np.empty(6)
-    jit = math.sqrt(2.0) * cfg[C_JITTER] / dt if cfg[C_JITTER] != 0.0 else 0.0
+    jit = cfg[C_JITTER] / dt if cfg[C_JITTER] != 0.0 else 0.0  # per frame edge
     ga = 0.0
     if have_prev and cfg[C_ASYNC] != 0.0:
         ga = cfg[C_ASYNC] * cfg[C_INTERVAL] / dt if dt > 0 else 0.0
@@ -224,13 +224,12 @@ def frame_step(  # noqa: ANN201, PLR0913
     for i in range(6):
         a = abs(zhat[i])
         v = cfg[C_DIST] * math.hypot(zhat[2 * (i // 2)], zhat[2 * (i // 2) + 1])
-        if cfg[C_JITTER] != 0.0:
-            v += (jit * a) ** 2
+        v += (cfg[C_SCALE] * a) ** 2
         if have_prev and cfg[C_ASYNC] != 0.0:
             v += (ga * ((zrate[i] - prev_rate[i]) * dt)) ** 2
         q_rho[i] = v
         m = max(a, abs(z[i]))
-        r_out[i] = min(m, half_q) + cfg[C_FLOOR]
+        r_out[i] = min(m, half_q) + cfg[C_FLOOR] + (jit * a) ** 2
         zhat_out[i] = zhat[i]
     # rows of the residual: P[rho] += G P[motion]
     tmp = np.empty((6, n))

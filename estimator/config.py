@@ -49,19 +49,27 @@ class EstimatorConfig:
         "Variance added per count a sensor travels, on both its axes (surface texture, "
         "height): the part of the error proportional to the distance covered, so that "
         "summed over frames it grows like a random walk in distance. The simulated flat "
-        "floor's white part is 0.0039 at 400 CPI, but the report_jitter_s term already "
-        "covers part of it at speed: 0.002 puts the parity gate's false alarms on 40 "
-        "fault-free simulated UMBmark runs at 0.74x the given probability.",
+        "floor's white part is 0.0039 at 400 CPI, part of which scale_noise_rms already "
+        "covers at speed: 0.002 puts the parity gate's false alarms on 40 fault-free "
+        "simulated UMBmark runs at 0.56x the given probability.",
     )
     report_jitter_s: float = _setting(
         0.0001,
         "s",
         "Timing error of one mouse report: how far the instant its motion was read lies "
         "from its timestamp (the firmware reads the sensor some way before the USB poll; "
-        "the kernel stamps the poll). It moves count rate x error between frames: a noise "
-        "whose rms is proportional to the speed, sqrt(2) * jitter / T * |z|, taken as "
-        "process noise on the count residual, so that it also covers the floor's slow "
-        "scale ripple (estimator.noise).",
+        "the kernel stamps the poll). It moves count rate x error across each frame edge: "
+        "a noise whose rms is proportional to the speed, jitter / T * |z| per edge, that "
+        "does not add up over frames.",
+    )
+    scale_noise_rms: float = _setting(
+        0.018,
+        "1",
+        "Relative error of a frame's counts that adds up over frames: the slow ripple of "
+        "the resolution with the floor's height under each sensor (the simulated flat "
+        "floor's 0.2 % over 0.5 m). Process noise on the count residual, (s * |z|)^2 per "
+        "frame; it keeps the pose covariance honest (without it the simulated UMBmark "
+        "pose NEES is 12, 3 expected).",
     )
     asynchrony_gain: float = _setting(
         0.3,

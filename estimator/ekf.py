@@ -10,8 +10,9 @@ accumulated motion, so a frame's count is the difference of two cumulative quant
 errors: consecutive frames' errors are anti-correlated and do not add up over a run. The
 state therefore carries the count residual :math:`\rho` (6,), the predicted minus the
 measured cumulative count of each axis: the frame's counts measure :math:`\rho` with
-white noise of one edge (:math:`\sigma_q^2/2`, 0.29 count rms), while the errors that do
-add up (distance, jitter, asynchrony: :mod:`estimator.noise`) are process noise on it.
+white noise of one edge (:math:`\sigma_q^2/2` and the report timing error), while the
+errors that do add up (distance, scale ripple, asynchrony: :mod:`estimator.noise`) are
+process noise on it.
 
 One frame, in this order:
 
@@ -319,6 +320,8 @@ class EkfOdometry:
         self.calibration_steps = 0
         self.last_nis = float("nan")
         self.last_nis_dof = 0
+        self._pending_z: np.ndarray | None = None  # a coasted frame's counts, deferred
+        self._merged = False  # this frame's counts include a deferred frame's
         self._zero_run = 0
         self._standing = False
         self._held_pose: tuple | None = None
@@ -350,7 +353,7 @@ class EkfOdometry:
         nz = self._noise
         c[kn.C_DIST], c[kn.C_JITTER] = nz.dist, nz.jitter_s or 0.0
         c[kn.C_ASYNC], c[kn.C_INTERVAL] = nz.async_gain or 0.0, nz.interval_s
-        c[kn.C_QUANT2], c[kn.C_FLOOR] = nz.quant2, FLOOR_COUNT2
+        c[kn.C_QUANT2], c[kn.C_FLOOR], c[kn.C_SCALE] = nz.quant2, FLOOR_COUNT2, nz.scale
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         # the kernel runs the parity gate's accept branch only; its other decisions, and
         # every other gate, stay with the gate object (kind 2: kernel for the process only)
@@ -414,6 +417,15 @@ class EkfOdometry:
         dt = frame.t_end_s - frame.t_start_s
         self.t_s = frame.t_end_s
         counts = frame.counts
+        pending = self._pending_z
+        self._merged = pending is not None
+        if pending is not None:  # a coasted frame's counts, measured with this frame's
+            self._pending_z = None
+            z = np.asarray(counts, dtype=float).reshape(2 * N_SENSORS) + pending
+            self._zero_run = 0
+            self._standing = False
+            self._held_pose = None
+            return self._step_kernel(frame, z, dt) if self._fast else self._step(frame, z, dt)
         if not np.count_nonzero(counts):  # a quarter of ndarray.any()'s call cost
             self._zero_run += 1
             if self._standing:
@@ -597,7 +609,7 @@ class EkfOdometry:
         if self._prev_zhat_rate is not None:
             dz = (zhat_rate - self._prev_zhat_rate) * dt
         q_rho = self._noise.process_variance(zhat, dz, dt)
-        r = self._noise.quantisation_variance(zhat, z)
+        r = self._noise.quantisation_variance(zhat, z, dt)
         if self._kf is None:
             p = self.P
             p[self._tw_idx, self._tw_idx] += qtw
@@ -678,12 +690,25 @@ class EkfOdometry:
             self.last_nis_dof = 0
         # re-anchor the residual on the frame's counts; a sensor left out (faulty, coasted,
         # absent) loses its sub-count phase: its residual restarts from the prior,
-        # uncorrelated, so a fault's counts never linger in the state.
-        self.x[S.residual] -= np.where(rows, z, 0.0)
-        if not rows.all():
-            lost = self._rho_idx[~rows]
-            self.x[lost] = 0.0
-            self._forget_phase(lost)
+        # uncorrelated, so a fault's counts never linger in the state. Except the first
+        # coast with all three sensors present: its counts are kept for the next frame to
+        # measure with its own (the residual still holds this frame's prediction). What no
+        # single exclusion explains is most often timing, a report of one mouse landing in
+        # the next frame, and the two frames together are consistent; if they are not,
+        # that second coast drops both.
+        if (
+            outcome is not None
+            and outcome.decision is Decision.COAST
+            and not self._merged
+            and bool(present.all())
+        ):
+            self._pending_z = z.copy()
+        else:
+            self.x[S.residual] -= np.where(rows, z, 0.0)
+            if not rows.all():
+                lost = self._rho_idx[~rows]
+                self.x[lost] = 0.0
+                self._forget_phase(lost)
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]

@@ -1,12 +1,16 @@
 r"""The count noise model: variance of each of a frame's six counts (DESIGN.md, "Time").
 
+The first three terms are each frame edge's (:meth:`CountNoise.quantisation_variance`,
+per edge; they do not add up over frames), the others add up over frames
+(:meth:`CountNoise.process_variance`: process noise on the EKF's count residual).
+
 Symbols: :math:`\hat z` predicted counts of the frame (6,), :math:`z` measured counts,
 :math:`\Delta\hat z` change of the predicted counts since the previous frame, T the frame
 period, :math:`T_i` the mice's report interval, all counts raw.
 
 .. math::
-    \sigma^2 = \min(\sigma_q^2,\ m) + \sigma_0^2 + c_d\,\hat d_i
-             + \big(\sqrt2\,\tau_j / T\,|\hat z|\big)^2
+    \sigma^2 = \min(\sigma_q^2,\ m) + \sigma_0^2 + 2\,\big(\tau_j / T\,|\hat z|\big)^2
+             + c_d\,\hat d_i + \big(s\,|\hat z|\big)^2
              + \big(g\,(T_i/T)\,|\Delta\hat z|\big)^2,
     \qquad m = \max(|\hat z|, |z|),\quad \hat d_i = \big|(\hat z_{x,i}, \hat z_{y,i})\big|
 
@@ -26,17 +30,16 @@ period, :math:`T_i` the mice's report interval, all counts raw.
   still gets the noise of the sensor's travel;
 - report-time jitter :math:`\tau_j`: count rate times the misplaced window edge (a
   mouse's firmware reads its sensor some way before the USB poll the report is stamped
-  with). It is process noise on the residual, as if it added up: an error proportional
-  to the count rate, it also stands for the slow scale ripple of the floor's height,
-  which no white per-frame model expresses. As per-edge noise (its literal form) the
-  simulated flat floor's UMBmark E_max doubled and the pose NEES rose to 12 (3 expected);
+  with), at each of the frame's two edges; like quantisation it does not add up;
+- scale ripple s: a relative error of the counts that does add up, the slow change of
+  the resolution with the floor's height under each sensor, which no white per-frame
+  model expresses exactly (process noise on the count residual: without it the
+  simulated flat floor's UMBmark E_max doubled and its pose NEES rose to 12, 3 expected);
 - asynchrony of separate USB mice: each mouse's frame counts stand for a window shifted by
   up to :math:`T_i`, wrong by about that shift times the change of the count rate.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -59,29 +62,35 @@ class CountNoise:
         self.quant2 = config.quantisation_count_rms**2
         self.dist = config.distance_noise_count2_per_count
         self.jitter_s = config.report_jitter_s
+        self.scale = config.scale_noise_rms
         self.async_gain = config.asynchrony_gain
         interval = config.report_interval_s or config.frame_period_s
         self.interval_s = interval
 
-    def quantisation_variance(self, z_pred: np.ndarray, z_meas: np.ndarray) -> np.ndarray:
-        """Variance (6,) of one cumulative count's quantisation error at a frame edge.
+    def quantisation_variance(
+        self, z_pred: np.ndarray, z_meas: np.ndarray, dt_s: float
+    ) -> np.ndarray:
+        """Variance (6,) of one cumulative count's error at a frame edge: quantisation and
+        the report's timing error (they do not add up over frames).
 
         ``quantisation_count_rms`` is the rms of a frame's count, the difference of two
-        edges, so one edge carries half its variance (1/12 for 0.41 rms); an axis that
-        moves less than a count per frame, about its expected count.
+        edges, so one edge carries half its variance; an axis that moves less than a count
+        per frame, about its expected count.
         """
-        m = np.maximum(np.abs(z_pred), np.abs(z_meas))
-        return np.minimum(m, self.quant2 * 0.5) + FLOOR_COUNT2
+        a = np.abs(z_pred)
+        m = np.maximum(a, np.abs(z_meas))
+        var = np.minimum(m, self.quant2 * 0.5) + FLOOR_COUNT2
+        if self.jitter_s:
+            var += (self.jitter_s / dt_s * a) ** 2
+        return var
 
     def process_variance(
         self, z_pred: np.ndarray, dz_pred: np.ndarray | None, dt_s: float
     ) -> np.ndarray:
-        """Variance (6,) of the errors that do add up over frames: distance, jitter, asynchrony."""
+        """Variance (6,) of the errors that do add up over frames: distance, scale ripple,
+        asynchrony."""
         a = np.abs(z_pred)
-        var = self.dist * sensor_travel(z_pred)
-        if self.jitter_s:
-            jit = math.sqrt(2.0) * self.jitter_s / dt_s
-            var += (jit * a) ** 2
+        var = self.dist * sensor_travel(z_pred) + (self.scale * a) ** 2
         if dz_pred is not None and self.async_gain:
             g = self.async_gain * self.interval_s / dt_s if dt_s > 0 else 0.0
             var += (g * dz_pred) ** 2
@@ -99,6 +108,6 @@ class CountNoise:
         ``z_pred``, ``z_meas``: (6,) counts; ``dz_pred``: (6,) change of the predicted
         counts since the previous frame, or None (no asynchrony term, e.g. lsq).
         """
-        m = np.maximum(np.abs(z_pred), np.abs(z_meas))
-        quant = np.minimum(m, self.quant2)
-        return quant + FLOOR_COUNT2 + self.process_variance(z_pred, dz_pred, dt_s)
+        # a frame's count is the difference of two edges: twice one edge's variance
+        edges = 2.0 * self.quantisation_variance(z_pred, z_meas, dt_s) - FLOOR_COUNT2
+        return edges + self.process_variance(z_pred, dz_pred, dt_s)

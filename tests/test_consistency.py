@@ -46,7 +46,10 @@ def draw_truth(p: RobotParams, rng: np.random.Generator) -> RobotParams:
 
 
 def test_nees_and_nis_inside_95_percent_bounds() -> None:
-    p = robot(report_jitter_s=0.0, asynchrony_gain=0.0, quantisation_count_rms=EDGE_QUANTISED_RMS)
+    p = robot(
+        report_jitter_s=0.0, asynchrony_gain=0.0, scale_noise_rms=0.0,
+        quantisation_count_rms=EDGE_QUANTISED_RMS,
+    )
     cfg = p.estimator
     dt = cfg.frame_period_s
     q = np.array([cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from estimator_frames import make_run, robot, smooth_twists
@@ -251,3 +253,35 @@ def test_without_numba_the_numpy_path_runs(monkeypatch: pytest.MonkeyPatch) -> N
     assert ekf.health_failures == 0
     with pytest.raises(ValueError, match="numba"):
         EkfOdometry(p, backend="numba")
+
+
+def test_a_coasted_frame_is_measured_with_the_next_one() -> None:
+    # GIVEN a steady drive, and the same drive with two mice's counts of one frame landing
+    # in the next frame (their reports came late): no single exclusion explains that frame
+    p = robot()
+    dt = p.estimator.frame_period_s
+    tw = np.tile([120.0, 40.0, 0.6], (400, 1))
+    run = make_run(p, tw, dt, rng=np.random.default_rng(8))
+    late = [Frame(f.t_start_s, f.t_end_s, f.counts.copy(), f.present) for f in run.frames]
+    late[300].counts[:2] = 0.0
+    late[301].counts[:2] += run.frames[300].counts[:2]
+
+    def drive(frames: list[Frame]) -> tuple[list[Decision], PoseSample]:
+        ekf = EkfOdometry(p)
+        steps = [ekf.update(f) for f in frames]
+        return [s.gate.decision for s in steps], steps[-1].pose
+
+    clean, pose0 = drive(run.frames)
+    dec, pose = drive(late)
+    # THEN that frame coasts, the next one (measured together with it) is accepted ...
+    assert dec[300] is Decision.COAST and dec[301] is Decision.ACCEPT
+    # ... and no motion is lost: the end pose is the undisturbed run's
+    assert math.hypot(pose.x_mm - pose0.x_mm, pose.y_mm - pose0.y_mm) < 0.05
+    assert abs(pose.phi_rad - pose0.phi_rad) < 1e-4
+    # AND when the next frame does not make it consistent (garbage), both are dropped
+    bad = [Frame(f.t_start_s, f.t_end_s, f.counts.copy(), f.present) for f in run.frames]
+    bad[300].counts[:] += [[40.0, -25.0], [-30.0, 35.0], [20.0, 30.0]]
+    dec, pose = drive(bad)
+    assert dec[300] is Decision.COAST and dec[301] is Decision.COAST
+    assert all(d is Decision.ACCEPT for d in dec[302:])
+    assert math.hypot(pose.x_mm - pose0.x_mm, pose.y_mm - pose0.y_mm) < 1.0
