@@ -24,11 +24,12 @@ Tolerances (stated once, used below):
   <= 2 x the host replay's + 8 mm, heading <= 2 x the host replay's + 1 deg. The added
   part is the rig's timing, which the simulation does not have: every report time is
   quantised to an 8 ms poll against a 32 ms report interval (the parameters state it as
-  ``report_jitter_s`` = 8 ms / sqrt(12)). Measured: that quantisation alone, simulated on
-  the host (mice jitter 2 ms / sqrt(12) in sim time), costs 1.25 mm / 0.16 deg over this
-  2.2 m run; the rig gives 11-19 mm / 0.8-4 deg, the excess from the injector's stalls
-  (motion paused for every mouse at once; the host replay with those pauses alone gives
-  about 10 mm / 1.7 deg), hence still xfail (see the test);
+  ``report_jitter_s`` = 8 ms / sqrt(12)). Measured on a run without stalls: rig replay
+  1.6 mm / 0.03 deg, host replay 0.16 mm / 0.03 deg. A run in which QEMU stalled inside
+  a batch of injections (PlayLog.skewed_batches) is an expected failure, not a pass or a
+  fail: its mice were skewed against each other by up to the stall (0.1-0.2 s), which no
+  robot does and the time-line shifts of the baseline cannot express (measured on such a
+  recording: rig 28.8 mm / 3.5 deg, baseline 3.4 mm / 1.8 deg at the end);
 - live TUM vs replay of its recording: <= 0.5 mm and 0.05 deg all along (the same frames;
   only the framer's timer flushes differ);
 - unplugged run vs the uninterrupted (clean) rig run: error <= 2 x + 1 mm / 0.1 deg (the
@@ -367,12 +368,18 @@ def test_recording_holds_every_injected_count_of_the_motion(motion_run):
     assert not [i for i in items if isinstance(i, SensorStatus)]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the stall-aware host baseline (the rig's shifts applied to the reports) gives "
-    "1.1-2.4 mm / 0.1-0.2 deg, the rig replay 13-20 mm / 0.9-1.6 deg: the stalls as recorded "
-    "do not explain the excess (first measurement, one run)",
-)
+def _xfail_if_skewed(r: dict, *runs: str) -> None:
+    """An expected failure when QEMU stalled inside a batch of several mice's injections
+    in one of ``runs`` (the module docstring, "Tolerances"): the rig, not trimouse."""
+    for name in runs:
+        log = r[name]["log"]
+        if log.skewed_batches:
+            pytest.xfail(
+                f"{name} run: QEMU stalled inside {log.skewed_batches} batches of injections"
+                f" (up to {log.skew_max_s:.3f} s), skewing the mice against each other"
+            )
+
+
 def test_replay_of_the_rig_recording_matches_the_simulated_truth(motion_run):
     # GIVEN the recording of the clean run, and the host replay of the same simulated reports
     # as the rig injected them: with the rig's time-line shifts (its injector's stalls, every
@@ -384,6 +391,7 @@ def test_replay_of_the_rig_recording_matches_the_simulated_truth(motion_run):
     # 10 mm / 1.7 deg, the rig replay about 21 mm / 3.1 deg. The margins (x 2, + 8 mm / 1 deg)
     # are the rig's own timing on top (8 ms poll quantisation, injections up to stall_s late).
     r = motion_run
+    _xfail_if_skewed(r, "clean")
     base, rig, free = r["clean"]["baseline"], r["clean"]["errors"], r["host_errors"]
     print(f"rig replay {rig.tolist()}\nstall-aware host {base.tolist()}")
     print(f"stall-free host (informational) {free.tolist()}")
@@ -450,13 +458,9 @@ def test_unplug_run_recording_holds_every_count_sent(motion_run):
     )
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="as the rig replay accuracy test: the stalls differ between the two runs "
-    "(passes in about half the runs)",
-)
 def test_unplug_pose_error_stays_within_twice_the_uninterrupted_run(motion_run):
     r = motion_run
+    _xfail_if_skewed(r, "clean", "unplug")
     clean = r["clean"]["errors"]
     for key in ("errors", "live_errors"):
         got = r["unplug"][key]
@@ -489,6 +493,8 @@ def test_event_to_pose_latency_on_the_rig_and_figures(motion_run):
         "injection_late_ms_median": round(r["clean"]["log"].late_ms_median, 2),
         "injection_late_ms_max": round(r["clean"]["log"].late_ms_max, 2),
         "stalls_clean_n_s": [r["clean"]["log"].stalls, round(r["clean"]["log"].stalled_s, 3)],
+        "skewed_batches_clean_unplug": [r["clean"]["log"].skewed_batches,
+                                        r["unplug"]["log"].skewed_batches],
         "replug_focus_s": round(r["unplug"]["log"].focus_s, 3),
         "replug_pause_s": round(r["unplug"]["log"].replug_pause_s, 3),
         "host_replay_end_error_mm_deg": [round(float(v), 3) for v in host[-1]],

@@ -392,6 +392,7 @@ class Rig:
         back: Callable[[str], bool] | None = None,
         batch_s: float = 0.004,
         stall_s: float = 0.006,
+        skew_s: float = 0.025,
     ) -> PlayLog:
         """Inject ``reports`` (t_s from 0, qdev id, dx, dy), each at its time, as one HID
         motion into its mouse; counts beyond the HID report's +-127 are split into several
@@ -460,18 +461,29 @@ class Rig:
                 log.stalled_s += now - due
                 now = due
             commands: list[tuple[str, dict]] = []
+            batch_mice = set()
             while i < len(pending) and pending[i][0] <= now + batch_s:
                 _, mouse, dx, dy = pending[i]
                 i += 1
                 if mouse == gone and state != "plugged":
                     log.skipped[mouse] = log.skipped.get(mouse, 0) + 1
                     continue
+                batch_mice.add(mouse)
                 commands += self._motion_commands(mouse, dx, dy)
                 log.sent[mouse][0] += dx
                 log.sent[mouse][1] += dy
                 log.injected += 1
             if commands:
+                t_sent = time.monotonic()
                 self.qmp.pipeline(commands)
+                took = time.monotonic() - t_sent
+                if took > skew_s and len(batch_mice) > 1:
+                    # QEMU stalled inside the batch: its first mouse's motion went in that
+                    # much before its last's, a skew between the mice that the time-line
+                    # shifts cannot express (no robot makes it; the gate sees it). Below
+                    # skew_s (three of the guest's 8 ms polls) it is the rig's own timing.
+                    log.skewed_batches += 1
+                    log.skew_max_s = max(log.skew_max_s, took)
                 late.append(time.monotonic() - t0 - due)
         log.wall_s = time.monotonic() - t0
         late.sort()
@@ -528,6 +540,8 @@ class PlayLog:
     # every report of play time >= at went out that much later (shift_reports in
     # tests/test_hil_motion.py applies them to the reports)
     shifts: list[tuple[float, float]] = field(default_factory=list)
+    skewed_batches: int = 0  # batches of several mice that QEMU took > skew_s to take in
+    skew_max_s: float = 0.0
     wall_s: float = 0.0
     late_ms_median: float = 0.0
     late_ms_max: float = 0.0
