@@ -32,7 +32,7 @@ from devices.tum import tum_line
 from estimator.atomic import atomic_write
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
-from estimator.records import Report, SensorStatus, SourceItem, Watermark
+from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
 from trimouse.pipeline import make_framer
 
 _END = object()
@@ -198,10 +198,13 @@ class LivePipeline:
         try:
             # Build the estimator once before the first frame, while the reader already
             # queues: its first import (scipy) takes seconds on a small computer, which
-            # would otherwise stall the first frame (measured on the QEMU rig: ~25 s).
+            # would otherwise stall the first frame (measured on the QEMU rig: ~25 s); and
+            # run it on one frame, since numba loads (or compiles) its kernels on their
+            # first call (measured on the rig: the first 4 s of motion queued behind it).
+            period = self.params.estimator.frame_period_s
             make_estimator(
                 self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
-            )
+            ).update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), np.ones(N_SENSORS, bool)))
             ended = False
             while not ended and not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - started >= duration_s:
