@@ -26,7 +26,11 @@ interval) this is at most about one report's counts per frame edge; the tests st
 bound they check.
 
 Disconnection (:class:`estimator.records.SensorStatus` with ``connected`` False) marks the
-sensor absent (``present`` False) in every frame it touches until it reconnects; reports
+sensor absent (``present`` False) in every frame not yet emitted from its last report on
+(the mouse gave nothing after it, and that silence is not zero motion) until it
+reconnects, the frame of the reconnection included; a frame's presence follows the
+frame's own time, however late the frame is emitted (a replay emits a rest's frames only
+when the next item comes, a live pipeline on its timer: they agree); reports
 known lost (``dropped`` > 0, evdev's SYN_DROPPED) mark the sensor absent over the window
 the loss covers, since the frame's counts are then incomplete.
 """
@@ -101,7 +105,11 @@ class Framer:
         self.t0_s = t0_s
         self._last_report_t: list[float | None] = [None] * N_SENSORS
         self._connected = [True] * N_SENSORS
-        self._absent_since: list[float | None] = [None] * N_SENSORS
+        # per sensor, its absences not yet behind the emitted frames: [from, to or None].
+        # A frame's presence is decided by its own time, not by the state when it is emitted:
+        # a replay emits the frames of a rest only when the next item (a reconnect, say)
+        # comes, a live pipeline on its timer before it.
+        self._absences: list[list[list]] = [[] for _ in range(N_SENSORS)]
         # frame index -> [counts (6 floats), n_reports (3 ints), present (3 bools)]
         self._pending: dict[int, list] = {}
         self._next_k: int | None = None  # the next frame to emit
@@ -179,15 +187,27 @@ class Framer:
     def _frame_end(self, k: int) -> float:
         return self.t0_s + (k + 1) * self.frame_period_s
 
+    def _present(self, k: int) -> list[bool]:
+        """Per sensor: connected over all of frame k (no absence overlaps it)."""
+        start, end = self._frame_start(k), self._frame_end(k)
+        return [
+            not any(a[0] < end and (a[1] is None or a[1] > start) for a in absences)
+            for absences in self._absences
+        ]
+
     def _slot(self, k: int) -> list:
         slot = self._pending.get(k)
         if slot is None:
-            slot = [[0.0] * 6, [0, 0, 0], [True, True, True]]
-            for i in range(N_SENSORS):
-                if not self._connected[i]:
-                    slot[2][i] = False
+            slot = [[0.0] * 6, [0, 0, 0], self._present(k)]
             self._pending[k] = slot
         return slot
+
+    def _reconnect(self, i: int, t: float) -> None:
+        self._connected[i] = True
+        self._last_report_t[i] = None
+        absences = self._absences[i]
+        if absences and absences[-1][1] is None:
+            absences[-1][1] = t
 
     def _add_report(self, report: Report) -> None:
         i = report.sensor - 1
@@ -202,8 +222,9 @@ class Framer:
         self.report_counts[i] += 1
         self.count_totals[i][0] += report.dx
         self.count_totals[i][1] += report.dy
-        if not self._connected[i]:  # a report implies the mouse is back
-            self._connected[i] = True
+        if not self._connected[i]:  # a report implies the mouse is back, over its window
+            self._reconnect(i, start)
+            self._last_report_t[i] = t
         first_k = max(self._index(start) if t > start else self._index(t), self._next_k)
         last_k = self._index(t)
         if last_k < self._next_k:
@@ -243,26 +264,36 @@ class Framer:
             for k in range(max(self._index(t - interval), self._next_k), self._index(t) + 1):
                 self._slot(k)[2][i] = False
         if not status.connected:
+            # gone since its last report, not since the news of it: in between it gave
+            # nothing (measured on the rig: ENODEV 85 ms after the last report), and that
+            # silence is not zero motion; frames already emitted stay as they were
+            last = self._last_report_t[i]
+            since = t if last is None else min(last, t)
+            if self._connected[i]:
+                self._absences[i].append([since, None])
             self._connected[i] = False
             self._last_report_t[i] = None
             for k, slot in self._pending.items():
-                if self._frame_end(k) > t:
+                if self._frame_end(k) > since:
                     slot[2][i] = False
             self._slot(max(self._index(t), self._next_k))[2][i] = False
         elif status.connected and not self._connected[i]:
-            self._connected[i] = True
-            self._last_report_t[i] = None
+            self._reconnect(i, t)
 
     def _emit(self, k: int) -> Frame:
         slot = self._pending.pop(k, None)
         if slot is None:
             counts = np.zeros((N_SENSORS, 2))
             n_reports = np.zeros(N_SENSORS, dtype=np.int64)
-            present = np.array(self._connected, dtype=bool)
+            present = np.array(self._present(k), dtype=bool)
         else:
             counts = np.array(slot[0]).reshape(N_SENSORS, 2)
             n_reports = np.array(slot[1], dtype=np.int64)
             present = np.array(slot[2], dtype=bool)
+        start = self._frame_start(k)
+        for absences in self._absences:  # those ended before this frame are done with
+            while absences and absences[0][1] is not None and absences[0][1] <= start:
+                del absences[0]
         return Frame(
             t_start_s=self._frame_start(k),
             t_end_s=self._frame_end(k),

@@ -10,9 +10,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from devices.framer import Framer
-from estimator.records import Report, SensorStatus
+from estimator.records import Report, SensorStatus, Watermark
 
 RATES_HZ = (125.0, 500.0, 1000.0)
 
@@ -125,6 +126,63 @@ def test_disconnected_sensor_is_marked_absent_and_frames_keep_coming():
     assert back and all(f.present.all() for f in back)
     times = np.array([f.t_start_s for f in frames])
     assert np.allclose(np.diff(times), 0.004)  # contiguous: no frame skipped while absent
+
+
+def _unplugged_in_motion_then_rest(news_s: float = 0.384) -> list:
+    """Three 125 Hz mice moving until 0.5 s, then a rest; mouse 3 unplugged at 0.3 s (its
+    last report 0.299 s; the ENODEV at ``news_s``: 85 ms later by default, as measured on
+    the rig) and plugged back at 1.2 s, in the rest: nothing comes between 0.5 s and then."""
+    items = [Report(0.008 * k + 0.001 * s, s, 5, 0) for k in range(1, 63) for s in (1, 2, 3)]
+    items = [r for r in items if not (r.sensor == 3 and r.t_s > 0.3)]
+    items.append(SensorStatus(news_s, 3, connected=False, reason="ENODEV"))
+    items.append(SensorStatus(1.2, 3, connected=True))
+    return sorted(items, key=lambda r: r.t_s)
+
+
+@pytest.mark.parametrize("news_s", [0.31, 0.384])
+def test_a_lost_mouse_is_absent_from_its_last_report_on(news_s: float):
+    # GIVEN mouse 3's last report at 0.299 s and the news of its loss at news_s
+    framer = Framer(0.008, (0.008,) * 3)
+    before_news, after_news = [], []
+    for item in _unplugged_in_motion_then_rest(news_s):
+        out = list(framer.push(item))
+        (after_news if item.t_s >= news_s else before_news).extend(out)
+    after_news += list(framer.flush(1.3, final=True))
+    # THEN every frame still open at the news lacks it from its last report on: the silence
+    # before the ENODEV is no stopped mouse (the others moved), and the frame of its last
+    # report, whose end it did not see, is incomplete. Frames out before the news (older
+    # than the framer's lag, 1.5 polls + a frame) stay as they were: there the gate sees
+    # a silent mouse.
+    lost = [f for f in after_news if f.t_end_s > 0.299 and f.t_start_s < 1.2]
+    assert all(not f.present[2] and f.present[0] and f.present[1] for f in lost)
+    first_open = max(before_news[-1].t_end_s, 0.296)  # 0.296: the last report's frame
+    assert math.isclose(lost[0].t_start_s, first_open)
+    seen = [f for f in before_news + after_news if f.t_end_s <= max(0.299, first_open)]
+    assert seen and all(f.present.all() for f in seen)
+    assert all(f.present.all() for f in after_news if f.t_start_s >= 1.2)
+
+
+def test_presence_follows_the_frames_time_however_late_they_are_emitted():
+    # GIVEN the same stream framed twice: as a replay does (the rest's frames come out only
+    # when the reconnection arrives) and as the live pipeline does (its reader's
+    # watermarks, every 10 ms, emit them as time passes)
+    items = _unplugged_in_motion_then_rest()
+    live = []
+    for item in items:
+        if live:
+            t = live[-1].t_s + 0.01
+            while t < item.t_s:
+                live.append(Watermark(t))
+                t += 0.01
+        live.append(item)
+    replayed = list(Framer(0.008, (0.008,) * 3).frames(items))
+    timed = list(Framer(0.008, (0.008,) * 3).frames(live))
+    # THEN the frames are the same, the rest before the reconnection without mouse 3 in both
+    assert [f.t_end_s for f in replayed] == [f.t_end_s for f in timed]
+    for a, b in zip(replayed, timed, strict=True):
+        assert np.array_equal(a.present, b.present) and np.array_equal(a.counts, b.counts)
+    rest = [f for f in replayed if 0.6 < f.t_start_s and f.t_end_s < 1.2]
+    assert rest and all(not f.present[2] for f in rest)
 
 
 def test_dropped_reports_mark_the_window_absent():
