@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -12,10 +13,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from devices.simulator import SimConfig, simulate
+from devices.simulator import Scenario, SimConfig, arc, simulate, translate
+from devices.simulator import spin as sim_spin
+from devices.source import SourceBase
 from devices.tum import read_tum
-from estimator.methods import Method
-from estimator.records import Watermark
+from estimator.methods import Method, default_gate
+from estimator.records import Report, SensorStatus, Watermark
 from trimouse.live import LivePipeline, PacedSource
 from trimouse.pipeline import replay_steps
 
@@ -52,15 +55,70 @@ def test_live_equals_replay_when_the_estimator_falls_behind(tmp_path):
 
 
 def test_paced_source_sends_watermarks_while_the_mice_are_silent():
-    sim = simulate("stand", SimConfig.perfect(), seed=0)
-    items = [w for w in [*sim.reports] if True]
-    from estimator.records import Report
-
     gap = [Report(0.0, 1, 1, 0), Report(0.3, 1, 1, 0)]
     seen = list(PacedSource(gap, speed=3.0, tick_s=0.03))
     marks = [i.t_s for i in seen if isinstance(i, Watermark)]
     assert len(marks) >= 5 and all(0.0 < t < 0.3 for t in marks) and marks == sorted(marks)
-    assert items == [] or all(i.t_s >= 0 for i in items)
+
+
+class _Items(SourceBase):
+    def __init__(self, items: list) -> None:
+        self.items = items
+
+    def __iter__(self):
+        return iter(self.items)
+
+
+def _trajectory(items: list, params) -> np.ndarray:
+    steps = replay_steps(_Items(items), params, Method.EKF, default_gate(Method.EKF))
+    return np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
+
+
+def test_a_mouse_lost_and_back_while_moving_is_taken_back_at_no_cost():
+    # GIVEN simulated drives on the flat floor (125 Hz mice: a 1 m straight, a quarter turn
+    # on the spot, a quarter arc), and the same reports with sensor 3 unplugged halfway
+    # through the straight (its reports stop; ENODEV 20 ms later) and plugged back in the
+    # middle of the spin, its first report the next poll's. The HIL rig replugs in a rest
+    # (tests/test_hil_motion.py), so this is where a return in motion is tested.
+    scenario = Scenario(
+        "replug", (translate(1000.0), sim_spin(math.pi / 2), arc(400.0, math.pi / 2))
+    )
+    end_errors = []
+    for seed in range(6):
+        sim = simulate(scenario, SimConfig.for_surface("flat").with_rates(125), seed=seed)
+        t_lost, t_back = 0.5 * sim.plan.t_stop_s[0], sim.plan.t_stop_s[1] - 0.3
+        reports = list(sim.reports)
+        unplugged = [
+            r
+            for r in reports
+            if not (isinstance(r, Report) and r.sensor == 3 and t_lost < r.t_s < t_back)
+        ]
+        unplugged += [
+            SensorStatus(t_lost + 0.02, 3, connected=False, reason="ENODEV"),
+            SensorStatus(t_back, 3, connected=True),
+        ]
+        unplugged.sort(key=lambda r: r.t_s)
+        # WHEN both are replayed
+        clean = _trajectory(reports, sim.true_params)
+        interrupted = _trajectory(unplugged, sim.true_params)
+        assert len(interrupted) == len(clean)  # a frame for every frame, mouse or no mouse
+        # THEN once the mouse is back, the heading follows the uninterrupted run's: measured
+        # 0.01 deg at most over the spin's end and the arc (a mouse left out instead drifts
+        # 0.1-0.6 deg there)
+        k = np.searchsorted(clean[:, 0], t_back + 0.3)
+        drift = (interrupted[-1, 3] - clean[-1, 3]) - (interrupted[k, 3] - clean[k, 3])
+        assert abs(math.degrees(drift)) < 0.03, (seed, math.degrees(drift))
+        final = sim.final_pose
+        end_errors.append(
+            [
+                (math.hypot(*(run[-1, 1:3] - final[:2])), abs(math.degrees(run[-1, 3] - final[2])))
+                for run in (clean, interrupted)
+            ]
+        )
+    # ... and the end error, over the drives, stays within 2x the uninterrupted (measured:
+    # 1.3x in position, 1.3x in heading over 12 drives; one drive alone can exceed 2x)
+    mean = np.mean(np.array(end_errors), axis=0)  # rows: clean, interrupted; (mm, deg)
+    assert np.all(mean[1] <= 2.0 * mean[0]), mean
 
 
 def test_live_command_on_the_simulated_robot_stops_cleanly_on_sigterm(tmp_path):

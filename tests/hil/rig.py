@@ -16,6 +16,7 @@ guest which device saw it (:meth:`Rig.map_mouse_indexes`).
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import shutil
@@ -407,10 +408,31 @@ class Rig:
         ``unplug`` (mouse, t_del, t_add): ``device_del`` at t_del (after a quiet 20 ms for
         that mouse, so its last injection has been polled), ``device_add`` at t_add; the
         mouse's reports in between are not injected (the mouse is not there to see them),
-        nor those after t_add until ``back(mouse)`` says the guest has it again. The whole
-        motion pauses from ``device_add`` until QEMU's input focus has moved to the new
-        mouse (:meth:`await_focus`): an injection in that window could land in the wrong
-        mouse. Returns what was sent per mouse and when (host monotonic) things happened."""
+        nor those after t_add until ``back(mouse)`` says the guest has it again. Nothing
+        is injected from ``device_add`` until QEMU's input focus has moved to the new mouse
+        (:meth:`await_focus`; an injection in that window could land in the wrong mouse).
+        If reports fall due in that window, the whole motion pauses, every mouse at once: a
+        stop-and-go no robot makes (each mouse stops at its own last report, up to a report
+        interval apart), so a replug is best timed in a rest. Python's garbage collector is
+        off while playing (a full collection of a test process's heap is a long stall).
+        Returns what was sent per mouse and when (host monotonic) things happened."""
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._play(reports, unplug, back, batch_s, stall_s, skew_s)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _play(
+        self,
+        reports: list[tuple[float, str, int, int]],
+        unplug: tuple[str, float, float] | None,
+        back: Callable[[str], bool] | None,
+        batch_s: float,
+        stall_s: float,
+        skew_s: float,
+    ) -> PlayLog:
         assert self.qmp is not None
         log = PlayLog(sent={m: [0, 0] for m in self.MICE})
         pending = sorted(reports, key=lambda r: r[0])
@@ -433,15 +455,16 @@ class Rig:
                     state = "gone"
                 if state == "gone" and now >= unplug[2]:
                     self.qmp.wait_event("DEVICE_DELETED", device=gone)
-                    t_replug = time.monotonic()
                     log.focus_s = self.replug(gone)  # waits for QEMU's focus to move to it
                     log.t_add = time.monotonic()
-                    # the motion pauses (every mouse at once) while the focus was moving:
-                    # nothing may be injected then (see await_focus)
-                    pause = log.t_add - t_replug
-                    t0 += pause
-                    # from the first report not yet injected on (due at or before now)
-                    log.shifts.append((min(now, pending[i][0]), pause))
+                    # nothing may be injected while the focus was moving (see await_focus):
+                    # the motion pauses (every mouse at once) only if a report fell due
+                    # meanwhile; a replug during a rest costs no pause
+                    due = pending[i][0]
+                    pause = max(0.0, log.t_add - t0 - max(due, now))
+                    if pause > 0.0:
+                        t0 += pause
+                        log.shifts.append((due, pause))
                     log.replug_pause_s = pause
                     state = "added"
                     continue
