@@ -280,6 +280,10 @@ class MouseConfig:
     each report's motion is misplaced by up to this much (0.1 ms rms about its mean at
     the default; at most a quarter period is used), which the estimator's
     ``report_jitter_s`` stands for. 0 samples at the poll (a kinder mouse than most).
+    unplug_notice_s: an unplugged mouse's reports stop at once, but the host learns of
+    it (ENODEV) only when the USB core sees the port change: a few ms on a root port, up
+    to the hub's status interval (256 ms) behind a hub; measured on the QEMU rig, 85 ms
+    from the last report. Meanwhile the mouse is silent while the others move.
     """
 
     rate_hz: float = 1000.0
@@ -290,6 +294,7 @@ class MouseConfig:
     count_limit: int = 32767
     saturation_carry: bool = False
     sample_lead_max_s: float = 0.35e-3
+    unplug_notice_s: float = 0.03
 
     @property
     def period_s(self) -> float:
@@ -786,6 +791,25 @@ def _readout(q_at_polls: np.ndarray, limit: int, carry: bool) -> tuple[np.ndarra
     return out, np.array(lost, dtype=np.int64)
 
 
+def _plugged_readout(q_polls: np.ndarray, sampled: np.ndarray, unplugs: list[Interval],
+                     t_grid: np.ndarray, q_cum: np.ndarray,
+                     mouse: MouseConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_readout` per stretch between unplugs: a mouse plugged back starts afresh,
+    so the motion it had not reported when pulled, and its sub-count remainder, are gone."""
+    starts = sorted(iv.t_end_s for iv in unplugs)
+    edges = [0, *np.searchsorted(sampled, starts), len(sampled)]
+    parts, lost = [], np.zeros(2, dtype=np.int64)
+    for j in range(len(edges) - 1):
+        a, b = edges[j], edges[j + 1]
+        q = q_polls[a:b]
+        if j > 0:  # the cumulative travel as the fresh mouse counts it, from its return
+            q = q - np.array([np.interp(starts[j - 1], t_grid, q_cum[:, ax]) for ax in (0, 1)])
+        c, n_lost = _readout(q, mouse.count_limit, mouse.saturation_carry)
+        parts.append(c)
+        lost += n_lost
+    return np.concatenate(parts) if parts else np.zeros((0, 2), dtype=np.int64), lost
+
+
 def simulate(scenario: Scenario | str, config: SimConfig | None = None,
              seed: int = 0) -> SimulationResult:
     """Simulate ``scenario`` (a :class:`Scenario` or a registered name) under ``config``.
@@ -863,7 +887,8 @@ def simulate(scenario: Scenario | str, config: SimConfig | None = None,
         for iv in faults.unplugs:
             if iv.sensor == sid:
                 fault_list.append(FaultInterval(sid, iv.t_start_s, iv.t_end_s, FaultKind.UNPLUG))
-                statuses.append(SensorStatus(iv.t_start_s + mouse.usb_latency_s, sid, False,
+                lost_at = iv.t_start_s + mouse.usb_latency_s + mouse.unplug_notice_s
+                statuses.append(SensorStatus(lost_at, sid, False,
                                              reason="unplugged (simulated)"))
                 statuses.append(SensorStatus(iv.t_end_s + mouse.usb_latency_s, sid, True,
                                              reason="plugged back (simulated)"))
@@ -874,14 +899,19 @@ def simulate(scenario: Scenario | str, config: SimConfig | None = None,
         true_cum = np.vstack([np.zeros((1, 2)), np.cumsum(steps_mm, axis=0)])
 
         polls = _poll_times(mouse, duration, rngs["phase"], rngs["jitter"])
-        polls = polls[~_mask(polls, faults.unplugs, sid)]
-        # at most a quarter period, so that the sensor reads stay in poll order
+        # at most a quarter period, so that the sensor reads stay in poll order; drawn for
+        # every poll before the unplugged ones go, so an unplug changes nothing else
         lead_max = min(mouse.sample_lead_max_s, 0.25 * mouse.period_s)
         lead = rngs["lead"].uniform(0.0, lead_max, polls.size)
+        plugged = ~_mask(polls, faults.unplugs, sid)
+        polls, lead = polls[plugged], lead[plugged]
         sampled = np.maximum(polls - lead, 0.0)
         q_polls = np.stack([np.interp(sampled, t_grid, q_cum[:, a]) for a in (0, 1)], axis=1)
         tr_polls = np.stack([np.interp(polls, t_grid, true_cum[:, a]) for a in (0, 1)], axis=1)
-        counts, lost = _readout(q_polls, mouse.count_limit, mouse.saturation_carry)
+        counts, lost = _plugged_readout(
+            q_polls, sampled, [iv for iv in faults.unplugs if iv.sensor == sid], t_grid, q_cum,
+            mouse,
+        )
         timelines.append((polls + mouse.usb_latency_s, sid, counts, mouse.usb_latency_s))
         sensors.append(SensorTruth(
             sensor=sid, true_travel_mm=true_cum[-1].copy(), measured_counts=q_cum[-1].copy(),

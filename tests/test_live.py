@@ -13,12 +13,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from devices.simulator import Scenario, SimConfig, arc, simulate, translate
+from devices.simulator import FaultConfig, Interval, Scenario, SimConfig, arc, simulate, translate
 from devices.simulator import spin as sim_spin
 from devices.source import SourceBase
 from devices.tum import read_tum
 from estimator.methods import Method, default_gate
-from estimator.records import Report, SensorStatus, Watermark
+from estimator.records import Report, Watermark
 from trimouse.live import LivePipeline, PacedSource
 from trimouse.pipeline import replay_steps
 
@@ -76,38 +76,35 @@ def _trajectory(items: list, params) -> np.ndarray:
 
 def test_a_mouse_lost_and_back_while_moving_is_taken_back_at_no_cost():
     # GIVEN simulated drives on the flat floor (125 Hz mice: a 1 m straight, a quarter turn
-    # on the spot, a quarter arc), and the same reports with sensor 3 unplugged halfway
-    # through the straight (its reports stop; ENODEV 20 ms later) and plugged back in the
-    # middle of the spin, its first report the next poll's. The HIL rig replugs in a rest
-    # (tests/test_hil_motion.py), so this is where a return in motion is tested.
+    # on the spot, a quarter arc), and the same drives with sensor 3 unplugged halfway
+    # through the straight (the simulator's unplug: its reports stop, the ENODEV comes
+    # MouseConfig.unplug_notice_s later) and plugged back in the middle of the spin. The
+    # HIL rig replugs in a rest (tests/test_hil_motion.py): a return in motion is tested here.
     scenario = Scenario(
         "replug", (translate(1000.0), sim_spin(math.pi / 2), arc(400.0, math.pi / 2))
     )
+    config = SimConfig.for_surface("flat").with_rates(125)
     end_errors = []
     for seed in range(6):
-        sim = simulate(scenario, SimConfig.for_surface("flat").with_rates(125), seed=seed)
+        sim = simulate(scenario, config, seed=seed)
         t_lost, t_back = 0.5 * sim.plan.t_stop_s[0], sim.plan.t_stop_s[1] - 0.3
+        faults = FaultConfig(unplugs=(Interval(3, t_lost, t_back),))
+        unplugged = simulate(scenario, replace(config, faults=faults), seed=seed).reports
         reports = list(sim.reports)
-        unplugged = [
-            r
-            for r in reports
-            if not (isinstance(r, Report) and r.sensor == 3 and t_lost < r.t_s < t_back)
+        # the same drive: the other mice's reports are the same
+        assert [r for r in unplugged if isinstance(r, Report) and r.sensor != 3] == [
+            r for r in reports if isinstance(r, Report) and r.sensor != 3
         ]
-        unplugged += [
-            SensorStatus(t_lost + 0.02, 3, connected=False, reason="ENODEV"),
-            SensorStatus(t_back, 3, connected=True),
-        ]
-        unplugged.sort(key=lambda r: r.t_s)
         # WHEN both are replayed
         clean = _trajectory(reports, sim.true_params)
-        interrupted = _trajectory(unplugged, sim.true_params)
+        interrupted = _trajectory(list(unplugged), sim.true_params)
         assert len(interrupted) == len(clean)  # a frame for every frame, mouse or no mouse
-        # THEN once the mouse is back, the heading follows the uninterrupted run's: measured
-        # 0.01 deg at most over the spin's end and the arc (a mouse left out instead drifts
-        # 0.1-0.6 deg there)
+        # THEN once the mouse is back, the heading follows the uninterrupted run's, up to the
+        # returned mouse's fresh sub-count remainders: measured 0.023 deg at most over the
+        # spin's end and the arc in 12 drives (a mouse left out instead drifts 0.1-0.6 deg)
         k = np.searchsorted(clean[:, 0], t_back + 0.3)
         drift = (interrupted[-1, 3] - clean[-1, 3]) - (interrupted[k, 3] - clean[k, 3])
-        assert abs(math.degrees(drift)) < 0.03, (seed, math.degrees(drift))
+        assert abs(math.degrees(drift)) < 0.05, (seed, math.degrees(drift))
         final = sim.final_pose
         end_errors.append(
             [

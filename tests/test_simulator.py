@@ -21,6 +21,7 @@ from devices.simulator import (
     Interval,
     MotionConfig,
     MountErrors,
+    MouseConfig,
     ResolutionStep,
     Scenario,
     SimConfig,
@@ -374,7 +375,13 @@ def test_unplug_gives_status_changes_and_no_reports_meanwhile() -> None:
     faults = FaultConfig(unplugs=(Interval(3, 2.0, 2.5),))
     result = simulate("straight", SimConfig.perfect(faults=faults), seed=3)
     status = [s for s in result.reports if isinstance(s, SensorStatus)]
-    assert [(s.t_s, s.sensor, s.connected) for s in status] == [(2.0, 3, False), (2.5, 3, True)]
+    # the host learns of the unplug when the USB core sees the port change, later
+    notice = MouseConfig().unplug_notice_s
+    assert notice > 0.0
+    assert [(s.t_s, s.sensor, s.connected) for s in status] == [
+        (pytest.approx(2.0 + notice), 3, False),
+        (2.5, 3, True),
+    ]
     during = [r for r in result.reports if isinstance(r, Report) and r.sensor == 3
               and 2.0 <= r.t_s < 2.5]
     assert during == []
