@@ -49,6 +49,7 @@ def measure(
     pipeline = LivePipeline(
         source, params, method=method, gate=default_gate(method), on_step=on_step
     )
+    pipeline.warm_up()  # as `trimouse live` does before it opens the mice
     t0 = time.monotonic()
     pipeline.run()
     wall = time.monotonic() - t0
@@ -91,6 +92,19 @@ def hold_back_ms(params: RobotParams, items: list[SourceItem]) -> float:
     return 1e3 * (1.5 * interval + params.estimator.frame_period_s)
 
 
+def scheduling_hiccups(seconds: float = 2.0) -> np.ndarray:
+    """How late a 1 ms sleep wakes up on this machine (s): its own latency floor. On a
+    virtual machine with CPU steal, pauses of ~0.1 s are seen (measured here: 97 ms, 7 over
+    20 ms in 5 s) that put the same tail on every pipeline's p99."""
+    over = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.monotonic()
+        time.sleep(0.001)
+        over.append(time.monotonic() - t - 0.001)
+    return np.array(over)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="seconds of each stream (5)")
@@ -107,20 +121,25 @@ def main() -> None:
         streams.append(
             (f"recording {args.recording}", *recorded(args.recording, args.params, args.seconds))
         )
+    late = scheduling_hiccups()
+    print(
+        f"this machine: a 1 ms sleep wakes {1e3 * np.median(late):.2f} ms late (median), "
+        f"p99 {1e3 * np.percentile(late, 99):.2f} ms, worst {1e3 * late.max():.1f} ms in 2 s"
+    )
     print(f"event-to-pose latency, streams played in real time ({args.seconds:g} s each)")
     print(
         f"  {'stream':48s} {'method':7s} {'reports':>7s} {'median ms':>9s} {'p99 ms':>8s} "
-        f"{'x base':>6s} {'hold-back ms':>12s}"
+        f"{'x base':>6s} {'p99 x base':>10s} {'hold-back ms':>12s}"
     )
     for label, items, params in streams:
-        base = None
+        base = base99 = None
         for method in METHODS:
             lat, _ = measure(items, params, method)
             med, p99 = 1e3 * np.median(lat), 1e3 * np.percentile(lat, 99)
-            base = base or med
+            base, base99 = base or med, base99 or p99
             print(
                 f"  {label:48s} {method.value:7s} {len(lat):7d} {med:9.2f} {p99:8.2f} "
-                f"{med / base:6.2f} {hold_back_ms(params, items):12.1f}"
+                f"{med / base:6.2f} {p99 / base99:10.2f} {hold_back_ms(params, items):12.1f}"
             )
 
 

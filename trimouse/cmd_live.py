@@ -189,7 +189,6 @@ def run(args: argparse.Namespace) -> int:
         source = EvdevReader(
             mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
         )
-        source.open()
 
     pipeline = LivePipeline(
         source,
@@ -202,6 +201,11 @@ def run(args: argparse.Namespace) -> int:
         status_out=sys.stderr,
         on_step=_Plotter(args.plot) if args.plot else None,
     )
+    # before the mice are opened: from then on the kernel queues their reports, and none
+    # should wait for the estimator's first-call costs (imports, numba kernels)
+    pipeline.warm_up()
+    if isinstance(source, EvdevReader):
+        source.open()
     old = _stop_on_signals(pipeline)
     try:
         with source:

@@ -160,6 +160,21 @@ class LivePipeline:
         self.framer = make_framer(params, source)
         self._clock = getattr(source, "clock", time.monotonic)
         self._watermarks = bool(getattr(source, "provides_watermarks", False))
+        self._warm = False
+
+    def warm_up(self) -> None:
+        """Build an estimator and run it on one frame, once: its first import (scipy) takes
+        seconds on a small computer (measured on the QEMU rig: ~25 s), and numba loads (or
+        compiles) its kernels on their first call (on the rig, the first 4 s of motion
+        queued behind it). Call it before the mice are opened, so that no report waits for
+        it; :meth:`run` does it otherwise."""
+        if self._warm:
+            return
+        period = self.params.estimator.frame_period_s
+        make_estimator(
+            self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
+        ).update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), np.ones(N_SENSORS, bool)))
+        self._warm = True
 
     def stop(self) -> None:
         """Ask the pipeline to end (safe from a signal handler or another thread)."""
@@ -196,15 +211,7 @@ class LivePipeline:
         timeout = self.params.estimator.frame_period_s
         reader.start()
         try:
-            # Build the estimator once before the first frame, while the reader already
-            # queues: its first import (scipy) takes seconds on a small computer, which
-            # would otherwise stall the first frame (measured on the QEMU rig: ~25 s); and
-            # run it on one frame, since numba loads (or compiles) its kernels on their
-            # first call (measured on the rig: the first 4 s of motion queued behind it).
-            period = self.params.estimator.frame_period_s
-            make_estimator(
-                self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
-            ).update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), np.ones(N_SENSORS, bool)))
+            self.warm_up()  # if the caller did not, while the reader already queues
             ended = False
             while not ended and not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - started >= duration_s:
