@@ -7,7 +7,8 @@
 
 Read as a stream (constant memory). Every bad row is refused with ``file:line: field:
 reason``: a missing column, a non-integer count, a sensor outside 1-3, a time that goes
-backwards, NaN or infinite time, a count beyond +-32767. A header with no rows is valid;
+backwards or leaps ahead by more than a day (a wrong clock: the replay would frame every
+8 ms of the leap), NaN or infinite time, a count beyond +-32767. A header with no rows is valid;
 an empty file (no header) is not.
 
 Extension (compatible: other readers see comments): a sensor's availability changes are
@@ -53,6 +54,19 @@ def status_comment(status: SensorStatus) -> str:
         f"{STATUS_PREFIX}t={status.t_s!r} sensor={status.sensor} "
         f"connected={int(status.connected)} dropped={status.dropped} reason={reason}\n"
     )
+
+
+MAX_LEAP_S = 86400.0  # a day without a single report or status: a wrong clock
+
+
+def _refuse_leap(t: float, last_t: float, path: Path, line_number: int) -> None:
+    if t - last_t > MAX_LEAP_S and last_t != -math.inf:
+        raise InputError(
+            path,
+            f"time leaps {t - last_t:.6g} s ahead ({t!r} after {last_t!r}): more than a day",
+            line=line_number,
+            field="t",
+        )
 
 
 def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
@@ -111,6 +125,7 @@ class ReportsCsvSource(SourceBase):
                             raise InputError(
                                 path, "time goes backwards", line=line_number, field="t"
                             )
+                        _refuse_leap(status.t_s, last_t, path, line_number)
                         last_t = status.t_s
                         yield status
                     continue
@@ -155,6 +170,7 @@ class ReportsCsvSource(SourceBase):
                         line=line_number,
                         field="t",
                     )
+                _refuse_leap(t, last_t, path, line_number)
                 last_t = t
                 sensor_text = cells[columns["sensor"]].strip()
                 if sensor_text not in ("1", "2", "3"):

@@ -22,6 +22,12 @@ BAD_CSV = {
     "sensor outside 1-3": ("t,sensor,dx,dy\n0.001,4,3,-2\n", 2, "sensor"),
     "time backwards": ("t,sensor,dx,dy\n0.002,1,3,-2\n0.001,2,1,0\n", 3, "time goes backwards"),
     "NaN time": ("t,sensor,dx,dy\n0.001,1,3,-2\nnan,2,1,0\n", 3, "finite"),
+    "time leaps a year": ("t,sensor,dx,dy\n0.001,1,3,-2\n31536000,2,1,0\n", 3, "leaps"),
+    "status leaps": (
+        "t,sensor,dx,dy\n0.001,1,3,-2\n# status t=1e9 sensor=2 connected=0\n",
+        3,
+        "leaps",
+    ),
     "count too large": ("t,sensor,dx,dy\n0.001,1,32768,0\n", 2, "32767"),
     "empty file": ("", 1, "empty"),
     "comments only": ("# nothing here\n", 1, "empty"),
