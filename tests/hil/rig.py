@@ -99,6 +99,7 @@ class QMP:
         self.file.write(data)
         out: list[object] = []
         errors = []
+        self.reply_times: list[float] = []  # host monotonic arrival of each reply
         while len(out) < len(commands):
             r = self._read()
             if "event" in r:
@@ -107,6 +108,7 @@ class QMP:
             if "error" in r:
                 errors.append(f"{commands[len(out)][0]}: {r['error']}")
             out.append(r.get("return"))
+            self.reply_times.append(time.monotonic())
         if errors:
             raise RuntimeError("QMP " + "; ".join(errors))
         return out
@@ -435,6 +437,7 @@ class Rig:
     ) -> PlayLog:
         assert self.qmp is not None
         log = PlayLog(sent={m: [0, 0] for m in self.MICE})
+        log.injected_at = {m: [] for m in self.MICE}
         pending = sorted(reports, key=lambda r: r[0])
         state = "plugged"  # -> "quiet" -> "gone" -> "added" -> "plugged"
         gone = unplug[0] if unplug else None
@@ -484,29 +487,37 @@ class Rig:
                 log.stalled_s += now - due
                 now = due
             commands: list[tuple[str, dict]] = []
-            batch_mice = set()
+            owners: list[str] = []  # the mouse of each command
             while i < len(pending) and pending[i][0] <= now + batch_s:
                 _, mouse, dx, dy = pending[i]
                 i += 1
                 if mouse == gone and state != "plugged":
                     log.skipped[mouse] = log.skipped.get(mouse, 0) + 1
                     continue
-                batch_mice.add(mouse)
-                commands += self._motion_commands(mouse, dx, dy)
+                motion = self._motion_commands(mouse, dx, dy)
+                commands += motion
+                owners += [mouse] * len(motion)
                 log.sent[mouse][0] += dx
                 log.sent[mouse][1] += dy
                 log.injected += 1
             if commands:
-                t_sent = time.monotonic()
                 self.qmp.pipeline(commands)
-                took = time.monotonic() - t_sent
-                if took > skew_s and len(batch_mice) > 1:
-                    # QEMU stalled inside the batch: its first mouse's motion went in that
-                    # much before its last's, a skew between the mice that the time-line
-                    # shifts cannot express (no robot makes it; the gate sees it). Below
-                    # skew_s (three of the guest's 8 ms polls) it is the rig's own timing.
+                replies = self.qmp.reply_times
+                for (name, _), mouse, t in zip(commands, owners, replies, strict=True):
+                    if name == "input-send-event":  # one guest report each (8 ms polls)
+                        log.injected_at[mouse].append(t)
+                # when each mouse's motion was in: the reply to its last command
+                done = {m: t for m, t in zip(owners, replies, strict=True)}
+                skew = max(done.values()) - min(done.values())
+                if skew > skew_s:
+                    # QEMU stalled inside the batch, between two mice: the first one's
+                    # motion went in that much before the last one's, a skew between the
+                    # mice that the time-line shifts cannot express (no robot makes it; the
+                    # gate sees it). A stall before the batch delays every mouse alike (a
+                    # time-line shift). Below skew_s (three of the guest's 8 ms polls) it is
+                    # the rig's own timing.
                     log.skewed_batches += 1
-                    log.skew_max_s = max(log.skew_max_s, took)
+                    log.skew_max_s = max(log.skew_max_s, skew)
                 late.append(time.monotonic() - t0 - due)
         log.wall_s = time.monotonic() - t0
         late.sort()
@@ -563,8 +574,38 @@ class PlayLog:
     # every report of play time >= at went out that much later (shift_reports in
     # tests/test_hil_motion.py applies them to the reports)
     shifts: list[tuple[float, float]] = field(default_factory=list)
-    skewed_batches: int = 0  # batches of several mice that QEMU took > skew_s to take in
+    skewed_batches: int = 0  # batches whose mice's motions went in > skew_s apart
     skew_max_s: float = 0.0
+    # per mouse, host monotonic time each HID motion went in (its QMP reply): one guest
+    # report each, for :func:`late_deliveries`
+    injected_at: dict[str, list[float]] = field(default_factory=dict)
     wall_s: float = 0.0
     late_ms_median: float = 0.0
     late_ms_max: float = 0.0
+
+
+def late_deliveries(
+    log: PlayLog, kernel_times: dict[str, list[float]], limit_s: float = 0.025
+) -> tuple[int, float] | None:
+    """How many of the guest's reports were stamped more than ``limit_s`` later than their
+    motion went in, beyond the common delay (host and guest monotonic clocks differ by a
+    constant; the guest stamps at its next 8 ms poll), and the worst lateness (s).
+
+    ``kernel_times``: per mouse, the kernel timestamps of its recorded reports, in order.
+    A report injected just before a pause of the whole machine (this VM pauses every
+    0.5 s, up to 0.13 s) is stamped after it while the other mice's next motions are held
+    back with the time line: a skew between the mice that the injector cannot see, since
+    its own clock jumps alike. None when the reports do not pair off one to one with the
+    injections (the guest merged some): then it cannot be told."""
+    lateness = []
+    for mouse, injected in log.injected_at.items():
+        stamped = kernel_times.get(mouse, [])
+        if len(stamped) != len(injected):
+            return None
+        lateness += [k - h for k, h in zip(stamped, injected, strict=True)]
+    if not lateness:
+        return 0, 0.0
+    import numpy as np  # the rig needs numpy only here
+
+    late = np.asarray(lateness) - np.percentile(lateness, 5)
+    return int(np.count_nonzero(late > limit_s)), float(late.max())
