@@ -518,6 +518,15 @@ class Rig:
                     # the rig's own timing.
                     log.skewed_batches += 1
                     log.skew_max_s = max(log.skew_max_s, skew)
+                went_in = max(replies) - t0 - due
+                if went_in > stall_s:
+                    # QEMU took the batch that late (this VM pauses as a whole: the replies
+                    # and the injections alike): the motion resumes from this batch on, so
+                    # that the next one does not follow it at once, bunched
+                    t0 += went_in
+                    log.shifts.append((due, went_in))
+                    log.stalls += 1
+                    log.stalled_s += went_in
                 late.append(time.monotonic() - t0 - due)
         log.wall_s = time.monotonic() - t0
         late.sort()
