@@ -16,6 +16,7 @@ import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from devices.recording import RawBatch, RecordingReader, RecordingSource
@@ -170,21 +171,28 @@ def _scenario(work: Path) -> dict:
         )
         _wait_text(work / "rec9.err", "Ctrl-C to stop", 60)
         stop = threading.Event()
+        sent_at: list[float] = []  # host monotonic time of each injection
 
         def stream() -> None:
             while not stop.is_set():
                 rig.inject("mouse3", 1, 1)
+                sent_at.append(time.monotonic())
                 time.sleep(0.005)
 
         pump = threading.Thread(target=stream)
         pump.start()
         try:
             time.sleep(1.5)
+            host_kill = time.monotonic()
             r["t_kill"] = agent.call("signal", name="rec9", sig="SIGKILL")["t_mono"]
             time.sleep(0.3)
         finally:
             stop.set()
             pump.join()
+        # the longest stretch without an injection in the 0.3 s before the kill: this VM
+        # pauses for up to 0.13 s, and a stretch with no report is no report to lose
+        before = [t for t in sent_at if host_kill - 0.3 <= t <= host_kill] + [host_kill]
+        r["quiet_before_kill_s"] = max(np.diff(before)) if len(before) > 1 else 0.3
         r["rec9_rc"] = agent.call("wait", name="rec9", timeout=30)["rc"]
         r["grab_after_kill"] = agent.call("grabcheck")["grab"]
     r["total_s"] = time.monotonic() - t0
@@ -284,10 +292,13 @@ def test_kill_9_recording_reads_back_to_within_0_2_s(rig_run):
     # WHEN the footer-less file is read
     source = RecordingSource(work / "rec9.mcap")
     reports = [i for i in source if isinstance(i, Report)]
-    # THEN it reads without error up to within 0.2 s of the kill
+    # THEN it reads without error up to within 0.2 s of the kill: of the reports there were
+    # (when the machine paused just before the kill, there were none for that long; the
+    # injections' 5 ms period and the 8 ms polls are within the 0.02 s allowed for)
     assert source.truncated
     assert reports, "no reports in the killed recording"
-    assert r["t_kill"] - reports[-1].t_s < 0.2
+    quiet = max(0.0, r["quiet_before_kill_s"] - 0.02)
+    assert r["t_kill"] - reports[-1].t_s < 0.2 + quiet, (r["t_kill"] - reports[-1].t_s, quiet)
     assert set(r["grab_after_kill"].values()) == {"ok"}
 
 
