@@ -273,10 +273,9 @@ class Framer:
                 self._absences[i].append([since, None])
             self._connected[i] = False
             self._last_report_t[i] = None
-            for k, slot in self._pending.items():
+            for k, slot in self._pending.items():  # those made later ask _present
                 if self._frame_end(k) > since:
                     slot[2][i] = False
-            self._slot(max(self._index(t), self._next_k))[2][i] = False
         elif status.connected and not self._connected[i]:
             self._reconnect(i, t)
 

@@ -796,14 +796,14 @@ def _plugged_readout(q_polls: np.ndarray, sampled: np.ndarray, unplugs: list[Int
                      mouse: MouseConfig) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_readout` per stretch between unplugs: a mouse plugged back starts afresh,
     so the motion it had not reported when pulled, and its sub-count remainder, are gone."""
-    starts = sorted(iv.t_end_s for iv in unplugs)
-    edges = [0, *np.searchsorted(sampled, starts), len(sampled)]
+    returns = sorted(iv.t_end_s for iv in unplugs)
+    edges = [0, *np.searchsorted(sampled, returns), len(sampled)]
     parts, lost = [], np.zeros(2, dtype=np.int64)
     for j in range(len(edges) - 1):
         a, b = edges[j], edges[j + 1]
         q = q_polls[a:b]
         if j > 0:  # the cumulative travel as the fresh mouse counts it, from its return
-            q = q - np.array([np.interp(starts[j - 1], t_grid, q_cum[:, ax]) for ax in (0, 1)])
+            q = q - np.array([np.interp(returns[j - 1], t_grid, q_cum[:, ax]) for ax in (0, 1)])
         c, n_lost = _readout(q, mouse.count_limit, mouse.saturation_carry)
         parts.append(c)
         lost += n_lost
