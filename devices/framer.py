@@ -204,7 +204,6 @@ class Framer:
 
     def _reconnect(self, i: int, t: float) -> None:
         self._connected[i] = True
-        self._last_report_t[i] = None
         absences = self._absences[i]
         if absences and absences[-1][1] is None:
             absences[-1][1] = t
@@ -224,7 +223,6 @@ class Framer:
         self.count_totals[i][1] += report.dy
         if not self._connected[i]:  # a report implies the mouse is back, over its window
             self._reconnect(i, start)
-            self._last_report_t[i] = t
         first_k = max(self._index(start) if t > start else self._index(t), self._next_k)
         last_k = self._index(t)
         if last_k < self._next_k:
@@ -278,6 +276,7 @@ class Framer:
                     slot[2][i] = False
         elif status.connected and not self._connected[i]:
             self._reconnect(i, t)
+            self._last_report_t[i] = None
 
     def _emit(self, k: int) -> Frame:
         slot = self._pending.pop(k, None)

@@ -9,7 +9,7 @@ same way).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -71,3 +71,14 @@ class SourceBase:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class ListSource(SourceBase):
+    """Items already in memory (time-ordered) as a source: for replaying edited or
+    simulated streams through ``trimouse.pipeline.replay_steps``."""
+
+    def __init__(self, items: Iterable[SourceItem]) -> None:
+        self.items = list(items)
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        return iter(self.items)

@@ -13,7 +13,7 @@ spot, a 90 deg arc of 400 mm radius; perfect floor, 125 Hz mice, the rig's xHCI 
   would pause the whole motion abruptly, each mouse at its own last report, a stop-and-go
   no robot makes (measured on the host replay of such a pause at 5.5 s: 0.56 mm /
   0.13 deg at the end against 0.15 mm / 0.03 deg without it). Hence the replug in the
-  rest; re-attaching a mouse in motion is tested on the host (tests/test_ekf.py).
+  rest; re-attaching a mouse in motion is tested on the host (tests/test_live.py).
 
 Slow motion: QMP injection (``mouse_set`` + ``input-send-event`` per report, pipelined)
 does not reach the 375 reports/s of three 125 Hz mice, so the run is played ``SLOW`` times
@@ -73,7 +73,7 @@ from devices.recording import RecordingSource
 from devices.simulator import MotionConfig, Scenario, SimConfig, SimulationResult, arc, simulate
 from devices.simulator import spin as sim_spin
 from devices.simulator import translate as sim_translate
-from devices.source import SourceBase
+from devices.source import ListSource
 from devices.tum import read_tum
 from estimator.methods import Method, default_gate
 from estimator.params import RobotParams
@@ -192,16 +192,8 @@ def shift_reports(
 
 def host_replay(reports: list[Report], result: SimulationResult) -> np.ndarray:
     """``reports`` replayed on the host (same params and method as the rig): TUM rows."""
-    steps = replay_steps(_ListSource(reports), slowed_params(result), METHOD, default_gate(METHOD))
+    steps = replay_steps(ListSource(reports), slowed_params(result), METHOD, default_gate(METHOD))
     return np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
-
-
-class _ListSource(SourceBase):
-    def __init__(self, items: list) -> None:
-        self.items = items
-
-    def __iter__(self):
-        return iter(self.items)
 
 
 def _wait_text(path: Path, text: str, timeout_s: float) -> str:

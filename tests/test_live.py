@@ -15,7 +15,7 @@ import numpy as np
 
 from devices.simulator import FaultConfig, Interval, Scenario, SimConfig, arc, simulate, translate
 from devices.simulator import spin as sim_spin
-from devices.source import SourceBase
+from devices.source import ListSource
 from devices.tum import read_tum
 from estimator.methods import Method, default_gate
 from estimator.records import Report, Watermark
@@ -61,16 +61,8 @@ def test_paced_source_sends_watermarks_while_the_mice_are_silent():
     assert len(marks) >= 5 and all(0.0 < t < 0.3 for t in marks) and marks == sorted(marks)
 
 
-class _Items(SourceBase):
-    def __init__(self, items: list) -> None:
-        self.items = items
-
-    def __iter__(self):
-        return iter(self.items)
-
-
 def _trajectory(items: list, params) -> np.ndarray:
-    steps = replay_steps(_Items(items), params, Method.EKF, default_gate(Method.EKF))
+    steps = replay_steps(ListSource(items), params, Method.EKF, default_gate(Method.EKF))
     return np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
 
 
@@ -101,7 +93,7 @@ def test_a_mouse_lost_and_back_while_moving_is_taken_back_at_no_cost():
         assert len(interrupted) == len(clean)  # a frame for every frame, mouse or no mouse
         # THEN once the mouse is back, the heading follows the uninterrupted run's, up to the
         # returned mouse's fresh sub-count remainders: measured 0.023 deg at most over the
-        # spin's end and the arc in 12 drives (a mouse left out instead drifts 0.1-0.6 deg)
+        # spin's end and the arc in 12 drives (a mouse left out instead drifts 0.10-0.77 deg)
         k = np.searchsorted(clean[:, 0], t_back + 0.3)
         drift = (interrupted[-1, 3] - clean[-1, 3]) - (interrupted[k, 3] - clean[k, 3])
         assert abs(math.degrees(drift)) < 0.05, (seed, math.degrees(drift))

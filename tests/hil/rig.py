@@ -436,8 +436,7 @@ class Rig:
         skew_s: float,
     ) -> PlayLog:
         assert self.qmp is not None
-        log = PlayLog(sent={m: [0, 0] for m in self.MICE})
-        log.injected_at = {m: [] for m in self.MICE}
+        log = PlayLog(sent={m: [0, 0] for m in self.MICE}, injected_at={m: [] for m in self.MICE})
         pending = sorted(reports, key=lambda r: r[0])
         state = "plugged"  # -> "quiet" -> "gone" -> "added" -> "plugged"
         gone = unplug[0] if unplug else None
