@@ -1,50 +1,221 @@
-"""Accuracy benchmark: EKF beside lsq and the thesis method, same simulated data, same run.
+"""Accuracy benchmark: the EKF beside lsq and the thesis method on families of drives.
 
-    .venv/bin/python benchmarks/accuracy.py [--runs 5] [--alarm-runs 20]
-                                            [--faults-only | --step-only]
+    .venv/bin/python benchmarks/accuracy.py [--seeds 20] [--families agile,long,...]
+                                            [--jobs N] [--no-faults] [--no-step]
+    .venv/bin/python benchmarks/accuracy.py --quick      # 4 seeds a family, a first look
 
-Prints ratios against the thesis baseline: UMBmark E_max (Borenstein: 5 cw + 5 ccw runs,
-E_max = max(|r_cg,cw|, |r_cg,ccw|)) and ATE on flat and carpet (true parameters given);
-then a faulty sensor (random bursts ~3 % of the time + a 0.3 s lift-off): gate detection,
-isolation, false alarms (on the frames of fault-free runs, the issue's definition, over
-``--alarm-runs`` runs each way; also on the frames away from faults of the faulty runs),
-E_max with gate vs none; then a +8 % resolution step of one sensor mid-run: time to
-within 1 %, ATE with and without self-calibration.
+Every family (benchmarks/families.py: UMBmark flat and carpet with true and nominal
+parameters, agile random drives, 600 s drives with stops, stop-and-go, holonomic squares,
+mixed 125/500/1000 Hz mice, 125 Hz mice, 1 ms frames, a short-ripple floor) is ``--seeds``
+seeded drives, each simulated, framed and replayed through the three methods in the same
+process; the drives are spread over ``--jobs`` processes. Per family and method: mean ATE,
+mean end error, UMBmark E_max where it applies, the mean final-pose NEES against its 95 %
+chi2(3) bounds, the EKF's decimated per-frame NIS per degree of freedom against its
+bounds, the gate's alarm rate per tested frame, and the per-drive ratio EKF/thesis
+(median and worst). Then the summary table (the README's), the worst family and the worst
+single drive.
+
+Then, as issue 3 defined them: a faulty sensor (random bursts ~3 % of the time + a 0.3 s
+lift-off): detection, isolation, false alarms, E_max with gate vs none; and a +8 %
+resolution step of one sensor mid-run: time to within 1 %, ATE with and without
+self-calibration.
 """
 
 from __future__ import annotations
 
-import argparse
-from dataclasses import replace
+import os
 
-import numpy as np
-from common import (
-    METHODS,
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one BLAS thread a process: the processes share cores
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from multiprocessing import Pool  # noqa: E402
+
+import numpy as np  # noqa: E402
+from common import (  # noqa: E402
     Sim,
     ate_mm,
     e_max,
     estimate,
+    markdown_table,
     return_error,
     run_sim,
     table,
 )
+from families import (  # noqa: E402
+    FAMILIES,
+    METHODS,
+    DriveScore,
+    e_max_mm,
+    nees_bounds,
+    nis_bounds,
+    score_drive,
+)
 
-from devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig
-from estimator.methods import Decision, Gate, Method
+from devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
+from estimator.methods import Decision, Gate, Method  # noqa: E402
+
+# Expensive families first, so the pool's last jobs are short ones.
+_COST = {"long": 10.0, "agile-1ms": 2.5}
+
+
+def _job(args: tuple[str, int]) -> DriveScore:
+    return score_drive(*args)
+
+
+def run_families(names: list[str], seeds: int, jobs: int) -> dict[str, list[DriveScore]]:
+    work = sorted(((f, s) for f in names for s in range(seeds)),
+                  key=lambda j: -_COST.get(j[0], 1.0))
+    out: dict[str, list[DriveScore]] = defaultdict(list)
+    t0 = time.monotonic()
+    tty = sys.stderr.isatty()
+    with Pool(jobs) as pool:
+        for n, res in enumerate(pool.imap_unordered(_job, work), 1):
+            out[res.family].append(res)
+            if tty:  # a progress line on a terminal only
+                print(f"\r  {n}/{len(work)} drives, {time.monotonic() - t0:.0f} s", end="",
+                      file=sys.stderr, flush=True)
+    if tty:
+        print(file=sys.stderr)
+    for v in out.values():
+        v.sort(key=lambda d: d.seed)
+    return out
+
+
+def _mean(scores: list[DriveScore], method: str, attr: str) -> float:
+    return float(np.mean([getattr(d.methods[method], attr) for d in scores]))
+
+
+def _per_dof(scores: list[DriveScore], method: str, kind: str) -> str:
+    """Summed decimated statistic per degree of freedom, with its 95 % bounds."""
+    total = sum(getattr(d.methods[method], f"{kind}_sum") for d in scores)
+    dof = sum(getattr(d.methods[method], f"{kind}_dof") for d in scores)
+    if not dof:
+        return "-"
+    lo, hi = nis_bounds(dof)
+    return f"{total / dof:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def family_table(name: str, scores: list[DriveScore]) -> str:
+    fam = FAMILIES[name]
+    lo, hi = nees_bounds(len(scores))
+    thesis = np.array([d.methods["thesis"].ate_mm for d in scores])
+    rows = []
+    for m in METHODS:
+        key = m.value
+        ate = np.array([d.methods[key].ate_mm for d in scores])
+        nees = np.array([d.methods[key].nees for d in scores])
+        alarms = sum(d.methods[key].alarms for d in scores)
+        tested = sum(d.methods[key].tested for d in scores)
+        per = ate / thesis
+        nees_txt = "-" if np.isnan(nees).all() else f"{np.nanmean(nees):.2f}"
+        rows.append([key, f"{ate.mean():.1f}", f"{ate.mean() / thesis.mean():.3f}",
+                     f"{np.median(per):.2f}", f"{per.max():.2f}",
+                     f"{_mean(scores, key, 'end_error_mm'):.1f}",
+                     f"{e_max_mm(scores, key):.1f}" if fam.umbmark else "-",
+                     nees_txt, _per_dof(scores, key, "parity"), _per_dof(scores, key, "nis"),
+                     f"{alarms / max(tested, 1):.1e}"])
+    head = ["method", "ATE mm", "ATE/thesis", "per-drive median", "worst", "end err mm",
+            "E_max mm", f"NEES [{lo:.2f}, {hi:.2f}]", "parity NIS/dof [95 %]",
+            "full NIS/dof", "alarms/frame"]
+    dur = np.mean([d.duration_s for d in scores])
+    return (f"\n== {name}: {fam.description}; {len(scores)} drives of {dur:.0f} s ==\n"
+            + table(rows, head))
+
+
+def summary_table(results: dict[str, list[DriveScore]],
+                  markdown: bool = False) -> tuple[str, list]:
+    rows, worst = [], []
+    for name, scores in results.items():
+        fam = FAMILIES[name]
+        ate = {m.value: np.array([d.methods[m.value].ate_mm for d in scores]) for m in METHODS}
+        per = ate["ekf"] / ate["thesis"]
+        k = int(np.argmax(per))
+        worst.append((per[k], name, scores[k].seed, ate["ekf"][k], ate["thesis"][k]))
+        lo, hi = nees_bounds(len(scores))
+        nees = np.nanmean([d.methods["ekf"].nees for d in scores])
+        em = (f"{e_max_mm(scores, 'ekf') / e_max_mm(scores, 'thesis'):.2f}"
+              if fam.umbmark else "-")
+        rows.append([name, str(len(scores)), f"{ate['thesis'].mean():.1f}",
+                     f"{ate['lsq'].mean():.1f}", f"{ate['ekf'].mean():.1f}",
+                     f"{ate['ekf'].mean() / ate['thesis'].mean():.2f}",
+                     f"{ate['ekf'].mean() / ate['lsq'].mean():.2f}",
+                     f"{np.median(per):.2f}", f"{per.max():.2f}", em,
+                     f"{nees:.2f} [{lo:.2f}, {hi:.2f}]", _per_dof(scores, "ekf", "parity")])
+    head = ["family", "drives", "thesis ATE mm", "lsq", "EKF", "EKF/thesis", "EKF/lsq",
+            "per drive median", "worst", "E_max EKF/thesis", "EKF NEES [95 %]",
+            "EKF parity NIS/dof [95 %]"]
+    fmt = markdown_table if markdown else table
+    return fmt(rows, head), sorted(worst, reverse=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=20, help="drives per family (default 20)")
+    ap.add_argument("--families", default=",".join(FAMILIES),
+                    help=f"comma-separated, from: {', '.join(FAMILIES)}")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
+    ap.add_argument("--quick", action="store_true", help="4 seeds a family")
+    ap.add_argument("--markdown", action="store_true", help="also the summary in Markdown")
+    ap.add_argument("--no-faults", action="store_true", help="skip the faulty-sensor part")
+    ap.add_argument("--no-step", action="store_true", help="skip the resolution-step part")
+    ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way (faults)")
+    ap.add_argument("--alarm-runs", type=int, default=20,
+                    help="fault-free UMBmark runs each way for the false-alarm rate")
+    args = ap.parse_args()
+    names = [n for n in args.families.split(",") if n]
+    unknown = [n for n in names if n not in FAMILIES]
+    if unknown:
+        ap.error(f"unknown families: {', '.join(unknown)}")
+    seeds = 4 if args.quick else args.seeds
+    t0 = time.monotonic()
+    results = run_families(names, seeds, args.jobs)
+    for name in names:
+        print(family_table(name, results[name]))
+    summary, worst = summary_table({n: results[n] for n in names})
+    print("\n== Summary (ATE; ratios per drive EKF/thesis) ==")
+    print(summary)
+    if args.markdown:
+        print("\n" + summary_table({n: results[n] for n in names}, markdown=True)[0])
+    ratios = {n: np.mean([d.methods["ekf"].ate_mm for d in results[n]])
+              / np.mean([d.methods["thesis"].ate_mm for d in results[n]]) for n in names}
+    wf = max(ratios, key=ratios.get)
+    print(f"worst family: {wf} (mean ATE EKF/thesis {ratios[wf]:.2f})")
+    print("worst drives (EKF/thesis), each method's ATE against its own family median: a "
+          "high ratio with the EKF at its median is the thesis method's luck, not a collapse")
+    for r, fam, seed, a_e, a_t in worst[:5]:
+        med = {m: float(np.median([d.methods[m].ate_mm for d in results[fam]]))
+               for m in ("ekf", "thesis")}
+        print(f"  {fam} seed {seed}: EKF {a_e:.1f} mm ({a_e / med['ekf']:.2f}x its median), "
+              f"thesis {a_t:.1f} mm ({a_t / med['thesis']:.2f}x its median): {r:.2f}x")
+    def against_median(n: str, d: DriveScore, m: str) -> float:
+        return d.methods[m].ate_mm / float(np.median([e.methods[m].ate_mm for e in results[n]]))
+
+    c = max(((against_median(n, d, "ekf"), n, d) for n in names for d in results[n]),
+            key=lambda v: v[0])
+    print(f"largest EKF ATE against its family median: {c[0]:.2f}x ({c[1]} seed {c[2].seed};"
+          f" the thesis method's there: {against_median(c[1], c[2], 'thesis'):.2f}x)")
+    print(f"({time.monotonic() - t0:.0f} s for the families)")
+    if not args.no_faults:
+        main_faults(args.runs, max(args.alarm_runs, args.runs))
+    if not args.no_step:
+        main_resolution_step()
 
 
 def umbmark(surface: str, runs: int, faults: FaultConfig | None = None):
     cfg = SimConfig.for_surface(surface)
     if faults is not None:
         cfg = replace(cfg, faults=faults)
-    errs: dict = {}
-    ates: dict = {}
     sims = []
     for direction in ("cw", "ccw"):
         for seed in range(runs):
             sim = run_sim(f"umbmark-{direction}", cfg, seed)
             sims.append((direction, sim))
-    return sims, errs, ates
+    return sims, {}, {}
 
 
 def score_umbmark(sims, variants):
@@ -124,42 +295,6 @@ def clean_alarms(sim: Sim) -> tuple[int, int]:
     _, steps, _ = estimate(Method.EKF, sim, keep=True)
     dec = [r.gate.decision for r in steps if r.gate.decision is not Decision.IDLE]
     return len(dec), sum(d is not Decision.ACCEPT for d in dec)
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way")
-    ap.add_argument("--faults-only", action="store_true", help="only the faulty-sensor part")
-    ap.add_argument("--step-only", action="store_true", help="only the resolution-step part")
-    ap.add_argument("--alarm-runs", type=int, default=20,
-                    help="fault-free UMBmark runs each way for the false-alarm rate")
-    args = ap.parse_args()
-    runs = args.runs
-    if args.step_only:
-        main_resolution_step()
-        return
-    if not args.faults_only:
-        main_umbmark(runs)
-    main_faults(runs, max(args.alarm_runs, runs))
-    if not args.faults_only:
-        main_resolution_step()
-
-
-def main_umbmark(runs: int) -> None:
-    variants = {m.value: (m, {}) for m in METHODS}
-    variants["ekf no-self-cal"] = (Method.EKF, {"self_calibration": False})
-
-    print("== UMBmark, true parameters given (ratios against the thesis method) ==")
-    rows = []
-    for surface in ("flat", "carpet"):
-        sims, _, _ = umbmark(surface, runs)
-        sc = score_umbmark(sims, variants)
-        base_e, base_a = sc["thesis"]
-        for name, (e, a) in sc.items():
-            rows.append([surface, name, f"{e:.1f}", f"{e / base_e:.3f}", f"{a:.1f}",
-                         f"{a / base_a:.3f}"])
-    print(table(rows, ["surface", "method", "E_max mm", "E_max/thesis", "ATE mm", "ATE/thesis"]))
-
 
 
 def main_faults(runs: int, alarm_runs: int = 20) -> None:

@@ -72,6 +72,12 @@ def e_max(cw: list[np.ndarray], ccw: list[np.ndarray]) -> float:
     return float(max(np.linalg.norm(np.mean(cw, axis=0)), np.linalg.norm(np.mean(ccw, axis=0))))
 
 
+def markdown_table(rows: list[list[str]], head: list[str]) -> str:
+    """The same rows as a Markdown table (for the README)."""
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(out + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
 def table(rows: list[list[str]], head: list[str]) -> str:
     w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
     line = lambda r: "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))  # noqa: E731

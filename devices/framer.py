@@ -114,6 +114,7 @@ class Framer:
         self._pending: dict[int, list] = {}
         self._next_k: int | None = None  # the next frame to emit
         self._now_s = -math.inf
+        self._intervals = self._interval_array()  # shared by the frames until it changes
         self.report_counts = [0, 0, 0]
         self.count_totals = [[0, 0], [0, 0], [0, 0]]  # integer sums of every report, per sensor
         self.dropped = [0, 0, 0]
@@ -177,6 +178,11 @@ class Framer:
             self._next_k += 1
 
     # -- internals -------------------------------------------------------------------
+    def _interval_array(self) -> np.ndarray:
+        out = np.array([m.value_s for m in self.meters])
+        out.flags.writeable = False
+        return out
+
     def _index(self, t: float) -> int:
         """Index of the frame (start, end] containing t."""
         return math.ceil((t - self.t0_s) / self.frame_period_s) - 1
@@ -214,7 +220,10 @@ class Framer:
         t = report.t_s
         previous = self._last_report_t[i]
         if previous is not None:
+            before = meter.value_s
             meter.add_gap(t - previous)
+            if meter.value_s != before:
+                self._intervals = self._interval_array()
         interval = meter.value_s
         start = previous if previous is not None and t - previous < 1.5 * interval else t - interval
         self._last_report_t[i] = t
@@ -298,6 +307,7 @@ class Framer:
             counts=counts,
             present=present,
             n_reports=n_reports,
+            report_interval_s=self._intervals,
         )
 
 

@@ -15,11 +15,12 @@ Symbols and conventions (DESIGN.md):
 
 Pipeline of :func:`simulate`:
 
-1. **Motion.** A :class:`Scenario` is a sequence of :class:`Move` s (translation, spin,
-   arc), each with a trapezoidal profile of its progress variable (limited speed and
-   acceleration, :class:`MotionConfig`) and a standstill after it. On the fine grid
-   ``t_k = k dt`` (``dt`` = ``SimConfig.fine_step_s``, default 0.1 ms) the progress made in
-   each step is taken from the analytic profile, so a 1000 mm run is exactly 1000 mm.
+1. **Motion** (:mod:`devices.motion`). A :class:`Scenario` is a sequence of moves
+   (translation, spin, arc; trapezoidal profiles under speed and acceleration limits) or
+   of twist segments (ramps of the body twist under acceleration limits, then holds: the
+   drive families of :mod:`devices.drives`). On the fine grid ``t_k = k dt`` (``dt`` =
+   ``SimConfig.fine_step_s``, default 0.1 ms) each step's motion is the exact integral of
+   the twist, so a 1000 mm run is exactly 1000 mm.
 2. **Rigid motion.** The pose is integrated step by step with the SE(2) exponential of
    the step's twist (written out here, not imported). Sensor i's field position is
    :math:`P_i(t_k) = t(t_k) + R(\phi_k) p_i`; its displacement in its own frame over step k
@@ -65,6 +66,10 @@ Surface figures (:data:`SURFACES`) and where they come from:
     1016 mm/s (the thesis saw random readings at 2 m/s on carpet). With the true
     parameters the thesis method's UMBmark return error is 0.5-2.9 m per run (the thesis's
     carpet E_max was 2889 mm).
+``tiles``
+    a hard smooth floor: the resolution spread of ``flat``, a floor-height ripple of 0.1 %
+    over only 100 mm, and no texture noise (the short ripple a second, independent
+    simulator of this system used; the estimator's defaults are not chosen on it).
 ``perfect``
     nothing: true parameters equal to nominal, no modulation, no noise, no speed limit.
 
@@ -82,6 +87,17 @@ from enum import Enum
 
 import numpy as np
 
+from devices.drives import DRIVES
+from devices.motion import (
+    MotionConfig,
+    MotionPlan,
+    Scenario,
+    TwistPlan,
+    arc,
+    plan_motion,
+    spin,
+    translate,
+)
 from devices.source import SourceBase
 from estimator.params import (
     RobotParams,
@@ -92,172 +108,6 @@ from estimator.params import (
     to_thesis_view,
 )
 from estimator.records import N_SENSORS, PoseSample, Report, SensorStatus, SourceItem
-
-# ----------------------------------------------------------------------------------------
-# Motion
-# ----------------------------------------------------------------------------------------
-
-
-class MoveKind(Enum):
-    TRANSLATE = "translate"
-    SPIN = "spin"
-    ARC = "arc"
-
-
-@dataclass(frozen=True)
-class Move:
-    """One motion: ``length`` of progress (mm of the reference point's path, or rad for a
-    spin), made along ``unit_twist`` (body twist per unit progress rate), then a standstill.
-    """
-
-    kind: MoveKind
-    length: float
-    unit_twist: tuple[float, float, float]
-    pause_after_s: float = 0.5
-    label: str = ""
-
-
-def translate(distance_mm: float, direction_rad: float = 0.0, *,
-              pause_after_s: float = 0.5) -> Move:
-    """Straight run of ``distance_mm`` (> 0) along ``direction_rad`` in the body frame."""
-    if distance_mm <= 0.0:
-        raise ValueError(f"distance must be positive, got {distance_mm}")
-    unit = (math.cos(direction_rad), math.sin(direction_rad), 0.0)
-    return Move(MoveKind.TRANSLATE, float(distance_mm), unit, pause_after_s, "translate")
-
-
-def spin(angle_rad: float, *, pause_after_s: float = 0.5) -> Move:
-    """Rotation on the spot about the reference point, signed (CCW > 0)."""
-    if angle_rad == 0.0:
-        raise ValueError("spin angle must be non-zero")
-    return Move(MoveKind.SPIN, abs(angle_rad), (0.0, 0.0, math.copysign(1.0, angle_rad)),
-                pause_after_s, "spin")
-
-
-def arc(radius_mm: float, angle_rad: float, direction_rad: float = 0.0, *,
-        pause_after_s: float = 0.5) -> Move:
-    """Arc of the reference point: ``radius_mm`` > 0, turning by ``angle_rad`` (CCW > 0)
-    while moving along ``direction_rad`` in the body frame (the heading turns with it)."""
-    if radius_mm <= 0.0 or angle_rad == 0.0:
-        raise ValueError("arc needs a positive radius and a non-zero angle")
-    kappa = math.copysign(1.0 / radius_mm, angle_rad)
-    unit = (math.cos(direction_rad), math.sin(direction_rad), kappa)
-    return Move(MoveKind.ARC, radius_mm * abs(angle_rad), unit, pause_after_s, "arc")
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A named sequence of moves, with standstills before the first and after the last."""
-
-    name: str
-    moves: tuple[Move, ...]
-    lead_in_s: float = 0.3
-    lead_out_s: float = 0.3
-    description: str = ""
-
-
-@dataclass(frozen=True)
-class MotionConfig:
-    """Speed and acceleration limits of the profiles (trapezoidal velocity)."""
-
-    speed_mm_s: float = 400.0
-    accel_mm_s2: float = 500.0
-    turn_rate_deg_s: float = 90.0
-    turn_accel_deg_s2: float = 180.0
-
-
-@dataclass(frozen=True)
-class MotionPlan:
-    """The timed profile of every move: arrays of shape (M,) and (M, 3).
-
-    Move m accelerates on ``[t_start, t_accel_end]``, cruises at ``v_peak`` (progress per
-    second) on ``[t_accel_end, t_decel_start]``, decelerates to rest at ``t_stop``.
-    """
-
-    t_start_s: np.ndarray
-    t_accel_end_s: np.ndarray
-    t_decel_start_s: np.ndarray
-    t_stop_s: np.ndarray
-    v_peak: np.ndarray
-    accel: np.ndarray
-    length: np.ndarray
-    unit_twist: np.ndarray
-    duration_s: float
-
-    def progress(self, m: int, t_s: np.ndarray) -> np.ndarray:
-        """Progress of move m at times ``t_s`` (0 before it, ``length`` after it)."""
-        t = np.clip(np.asarray(t_s, dtype=float) - self.t_start_s[m], 0.0,
-                    self.t_stop_s[m] - self.t_start_s[m])
-        a, vp = self.accel[m], self.v_peak[m]
-        ta = self.t_accel_end_s[m] - self.t_start_s[m]
-        td = self.t_decel_start_s[m] - self.t_start_s[m]
-        tend = self.t_stop_s[m] - self.t_start_s[m]
-        s_acc = 0.5 * a * np.minimum(t, ta) ** 2
-        s_cru = vp * np.clip(t - ta, 0.0, td - ta)
-        tdec = np.clip(t - td, 0.0, tend - td)
-        s_dec = vp * tdec - 0.5 * a * tdec**2
-        return s_acc + s_cru + s_dec
-
-    def twist_at(self, t_s: np.ndarray) -> np.ndarray:
-        """Body twist (v_x, v_y, omega) at times ``t_s``, shape (n, 3)."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        out = np.zeros((t.size, 3))
-        for m in range(self.length.size):
-            rel = t - self.t_start_s[m]
-            tend = self.t_stop_s[m] - self.t_start_s[m]
-            inside = (rel >= 0.0) & (rel <= tend)
-            rate = np.where(inside, np.minimum.reduce([
-                self.accel[m] * rel, np.full_like(t, self.v_peak[m]),
-                self.accel[m] * (tend - rel)]), 0.0)
-            out += rate[:, None] * self.unit_twist[m][None, :]
-        return out
-
-    def cruise_windows(self) -> list[tuple[float, float, np.ndarray]]:
-        """(t_from, t_to, twist) of every constant-twist cruise phase of non-zero length."""
-        out = []
-        for m in range(self.length.size):
-            if self.t_decel_start_s[m] > self.t_accel_end_s[m]:
-                out.append((float(self.t_accel_end_s[m]), float(self.t_decel_start_s[m]),
-                            self.v_peak[m] * self.unit_twist[m]))
-        return out
-
-
-def plan_motion(scenario: Scenario, motion: MotionConfig) -> MotionPlan:
-    """Time every move of ``scenario`` with trapezoidal profiles under ``motion``'s limits."""
-    omega_max = math.radians(motion.turn_rate_deg_s)
-    alpha_max = math.radians(motion.turn_accel_deg_s2)
-    cols: dict[str, list[float]] = {k: [] for k in ("t0", "ta", "td", "t1", "vp", "a", "len")}
-    units = []
-    t = scenario.lead_in_s
-    for move in scenario.moves:
-        if move.kind is MoveKind.SPIN:
-            vmax, amax = omega_max, alpha_max
-        else:
-            kappa = abs(move.unit_twist[2])
-            vmax, amax = motion.speed_mm_s, motion.accel_mm_s2
-            if kappa > 0.0:
-                vmax, amax = min(vmax, omega_max / kappa), min(amax, alpha_max / kappa)
-        length = move.length
-        if vmax * vmax / amax >= length:  # triangular profile
-            vp = math.sqrt(length * amax)
-            t_acc, t_cru = vp / amax, 0.0
-        else:
-            vp = vmax
-            t_acc = vp / amax
-            t_cru = (length - vp * t_acc) / vp
-        for key, val in (("t0", t), ("ta", t + t_acc), ("td", t + t_acc + t_cru),
-                         ("t1", t + 2 * t_acc + t_cru), ("vp", vp), ("a", amax), ("len", length)):
-            cols[key].append(val)
-        units.append(move.unit_twist)
-        t += 2 * t_acc + t_cru + move.pause_after_s
-    return MotionPlan(
-        t_start_s=np.array(cols["t0"]), t_accel_end_s=np.array(cols["ta"]),
-        t_decel_start_s=np.array(cols["td"]), t_stop_s=np.array(cols["t1"]),
-        v_peak=np.array(cols["vp"]), accel=np.array(cols["a"]), length=np.array(cols["len"]),
-        unit_twist=np.array(units, dtype=float).reshape(-1, 3),
-        duration_s=t + scenario.lead_out_s,
-    )
-
 
 # ----------------------------------------------------------------------------------------
 # Configuration: mice, surfaces, mounting, faults
@@ -339,6 +189,8 @@ SURFACES: dict[str, Surface] = {
     "perfect": Surface("perfect"),
     "flat": Surface("flat", res_std_frac=0.015, height_std_frac=0.002, height_corr_mm=500.0,
                     noise_mm2_per_mm=0.5**2 / 1000.0, max_speed_mm_s=1016.0),
+    "tiles": Surface("tiles", res_std_frac=0.015, height_std_frac=0.001, height_corr_mm=100.0,
+                     max_speed_mm_s=1016.0),
     "carpet": Surface("carpet", res_std_frac=0.033, height_std_frac=0.03, height_corr_mm=300.0,
                       noise_mm2_per_mm=5.0**2 / 1000.0, max_speed_mm_s=1016.0),
 }
@@ -411,7 +263,7 @@ class SimConfig:
 
     @classmethod
     def for_surface(cls, name: str, **changes: object) -> SimConfig:
-        """The named surface (``flat``, ``carpet``, ``perfect``) with typical mounting."""
+        """The named surface (see :data:`SURFACES`) with typical mounting."""
         if name not in SURFACES:
             raise ValueError(f"unknown surface {name!r}; known: {', '.join(SURFACES)}")
         if name == "perfect":
@@ -492,7 +344,7 @@ class SimulationResult:
     scenario: Scenario
     config: SimConfig
     seed: int
-    plan: MotionPlan
+    plan: MotionPlan | TwistPlan
     reports: list[SourceItem]
     truth: list[PoseSample]
     true_params: RobotParams
@@ -625,6 +477,7 @@ SCENARIOS: dict[str, ScenarioBuilder] = {
     "calib-trans-2": _calib_trans(2),
     "calib-trans-3": _calib_trans(3),
     "calib-rotation": _calib_rotation,
+    **DRIVES,
 }
 
 
@@ -676,15 +529,11 @@ def draw_true_params(nom: RobotParams, mount: MountErrors, surface: Surface,
                                        for s, n in zip(true.sensors, nom.sensors, strict=True)))
 
 
-def _integrate_pose(plan: MotionPlan, n_steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def _integrate_pose(plan: MotionPlan | TwistPlan, n_steps: int,
+                    dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Poses (n+1, 3) on the fine grid by the SE(2) exponential of each step's mean twist."""
     t = np.arange(n_steps + 1) * dt
-    xi = np.zeros((n_steps, 3))  # twist * dt per step, body frame
-    for m in range(plan.length.size):
-        k0 = max(int(plan.t_start_s[m] / dt) - 1, 0)
-        k1 = min(int(plan.t_stop_s[m] / dt) + 2, n_steps)
-        s = plan.progress(m, t[k0 : k1 + 1])
-        xi[k0:k1] += np.diff(s)[:, None] * plan.unit_twist[m][None, :]
+    xi = plan.increments(t)  # twist * dt per step, body frame
     theta = xi[:, 2]
     small = np.abs(theta) < 1e-6
     th = np.where(small, 1.0, theta)

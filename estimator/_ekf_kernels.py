@@ -25,7 +25,11 @@ import math
 import numpy as np
 
 from estimator import numba_cache_usable
+from estimator.noise import INTERPOLATED as _INTERPOLATED
+from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
 from estimator.se2 import exp_jacobian_into
+from estimator.state import S
 
 _CACHE = numba_cache_usable()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 
@@ -35,15 +39,20 @@ ACCEPTED = 0  # the frame is done: update, pose, health
 FALLBACK = 1  # only the process model was applied: the caller finishes the frame
 
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
-C_QV, C_QW, C_RADIUS, C_DIST, C_JITTER, C_ASYNC, C_INTERVAL = 0, 1, 2, 3, 4, 5, 6
-C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_SCALE = 7, 8, 9, 10, 11, 12, 13
-N_CFG = 14
+C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP = 0, 1, 2, 3, 4, 5
+C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
+C_CHANGE_MEMORY = 14
+N_CFG = 15
 # Layout of ``out`` (float64 vector).
 O_STAT, O_NIS, O_HEALTH = 0, 1, 2
 N_OUT = 3
 
-_POSE, _TW, _CAL, _RHO, _N = 0, 3, 6, 15, 21
+# the state layout (estimator.state), frozen into the compiled code
+_TW, _CAL, _RIP, _RHO = S.twist.start, S.calib.start, S.ripple.start, S.residual.start
+_SCALE = S.scale
+_NM = S.motion.stop - S.motion.start  # twist, calibration, ripple: what the counts depend on
 _SMALL_ANGLE = 1e-6  # as estimator.se2
+
 _CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
 _STEP_CAP = 4.0  # as EkfOdometry._watch_steps
 
@@ -88,10 +97,15 @@ _exp_jacobian = njit(cache=_CACHE)(exp_jacobian_into)  # the one definition, com
 
 
 @njit(cache=_CACHE)
-def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
-    """Pose <- pose (+) exp(twist dt), P <- F P F^T, symmetrised (EkfOdometry._propagate_pose)."""
+def propagate_pose(x, p, dt, rip_on):  # noqa: ANN001, ANN202
+    """Pose <- pose (+) exp(twist dt e^{-(g + h_mean)}), P <- F P F^T, symmetrised
+    (EkfOdometry._propagate_pose)."""
     n = x.shape[0]
-    ux, uy, th = x[_TW] * dt, x[_TW + 1] * dt, x[_TW + 2] * dt
+    common = x[_SCALE]
+    if rip_on:
+        common += (x[_RIP] + x[_RIP + 1] + x[_RIP + 2]) / 3.0
+    scale = math.exp(-common)
+    ux, uy, th = x[_TW] * dt * scale, x[_TW + 1] * dt * scale, x[_TW + 2] * dt * scale
     if abs(th) < _SMALL_ANGLE:
         t2 = th * th
         sa, sb = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
@@ -106,32 +120,39 @@ def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
     fp[1, 2] = c * dx - s * dy
     ej = np.empty((3, 3))
     _exp_jacobian(ux, uy, th, ej)
-    ft = np.empty((3, 3))
+    fu = np.empty((3, 3))  # d pose / d u
     for j in range(3):
-        ft[0, j] = (c * ej[0, j] - s * ej[1, j]) * dt
-        ft[1, j] = (s * ej[0, j] + c * ej[1, j]) * dt
-        ft[2, j] = ej[2, j] * dt
+        fu[0, j] = c * ej[0, j] - s * ej[1, j]
+        fu[1, j] = s * ej[0, j] + c * ej[1, j]
+        fu[2, j] = ej[2, j]
+    ft = np.empty((3, 3))
+    ds = np.zeros(3)  # d pose / d(common log scale)
+    for i in range(3):
+        for j in range(3):
+            ft[i, j] = fu[i, j] * (dt * scale)
+        ds[i] = -(fu[i, 0] * ux + fu[i, 1] * uy + fu[i, 2] * th)
+    fr = 1.0 / 3.0 if rip_on else 0.0  # per ripple state
     nx0 = x[0] + c * dx - s * dy
     nx1 = x[1] + s * dx + c * dy
     nx2 = phi + th
-    # rows: P[pose] = fp P[pose] + ft P[twist]
+    # rows: P[pose] = fp P[pose] + ft P[twist] + ds (P[scale] + fr sum P[ripple])
     g = np.empty((3, n))
     for i in range(3):
         for j in range(n):
-            v = 0.0
+            v = ds[i] * p[_SCALE, j]
             for k in range(3):
-                v += fp[i, k] * p[k, j] + ft[i, k] * p[_TW + k, j]
+                v += fp[i, k] * p[k, j] + ft[i, k] * p[_TW + k, j] + ds[i] * fr * p[_RIP + k, j]
             g[i, j] = v
     for i in range(3):
         for j in range(n):
             p[i, j] = g[i, j]
-    # columns: P[:, pose] = P[:, pose] fp^T + P[:, twist] ft^T (with the new rows)
+    # columns: P[:, pose] = P[:, pose] fp^T + P[:, twist] ft^T + ... (with the new rows)
     col = np.empty((n, 3))
     for i in range(n):
         for j in range(3):
-            v = 0.0
+            v = p[i, _SCALE] * ds[j]
             for k in range(3):
-                v += p[i, k] * fp[j, k] + p[i, _TW + k] * ft[j, k]
+                v += p[i, k] * fp[j, k] + p[i, _TW + k] * ft[j, k] + fr * p[i, _RIP + k] * ds[j]
             col[i, j] = v
     for i in range(n):
         for j in range(3):
@@ -148,8 +169,9 @@ def propagate_pose(x, p, dt):  # noqa: ANN001, ANN202
 
 @njit(cache=_CACHE)
 def frame_step(  # noqa: ANN201, PLR0913
-    x, p, z, dt, self_cal, gate_kind, all_present, have_prev, prev_rate,  # noqa: ANN001
-    k0, psi0, signs, jp, qcal, dirs, cfg, filtered, slow,  # noqa: ANN001
+    x, p, z, dt, interval, self_cal, rip_on, gate_kind, all_present, have_prev,  # noqa: ANN001
+    prev_rate,  # noqa: ANN001
+    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,  # noqa: ANN001
     zhat_out, r_out, ratios_out, out,  # noqa: ANN001
 ):
     """One frame; returns ACCEPTED or FALLBACK (module docstring).
@@ -160,18 +182,31 @@ def frame_step(  # noqa: ANN201, PLR0913
     gate's filtered ratios) and ``slow`` (the step detector's) are updated on ACCEPTED.
     """
     n = x.shape[0]
-    # --- calibration and the twist matrix H_v (6, 3)
+    tw0, tw1, tw2 = x[_TW], x[_TW + 1], x[_TW + 2]
+    # --- 1a. the ripple moves on along each sensor's travel (Gauss-Markov in distance)
+    if rip_on:
+        for i in range(3):
+            ux = tw0 + tw2 * jp[i, 0]  # the sensor point's velocity v + omega J p
+            uy = tw1 + tw2 * jp[i, 1]
+            dec = math.exp(-math.hypot(ux, uy) * dt / cfg[C_RIP_LEN])
+            r_i = _RIP + i
+            for j in range(n):
+                p[r_i, j] *= dec
+            for j in range(n):
+                p[j, r_i] *= dec
+            p[r_i, r_i] += cfg[C_RIP_VAR] * (1.0 - dec * dec)
+            x[r_i] *= dec
+    # --- calibration (with the floor ripple) and the twist matrix H_v (6, 3)
     k = np.empty((3, 2))
     psi = np.empty(3)
+    h_mean = (x[_RIP] + x[_RIP + 1] + x[_RIP + 2]) / 3.0 if rip_on else 0.0
     for i in range(3):
-        if self_cal:
-            k[i, 0] = k0[i, 0] * math.exp(x[_CAL + 3 * i])
-            k[i, 1] = k0[i, 1] * math.exp(x[_CAL + 3 * i + 1])
-            psi[i] = psi0[i] + x[_CAL + 3 * i + 2]
-        else:
-            k[i, 0] = k0[i, 0]
-            k[i, 1] = k0[i, 1]
-            psi[i] = psi0[i]
+        la = x[_CAL + 3 * i] if self_cal else 0.0
+        lb = x[_CAL + 3 * i + 1] if self_cal else 0.0
+        h = x[_RIP + i] - h_mean if rip_on else 0.0
+        k[i, 0] = k0[i, 0] * math.exp(la + h) if (self_cal or rip_on) else k0[i, 0]
+        k[i, 1] = k0[i, 1] * math.exp(lb + h) if (self_cal or rip_on) else k0[i, 1]
+        psi[i] = psi0[i] + x[_CAL + 3 * i + 2] if self_cal else psi0[i]
     hv = np.empty((6, 3))
     for i in range(3):
         c, s = math.cos(psi[i]), math.sin(psi[i])
@@ -184,11 +219,11 @@ def frame_step(  # noqa: ANN201, PLR0913
         hv[2 * i + 1, 0] = -ky * s
         hv[2 * i + 1, 1] = ky * c
         hv[2 * i + 1, 2] = ky * (-s * jx + c * jy)
-    tw0, tw1, tw2 = x[_TW], x[_TW + 1], x[_TW + 2]
-    # --- 1. process noise: twist, calibration (per metre driven)
-    p[_TW, _TW] += cfg[C_QV] * dt
-    p[_TW + 1, _TW + 1] += cfg[C_QV] * dt
-    p[_TW + 2, _TW + 2] += cfg[C_QW] * dt
+    # --- 1. process noise: twist within the robot's limits, calibration (per metre)
+    qv = (cfg[C_AMAX] * dt) ** 2
+    p[_TW, _TW] += qv
+    p[_TW + 1, _TW + 1] += qv
+    p[_TW + 2, _TW + 2] += (cfg[C_ALPHAMAX] * dt) ** 2
     if self_cal:
         dist_m = (math.hypot(tw0, tw1) + abs(tw2) * cfg[C_RADIUS]) * dt
         f = dist_m * 1e-3
@@ -200,9 +235,8 @@ def frame_step(  # noqa: ANN201, PLR0913
     for i in range(6):
         zrate[i] = hv[i, 0] * tw0 + hv[i, 1] * tw1 + hv[i, 2] * tw2
         zhat[i] = zrate[i] * dt
-    # G (6, 12): d zhat / d (twist, calibration)
-    nm = 12
-    g = np.zeros((6, nm))
+    # G (6, _NM): d zhat / d (twist, calibration, ripple)
+    g = np.zeros((6, _NM))
     for i in range(6):
         for j in range(3):
             g[i, j] = hv[i, j] * dt
@@ -210,33 +244,44 @@ def frame_step(  # noqa: ANN201, PLR0913
         for i in range(3):
             zx, zy = zhat[2 * i], zhat[2 * i + 1]
             ratio = k[i, 0] / k[i, 1]
-            g[2 * i, 3 + 3 * i] = zx
-            g[2 * i + 1, 3 + 3 * i + 1] = zy
-            g[2 * i, 3 + 3 * i + 2] = signs[i] * ratio * zy
-            g[2 * i + 1, 3 + 3 * i + 2] = -signs[i] * zx / ratio
-    # process variance of the residual (estimator.noise.CountNoise.process_variance)
+            g[2 * i, _CAL - _TW + 3 * i] = zx
+            g[2 * i + 1, _CAL - _TW + 3 * i + 1] = zy
+            g[2 * i, _CAL - _TW + 3 * i + 2] = signs[i] * ratio * zy
+            g[2 * i + 1, _CAL - _TW + 3 * i + 2] = -signs[i] * zx / ratio
+    if rip_on:  # the ripple about its mean: dz_i/dh_j = z_i (delta_ij - 1/3)
+        for i in range(6):
+            for j in range(3):
+                g[i, _RIP - _TW + j] = zhat[i] * ((1.0 if i // 2 == j else 0.0) - 1.0 / 3.0)
+    # process variance of the residual (estimator.noise.CountNoise.process_variance) and
+    # the edge's variance (quantisation_variance, with edge_quantisation's sparse mice)
     q_rho = np.empty(6)
     jit = cfg[C_JITTER] / dt if cfg[C_JITTER] != 0.0 else 0.0  # per frame edge
-    ga = 0.0
-    if have_prev and cfg[C_ASYNC] != 0.0:
-        ga = cfg[C_ASYNC] * cfg[C_INTERVAL] / dt if dt > 0 else 0.0
+    use_interp = have_prev and cfg[C_INTERP] != 0.0 and dt > 0
     half_q = cfg[C_QUANT2] * 0.5
+    sparse = max(_PHASE_UNKNOWN - half_q, 0.0)
+    travel = np.empty(3)
+    for i in range(3):
+        travel[i] = math.hypot(zhat[2 * i] / k0[i, 0], zhat[2 * i + 1] / k0[i, 1])
     for i in range(6):
         a = abs(zhat[i])
-        v = cfg[C_DIST] * math.hypot(zhat[2 * (i // 2)], zhat[2 * (i // 2) + 1])
-        v += (cfg[C_SCALE] * a) ** 2
-        if have_prev and cfg[C_ASYNC] != 0.0:
-            v += (ga * ((zrate[i] - prev_rate[i]) * dt)) ** 2
-        q_rho[i] = v
+        ti = interval[i // 2]
+        q_rho[i] = dist_c2[i] * travel[i // 2]
         m = max(a, abs(z[i]))
-        r_out[i] = min(m, half_q) + cfg[C_FLOOR] + (jit * a) ** 2
+        sparseness = max(1.0 - _SPARSE_GAIN * a * (ti / dt), 0.0)
+        edge = half_q + sparse * sparseness
+        kept = _INTERPOLATED + (1.0 - _INTERPOLATED) * sparseness
+        rv = min(m, edge) + cfg[C_FLOOR] + kept * (jit * a) ** 2
+        if use_interp:
+            ratio = ti / dt
+            rv += (cfg[C_INTERP] * ratio * ratio * ((zrate[i] - prev_rate[i]) * dt)) ** 2
+        r_out[i] = rv
         zhat_out[i] = zhat[i]
     # rows of the residual: P[rho] += G P[motion]
     tmp = np.empty((6, n))
     for i in range(6):
         for j in range(n):
             v = 0.0
-            for l in range(nm):
+            for l in range(_NM):
                 v += g[i, l] * p[_TW + l, j]
             tmp[i, j] = v
     for i in range(6):
@@ -247,7 +292,7 @@ def frame_step(  # noqa: ANN201, PLR0913
     for i in range(n):
         for j in range(6):
             v = 0.0
-            for l in range(nm):
+            for l in range(_NM):
                 v += p[i, _TW + l] * g[j, l]
             tmp2[i, j] = v
     for i in range(n):
@@ -266,40 +311,42 @@ def frame_step(  # noqa: ANN201, PLR0913
         for j in range(6):
             sm[i, j] = p[_RHO + i, _RHO + j]
         sm[i, i] += r_out[i]
-    # --- 3. the parity test (estimator.gate.ParityGate.test, its accept branch)
-    if gate_kind == 1:
-        b = np.zeros((3, 6))
+    # --- 3. the parity relations (estimator.gate.parity_matrix) and their covariance:
+    # the parity test's accept branch (estimator.gate.ParityGate.test), and the gain of
+    # the states learnt from parity alone (EkfOdometry._calibration_gain)
+    b = np.zeros((3, 6))
+    for i in range(3):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        ix = 1.0 / k[i, 0]
+        iy = signs[i] / k[i, 1]
+        m00, m01, m10, m11 = c * ix, -s * iy, s * ix, c * iy
+        for j in range(3):
+            # relation j is the pair without sensor j: (1, 2), (0, 2), (0, 1)
+            if i == j:
+                continue
+            sg = 1.0 if i == (1 if j == 0 else 0) else -1.0
+            b[j, 2 * i] = sg * (dirs[j, 0] * m00 + dirs[j, 1] * m10)
+            b[j, 2 * i + 1] = sg * (dirs[j, 0] * m01 + dirs[j, 1] * m11)
+    rr = np.zeros(3)
+    bs = np.zeros((3, 6))
+    for j in range(3):
+        for i in range(6):
+            rr[j] += b[j, i] * y[i]
+            v = 0.0
+            for l in range(6):
+                v += b[j, l] * sm[l, i]
+            bs[j, i] = v
+    cc = np.zeros((3, 3))
+    for j in range(3):
         for i in range(3):
-            c, s = math.cos(psi[i]), math.sin(psi[i])
-            ix = 1.0 / k[i, 0]
-            iy = signs[i] / k[i, 1]
-            m00, m01, m10, m11 = c * ix, -s * iy, s * ix, c * iy
-            for j in range(3):
-                # relation j is the pair without sensor j: (1, 2), (0, 2), (0, 1)
-                if i == j:
-                    continue
-                sg = 1.0 if i == (1 if j == 0 else 0) else -1.0
-                b[j, 2 * i] = sg * (dirs[j, 0] * m00 + dirs[j, 1] * m10)
-                b[j, 2 * i + 1] = sg * (dirs[j, 0] * m01 + dirs[j, 1] * m11)
-        rr = np.zeros(3)
-        bs = np.zeros((3, 6))
-        for j in range(3):
-            for i in range(6):
-                rr[j] += b[j, i] * y[i]
-                v = 0.0
-                for l in range(6):
-                    v += b[j, l] * sm[l, i]
-                bs[j, i] = v
-        cc = np.zeros((3, 3))
-        for j in range(3):
-            for i in range(3):
-                v = 0.0
-                for l in range(6):
-                    v += bs[j, l] * b[i, l]
-                cc[j, i] = v
-        ci = np.empty((3, 3))
-        if not _chol_inv(cc, 3, ci):
-            return FALLBACK
+            v = 0.0
+            for l in range(6):
+                v += bs[j, l] * b[i, l]
+            cc[j, i] = v
+    ci = np.empty((3, 3))
+    if not _chol_inv(cc, 3, ci):
+        return FALLBACK
+    if gate_kind == 1:
         stat = 0.0
         for j in range(3):
             for i in range(3):
@@ -335,6 +382,25 @@ def frame_step(  # noqa: ANN201, PLR0913
             for l in range(6):
                 v += p[i, _RHO + l] * si[l, j]
             kg[i, j] = v
+    # the calibration's and the ripple's rows from the parity relations alone:
+    # K_c = P[c, rho] B^T (B S B^T)^-1 B
+    cb = np.empty(3)
+    for i in range(n):
+        if not ((self_cal and _CAL <= i < _CAL + 9) or (rip_on and _RIP <= i < _RIP + 3)):
+            continue
+        for j in range(3):
+            v = 0.0
+            for l in range(6):
+                v += p[i, _RHO + l] * b[j, l]
+            cb[j] = v
+        for l in range(6):
+            v = 0.0
+            for j in range(3):
+                w = 0.0
+                for m in range(3):
+                    w += cb[m] * ci[m, j]
+                v += w * b[j, l]
+            kg[i, l] = v
     ks = np.empty((n, 6))
     for i in range(n):
         for j in range(6):
@@ -377,8 +443,13 @@ def frame_step(  # noqa: ANN201, PLR0913
     # re-anchor the residual on the counts
     for i in range(6):
         x[_RHO + i] -= z[i]
+    # the twist's recent change (EkfOdometry._isolation_cov): its exponential mean square
+    lam3 = math.exp(-dt / cfg[C_CHANGE_MEMORY])
+    change2[0] = lam3 * change2[0] + (1.0 - lam3) * (x[_TW] - tw0) ** 2
+    change2[1] = lam3 * change2[1] + (1.0 - lam3) * (x[_TW + 1] - tw1) ** 2
+    change2[2] = lam3 * change2[2] + (1.0 - lam3) * (x[_TW + 2] - tw2) ** 2
     # --- 4. the pose with the posterior twist
-    propagate_pose(x, p, dt)
+    propagate_pose(x, p, dt, rip_on)
     for i in range(6):
         prev_rate[i] = hv[i, 0] * x[_TW] + hv[i, 1] * x[_TW + 1] + hv[i, 2] * x[_TW + 2]
     # --- health: finite, non-negative diagonal

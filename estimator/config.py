@@ -43,15 +43,14 @@ class EstimatorConfig:
         "frames). On an axis moving less than a count per frame the variance falls to "
         "about the expected count |z| (a count appears in a fraction |z| of the frames).",
     )
-    distance_noise_count2_per_count: float = _setting(
-        0.002,
-        "count^2/count",
-        "Variance added per count a sensor travels, on both its axes (surface texture, "
-        "height): the part of the error proportional to the distance covered, so that "
-        "summed over frames it grows like a random walk in distance. The simulated flat "
-        "floor's white part is 0.0039 at 400 CPI, part of which scale_noise_rms already "
-        "covers at speed: 0.002 puts the parity gate's false alarms on 40 fault-free "
-        "simulated UMBmark runs at 0.56x the given probability.",
+    distance_noise_mm_per_sqrt_m: float = _setting(
+        0.5,
+        "mm/sqrt(m)",
+        "White noise of the floor's texture: each sensor axis's reading wanders like a "
+        "random walk in the distance that sensor travels, this many mm rms per square root "
+        "of a metre (on both of its axes: the radial axis of a spinning sensor still "
+        "reads the floor it passes over). A floor property, set by calibrating on the "
+        "floor; 0.5 is the simulated flat floor (5 on carpet).",
     )
     report_jitter_s: float = _setting(
         0.0001,
@@ -62,35 +61,48 @@ class EstimatorConfig:
         "a noise whose rms is proportional to the speed, jitter / T * |z| per edge, that "
         "does not add up over frames.",
     )
-    scale_noise_rms: float = _setting(
-        0.018,
+    scale_ripple_rms: float = _setting(
+        0.002,
         "1",
-        "Relative error of a frame's counts that adds up over frames: the slow ripple of "
-        "the resolution with the floor's height under each sensor (the simulated flat "
-        "floor's 0.2 % over 0.5 m). Process noise on the count residual, (s * |z|)^2 per "
-        "frame; it keeps the pose covariance honest (without it the simulated UMBmark "
-        "pose NEES is 12, 3 expected).",
+        "Floor-height ripple of each sensor's resolution: the counts per mm change with "
+        "the height of the floor under the sensor, a slow relative change of both its axes "
+        "together, tracked as one state per sensor (a Gauss-Markov process in the "
+        "sensor's own travelled distance, this stationary rms) through the parity "
+        "relations. A floor property: 0.002 is the simulated flat floor (0.2 % over "
+        "0.5 m; carpet 0.03); 0 turns the ripple states off.",
     )
-    asynchrony_gain: float = _setting(
-        0.3,
+    scale_ripple_length_mm: float = _setting(
+        500.0,
+        "mm",
+        "Correlation length of the floor-height ripple, in each sensor's own travelled "
+        "distance.",
+    )
+    poll_interpolation_gain: float = _setting(
+        0.091,
         "1",
-        "Asynchrony of separate USB mice: a frame's counts of one mouse stand for a window "
-        "shifted by up to its report interval T_i relative to the others, so when the "
-        "motion changes the count error is about gain * (T_i / T) * |dz| with dz the "
-        "change of the predicted counts since the previous frame (1/sqrt(12) = 0.29 for a "
-        "shift uniform over one interval).",
+        "Error of the framer's interpolation inside a mouse's poll window when the motion "
+        "changes: each report's counts are spread evenly over its window, but under an "
+        "acceleration the count grows quadratically there, so a frame edge at fraction w "
+        "of a window of length T_i is off by w(1 - w)/2 * (T_i / T)^2 * dz, dz the change "
+        "of the frame's predicted counts from the previous frame: rms 1/sqrt(120) = 0.091 "
+        "of that (w uniform). It matters for mice that poll as slowly as the frames "
+        "(125 Hz mice, 8 ms frames); per edge, it does not add up over frames.",
     )
     # --- process model (estimator.ekf) --------------------------------------------------
-    accel_psd_mm2_s3: float = _setting(
-        2.0e3,
-        "mm^2/s^3",
-        "White-noise acceleration of the body velocity (v_x, v_y): its power spectral "
-        "density; the velocity's variance grows by this times dt per frame.",
+    max_accel_mm_s2: float = _setting(
+        5000.0,
+        "mm/s^2",
+        "Largest linear acceleration of the robot (RoboCup-class robots reach several "
+        "m/s^2). The body velocity's process noise is this limit over one frame, "
+        "(max_accel_mm_s2 * T)^2 per frame: the prior never holds the estimate back from "
+        "a real manoeuvre, so the six counts decide each frame's motion; it serves the "
+        "gate's isolation and coasting.",
     )
-    angular_accel_psd_rad2_s3: float = _setting(
-        0.1,
-        "rad^2/s^3",
-        "White-noise angular acceleration of omega: spectral density, as accel_psd_mm2_s3.",
+    max_angular_accel_rad_s2: float = _setting(
+        40.0,
+        "rad/s^2",
+        "Largest angular acceleration of the robot: omega's process noise, as "
+        "max_accel_mm_s2.",
     )
     res_walk_per_sqrt_m: float = _setting(
         1.0e-5,
@@ -204,6 +216,10 @@ class EstimatorConfig:
                 raise ValueError(f"{name} must be in (0, 1), got {value}")
         if self.frame_period_s <= 0.0:
             raise ValueError(f"frame_period_s must be positive, got {self.frame_period_s}")
+        if not self.scale_ripple_length_mm > 0.0:
+            raise ValueError(
+                f"scale_ripple_length_mm must be positive, got {self.scale_ripple_length_mm}"
+            )
         if self.pd_check_every_frames < 1:
             raise ValueError("pd_check_every_frames must be at least 1")
 

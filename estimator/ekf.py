@@ -1,43 +1,67 @@
-r"""The extended Kalman filter: pose, body twist and per-sensor calibration from six counts.
+r"""The extended Kalman filter: pose, body twist, calibration and floor ripple from six counts.
 
 Symbols (state layout in :mod:`estimator.state`): pose :math:`(x, y, \varphi)` in F, body
 twist :math:`\xi = (v_x, v_y, \omega)`, per sensor i the log resolution ratios
-:math:`a_i = (a_{x,i}, a_{y,i})` (:math:`k_i = k_{0,i} e^{a_i}` counts/mm) and the
-misalignment :math:`b_i` (:math:`\psi_i = \psi_{0,i} + b_i`); T the frame period.
+:math:`a_i = (a_{x,i}, a_{y,i})` and the misalignment :math:`b_i` (:math:`\psi_i =
+\psi_{0,i} + b_i`), the floor ripple :math:`h_i`, so that :math:`k_i = k_{0,i}
+e^{a_i + h_i - \bar h}` counts/mm; g the error of the given resolutions' common log
+scale; T the frame period.
 
-Quantisation is modelled where it happens. A mouse reports the integer part of its
-accumulated motion, so a frame's count is the difference of two cumulative quantisation
-errors: consecutive frames' errors are anti-correlated and do not add up over a run. The
-state therefore carries the count residual :math:`\rho` (6,), the predicted minus the
-measured cumulative count of each axis: the frame's counts measure :math:`\rho` with
-white noise of one edge (:math:`\sigma_q^2/2` and the report timing error), while the
-errors that do add up (distance, scale ripple, asynchrony: :mod:`estimator.noise`) are
-process noise on it.
+The counts are precise measurements of each frame's motion, and the filter is built so
+that they decide it:
+
+- **The twist's prior is the robot's limits**, not a model of its driving: per frame it
+  may change by ``max_accel_mm_s2 * T`` (and ``max_angular_accel_rad_s2 * T``) at one
+  standard deviation, so the prior never holds an estimate back from a manoeuvre; it
+  serves the gate's isolation and coasting.
+- **Quantisation is modelled where it happens.** A mouse reports the integer part of its
+  accumulated motion, so a frame's count is the difference of two cumulative
+  quantisation errors: consecutive frames' errors cancel over a run. The state carries
+  the count residual :math:`\rho` (6,), the predicted minus the measured cumulative count
+  of each axis: the frame's counts measure it with the white noise of one edge
+  (:meth:`estimator.noise.CountNoise.quantisation_variance`), while the floor's texture,
+  which does add up, is process noise on it.
+- **The floor's ripple is a state.** The height of the floor under a sensor changes its
+  resolution by a fraction of a percent over half a metre, and what averaging makes of
+  one sensor reading 0.2 % long is a turn. One state per sensor, a Gauss-Markov process in
+  that sensor's own travel (``scale_ripple_rms``, ``scale_ripple_length_mm``), is
+  tracked through the parity relations; its mean over the sensors cannot be told from
+  the speed, so the counts see the ripple about its mean and the pose takes the mean.
+- **Calibration and ripple learn from the parity relations alone**
+  (:meth:`EkfOdometry._calibration_gain`): a violation of the rig's rigidity moves them,
+  never the motion prior, so a calibration error that looks like a motion (in a straight
+  run, scales of the sensors' axes that read as a turn) is not traded for one.
 
 One frame, in this order:
 
-1. **Process**: white-noise acceleration on the twist, :math:`P_{\xi\xi} \mathrel{+}=
-   \mathrm{diag}(q_v, q_v, q_\omega)\,T`; calibration random walk :math:`P_{cc}
-   \mathrel{+}= \Pi Q_c \Pi\, s` (s the metres driven, :math:`\Pi` the projector that
-   keeps noise out of the unobservable directions, see "Observability"); then the
-   residual integrates the frame's predicted counts (exact model, DESIGN.md)
-   :math:`\rho \mathrel{+}= \hat z`, :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i
-   k_{y,i})\,R(-\psi_i)\,(v + \omega J p_i)\,T`, with Jacobians
-   :math:`\partial \hat z/\partial\xi = H_v T`, :math:`\partial \hat z_{x,i}/\partial
-   a_{x,i} = \hat z_{x,i}`, :math:`\partial \hat z_{y,i}/\partial a_{y,i} = \hat
-   z_{y,i}`, :math:`\partial \hat z_i/\partial b_i = (s_i \tfrac{k_x}{k_y}\hat z_{y,i},\
-   -s_i\tfrac{k_y}{k_x}\hat z_{x,i})`, plus the process noise of :mod:`estimator.noise`.
+1. **Process** (:meth:`EkfOdometry._process_noise`, :meth:`EkfOdometry._integrate_counts`):
+   the ripple decays along each sensor's travel s, :math:`h \leftarrow e^{-s/L} h`,
+   :math:`P_{hh} \mathrel{+}= \sigma_h^2 (1 - e^{-2s/L})`; the twist's limits,
+   :math:`P_{\xi\xi} \mathrel{+}= \mathrm{diag}(a_{max}^2, a_{max}^2,
+   \alpha_{max}^2)\,T^2`; the calibration random walk :math:`P_{cc} \mathrel{+}= \Pi Q_c
+   \Pi\, s` (s the metres driven, :math:`\Pi` the projector that keeps noise out of the
+   unobservable directions, see "Observability"); then the residual integrates the
+   frame's predicted counts (exact model, DESIGN.md) :math:`\rho \mathrel{+}= \hat z`,
+   :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i k_{y,i})\,R(-\psi_i)\,(v + \omega J
+   p_i)\,T`, with Jacobians :math:`\partial \hat z/\partial\xi = H_v T`,
+   :math:`\partial \hat z_{x,i}/\partial a_{x,i} = \hat z_{x,i}`, :math:`\partial \hat
+   z_{y,i}/\partial a_{y,i} = \hat z_{y,i}`, :math:`\partial \hat z_i/\partial b_i = (s_i
+   \tfrac{k_x}{k_y}\hat z_{y,i},\ -s_i\tfrac{k_y}{k_x}\hat z_{x,i})`, :math:`\partial
+   \hat z_i/\partial h_j = \hat z_i (\delta_{ij} - 1/3)`, plus the texture's process noise.
 2. **Gate before gain**: innovation :math:`y = z - \rho` and :math:`S = P_{\rho\rho} +
    R` are computed here; the gate (:mod:`estimator.gate`) tests the parity vector
    :math:`By` with :math:`BSB^\top` (twist uncertainty cancels, calibration uncertainty
    stays) and chooses the sensors.
-3. **Update** with those rows only, Joseph form :math:`P = (I-KH)P(I-KH)^\top + KRK^\top`
-   (H selects rows of :math:`\rho`; expanded to thin products), symmetrised; then
-   :math:`\rho \mathrel{-}= z` (re-anchored on the measured counts). A sensor left out
-   (isolated, coasted, absent) restarts its residual from the prior, uncorrelated: its
-   sub-count phase is lost, and a fault's counts never linger in the state.
-4. **Pose**: :math:`(x,y,\varphi) \leftarrow (x,y,\varphi) \oplus \exp(\xi T)` with the
-   posterior twist (the frame's own motion), :math:`P \leftarrow F P F^\top`.
+3. **Update** with those rows only: the gain :math:`K = P_{\cdot\rho} S^{-1}`, its
+   calibration and ripple rows from the parity relations, :math:`K_c = P_{c\rho}
+   B^\top (BSB^\top)^{-1} B`; Joseph form :math:`P = (I-KH)P(I-KH)^\top + KRK^\top`
+   (exact for any gain; H selects rows of :math:`\rho`; expanded to thin products),
+   symmetrised; then :math:`\rho \mathrel{-}= z` (re-anchored on the measured counts). A
+   sensor left out (isolated, coasted, absent) restarts its residual from the prior,
+   uncorrelated: its sub-count phase is lost, and a fault's counts never linger.
+4. **Pose**: :math:`(x,y,\varphi) \leftarrow (x,y,\varphi) \oplus \exp(\xi T
+   e^{-(g + \bar h)})` with the posterior twist (the frame's own motion, at the counts'
+   common scale), :math:`P \leftarrow F P F^\top`.
 
 Observability
 -------------
@@ -56,11 +80,16 @@ resolution, mean misalignment); ``tests/test_observability.py`` shows the rank o
 mice's Fisher information and its null space.
 
 Handling: the calibration random walk is projected onto the complement of these two
-directions (:math:`\Pi = I - UU^\top`), so they receive no process noise and keep their
-prior value and prior variance (the mice give them no information); the observable
-combinations (resolution ratios between sensors and axes, relative misalignments) are
-estimated. A gyro or an absolute fix makes them observable: :meth:`EkfOdometry.update_measurement`
-takes any extra measurement (z, h, H, R) over the full state.
+directions (:math:`\Pi = I - UU^\top`), so they receive no process noise, and the
+calibration's prior is projected too, so the gain never moves them (the mice give them
+no information): the mean log resolution and the mean misalignment stay exactly at the
+given parameters. How well the given scale is known is not lost: the mean of the
+resolutions' prior variance (from the parameters' ``*_std``, else ``res_prior_std``)
+becomes the variance of g, which only the pose sees, so that the pose's covariance says
+what a wrong scale does to it. The observable combinations (resolution ratios between
+sensors and axes, relative misalignments) are estimated. A gyro or an absolute fix makes
+the rest observable: :meth:`EkfOdometry.update_measurement` takes any extra measurement
+(z, h, H, R) over the full state.
 
 Calibration steps
 -----------------
@@ -105,8 +134,8 @@ statistic, Joseph update, pose, health) and hands the rare frames (isolation, co
 absent sensor, the distance gate) to the numpy path after the process model;
 ``backend="numpy"`` is the numpy-only fast path (the fallback without numba);
 ``backend="filterpy"`` runs the same filter on filterpy's
-:class:`~filterpy.kalman.ExtendedKalmanFilter` (its predict and
-its Joseph-form update) and is the reference the fast paths are tested against (1e-9).
+:class:`~filterpy.kalman.ExtendedKalmanFilter` predictions and the full-matrix Joseph
+product with the same gain, and is the reference the fast paths are tested against (1e-9).
 """
 
 from __future__ import annotations
@@ -118,7 +147,14 @@ import numpy as np
 
 from estimator import se2
 from estimator.config import EstimatorConfig
-from estimator.gate import DistanceGate, GateOutcome, ParityGate
+from estimator.gate import (
+    DistanceGate,
+    GateOutcome,
+    ParityGate,
+    counts_to_body_maps,
+    pair_directions,
+    parity_matrix,
+)
 from estimator.kinematics import Geometry
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
@@ -158,6 +194,8 @@ _STEP_NSIGMA = 5.0  # a step: a similarity change beyond this many std of the st
 _STEP_OTHERS = 0.6  # the other sensors' similarity deviations, at most this share of it
 _STEP_COND = 0.05  # predicted-motion eigenvalue ratio for a per-axis (not isotropic) fit
 _STEP_CHUNKS = 5  # chunks per calib_step_window_s
+_CHANGE_MEMORY_S = 0.25  # time constant of the twist's recent change, for isolation
+_ISOLATION_FLOOR = 0.1  # the isolation's twist prior: at least this share of the limits
 _KEEP_ROWS = [np.array([r for r in range(2 * N_SENSORS) if r // 2 != i]) for i in range(N_SENSORS)]
 _POSE0_VAR_MM2 = 1e-6
 _POSE0_VAR_RAD2 = 1e-12  # predicted counts a frame needs to give a similarity sample
@@ -173,6 +211,24 @@ def unobservable_calibration_directions() -> np.ndarray:
     u[S.calib_res_offsets(), 0] = 1.0
     u[S.calib_misalign_offsets(), 1] = 1.0
     return u / np.linalg.norm(u, axis=0)
+
+
+def calibration_prior_variance(params: RobotParams) -> np.ndarray:
+    """Prior variance (9,) of the calibration states: each resolution's and orientation's
+    standard deviation where the parameters give one (``res_x_mm_std`` relative to its
+    value: a log ratio), else the configured ``res_prior_std`` and ``misalign_prior_std_rad``."""
+    cfg = params.estimator
+    out = np.empty(_N_CALIB)
+    for i, sp in enumerate(params.sensors):
+        stds = (
+            cfg.res_prior_std if sp.res_x_mm_std is None else sp.res_x_mm_std / sp.res_x_mm,
+            cfg.res_prior_std if sp.res_y_mm_std is None else sp.res_y_mm_std / sp.res_y_mm,
+            cfg.misalign_prior_std_rad
+            if sp.orientation_rad_std is None
+            else sp.orientation_rad_std,
+        )
+        out[3 * i : 3 * i + 3] = np.square(stds)
+    return out
 
 
 def observable_projector() -> np.ndarray:
@@ -201,12 +257,33 @@ class _Model:
         self.jp = np.stack([-self.positions[:, 1], self.positions[:, 0]], axis=1)
         self.mean_radius_mm = float(np.mean(np.hypot(*self.positions.T)))
 
-    def calibration(self, x: np.ndarray, self_cal: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(counts_per_mm (3, 2), orientations_rad (3,)) at the state."""
-        if not self_cal:
+    def calibration(
+        self, x: np.ndarray, self_cal: bool, ripple: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(counts_per_mm (3, 2), orientations_rad (3,)) at the state: the calibration
+        states when ``self_cal``, times the floor ripple's scale when ``ripple``."""
+        if not self_cal and not ripple:
             return self.k0, self.psi0
-        c = x[S.calib].reshape(N_SENSORS, 3)
-        return self.k0 * np.exp(c[:, :2]), self.psi0 + c[:, 2]
+        c = x[S.calib].reshape(N_SENSORS, 3) if self_cal else np.zeros((N_SENSORS, 3))
+        log_k = c[:, :2]
+        if ripple:  # about its mean: a common scale is the speed's (_propagate_pose)
+            h = x[S.ripple]
+            log_k = log_k + (h - h.mean())[:, None]
+        return self.k0 * np.exp(log_k), self.psi0 + c[:, 2]
+
+    def sensor_travel_mm(self, twist: np.ndarray, dt: float) -> np.ndarray:
+        """Each sensor point's travel over a frame at ``twist`` (3,), mm: |v + omega J p| T."""
+        u = twist[:2][None, :] + twist[2] * self.jp
+        return np.hypot(u[:, 0], u[:, 1]) * dt
+
+    @staticmethod
+    def ripple_jacobian(zhat: np.ndarray) -> np.ndarray:
+        """dz/dh (6, 3): the ripple about its mean scales both axes of its sensor,
+        dz_i/dh_j = z_i (delta_ij - 1/3)."""
+        hr = np.repeat(zhat[:, None] * (-1.0 / N_SENSORS), N_SENSORS, axis=1)
+        for i in range(N_SENSORS):
+            hr[2 * i : 2 * i + 2, i] += zhat[2 * i : 2 * i + 2]
+        return hr
 
     def twist_matrix(self, k: np.ndarray, psi: np.ndarray) -> np.ndarray:
         """H_v (6, 3) for counts per mm ``k`` and orientations ``psi``."""
@@ -265,7 +342,11 @@ class EkfOdometry:
         self.self_calibration = self_calibration
         self.gate_kind = gate
         self._model = _Model(params)
-        self._noise = CountNoise(cfg)
+        self._noise = CountNoise(cfg, self._model.k0)
+        self.ripple = cfg.scale_ripple_rms > 0.0
+        self._ripple_var = cfg.scale_ripple_rms**2
+        self._ripple_len_mm = cfg.scale_ripple_length_mm
+        self._texture_mm2_per_mm = cfg.distance_noise_mm_per_sqrt_m**2 / 1000.0
         self._gate: ParityGate | DistanceGate | None
         if gate is Gate.PARITY:
             self._gate = ParityGate(self._model.positions, cfg)
@@ -281,16 +362,20 @@ class EkfOdometry:
         p0[S.velocity] = cfg.twist_prior_std_mm_s**2
         p0[S.omega] = cfg.omega_prior_std_rad_s**2
         if self_calibration:
-            c0 = np.zeros(_N_CALIB)
-            c0[S.calib_res_offsets()] = cfg.res_prior_std**2
-            c0[S.calib_misalign_offsets()] = cfg.misalign_prior_std_rad**2
-            p0[S.calib] = c0
+            p0[S.calib] = calibration_prior_variance(params)
+        if self.ripple:
+            p0[S.ripple] = self._ripple_var  # stationary from the start: the floor is there
         self.P = np.diag(p0)
         proj = observable_projector()
         if self_calibration:
             # Hard constraint: no prior variance, no process noise along the unobservable
             # directions, so the gain never moves them (U^T K = 0, kept by Joseph form).
-            self.P[S.calib, S.calib] = proj @ self.P[S.calib, S.calib] @ proj
+            # The mean log resolution's prior variance (the given parameters' scale is
+            # known no better) goes to the scale state, which only the pose sees.
+            prior = self.P[S.calib, S.calib].copy()
+            self.P[S.calib, S.calib] = proj @ prior @ proj
+            u = unobservable_calibration_directions()[:, 0]
+            self.P[S.scale, S.scale] = float(u @ prior @ u) / len(S.calib_res_offsets())
             w, vecs = np.linalg.eigh(proj)
             v = vecs[:, w > 0.5]  # (9, 7): the observable calibration coordinates
         else:
@@ -299,14 +384,19 @@ class EkfOdometry:
         self.P[S.residual, S.residual] = np.diag(
             np.full(2 * N_SENSORS, PHASE_UNKNOWN_COUNT2)
         )  # the sub-count phase of each axis at the start: unknown, ~U(0, 1)
+        # the coordinates P is positive definite in: pose, twist, the observable
+        # calibration, the ripple when modelled, the residual
         c0_ = S.calib.start
-        nr = 2 * N_SENSORS
-        self._reduce = np.zeros((c0_ + v.shape[1] + nr, self.n))
-        self._reduce[:c0_, :c0_] = np.eye(c0_)
-        self._reduce[c0_ : c0_ + v.shape[1], S.calib] = v.T
-        self._reduce[c0_ + v.shape[1] :, S.residual] = np.eye(nr)
-        self._q_twist = np.array(
-            [cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3]
+        blocks = [np.eye(self.n)[:c0_], v.T @ np.eye(self.n)[S.calib]]
+        if self.ripple:
+            blocks.append(np.eye(self.n)[S.ripple])
+        if self_calibration:
+            blocks.append(np.eye(self.n)[[S.scale]])
+        blocks.append(np.eye(self.n)[S.residual])
+        self._reduce = np.vstack(blocks)
+        # the robot's limits over one frame: (a_max T)^2 per frame (see _process_noise)
+        self._twist_limits = np.array(
+            [cfg.max_accel_mm_s2, cfg.max_accel_mm_s2, cfg.max_angular_accel_rad_s2]
         )
         qc = np.zeros(_N_CALIB)
         qc[S.calib_res_offsets()] = cfg.res_walk_per_sqrt_m**2
@@ -314,6 +404,13 @@ class EkfOdometry:
         self._q_calib_per_m = proj @ np.diag(qc) @ proj
         self._tw_idx = np.arange(S.twist.start, S.twist.stop)
         self._rho_idx = np.arange(S.residual.start, S.residual.stop)
+        self._rip_idx = np.arange(S.ripple.start, S.ripple.stop)
+        # states learnt from the parity relations alone (_calibration_gain)
+        self._learn_idx = np.concatenate([
+            np.arange(S.calib.start, S.calib.stop) if self_calibration else [],
+            self._rip_idx if self.ripple else [],
+        ]).astype(int)
+        self._pair_dirs = pair_directions(self._model.positions)
         self.t_s = start_time_s
         self.health_failures = 0
         self.updates = 0
@@ -327,6 +424,7 @@ class EkfOdometry:
         self._held_pose: tuple | None = None
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
         self._slow_ratios = np.zeros(N_SENSORS)
+        self._twist_change2 = (self._twist_limits * cfg.frame_period_s) ** 2  # limits at first
         self._step_szz = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
         self._step_n = 0
         self._step_chunk_t0: float | None = None
@@ -348,13 +446,15 @@ class EkfOdometry:
         cfg = self.config
         kn = _kern
         c = np.zeros(kn.N_CFG)
-        c[kn.C_QV], c[kn.C_QW] = self._q_twist[0], self._q_twist[2]
+        c[kn.C_AMAX], c[kn.C_ALPHAMAX] = self._twist_limits[0], self._twist_limits[2]
         c[kn.C_RADIUS] = self._model.mean_radius_mm
         nz = self._noise
-        c[kn.C_DIST], c[kn.C_JITTER] = nz.dist, nz.jitter_s or 0.0
-        c[kn.C_ASYNC], c[kn.C_INTERVAL] = nz.async_gain or 0.0, nz.interval_s
-        c[kn.C_QUANT2], c[kn.C_FLOOR], c[kn.C_SCALE] = nz.quant2, FLOOR_COUNT2, nz.scale
+        c[kn.C_JITTER] = nz.jitter_s or 0.0
+        c[kn.C_INTERP] = nz.interp_gain or 0.0
+        c[kn.C_QUANT2], c[kn.C_FLOOR] = nz.quant2, FLOOR_COUNT2
+        c[kn.C_RIP_VAR], c[kn.C_RIP_LEN] = self._ripple_var, self._ripple_len_mm
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
+        c[kn.C_CHANGE_MEMORY] = _CHANGE_MEMORY_S
         # the kernel runs the parity gate's accept branch only; its other decisions, and
         # every other gate, stay with the gate object (kind 2: kernel for the process only)
         if self._gate is None:
@@ -374,10 +474,8 @@ class EkfOdometry:
             np.ascontiguousarray(m.signs, dtype=float),
             np.ascontiguousarray(m.jp, dtype=float),
             np.ascontiguousarray(self._q_calib_per_m, dtype=float),
-            np.ascontiguousarray(
-                self._gate.directions if self._gate is not None else np.zeros((3, 2)),
-                dtype=float,
-            ),
+            np.ascontiguousarray(nz.dist_count2_per_mm, dtype=float),
+            np.ascontiguousarray(self._pair_dirs, dtype=float),
             c,
         )
         self._zhat_buf = np.zeros(2 * N_SENSORS)
@@ -385,6 +483,7 @@ class EkfOdometry:
         self._ratios_buf = np.zeros(N_SENSORS)
         self._out_buf = np.zeros(kn.N_OUT)
         self._prev_buf = np.zeros(2 * N_SENSORS)
+        self._default_intervals = np.full(N_SENSORS, nz.interval_s)
         self._no_filter = np.zeros(N_SENSORS)
         self._all3 = np.ones(N_SENSORS, dtype=bool)
 
@@ -469,7 +568,7 @@ class EkfOdometry:
 
     # ------------------------------------------------------------------ internals
     def _twist_negligible(self, dt: float) -> bool:
-        k, psi = self._model.calibration(self.x, self.self_calibration)
+        k, psi = self._model.calibration(self.x, self.self_calibration, self.ripple)
         zhat = self._model.twist_matrix(k, psi) @ self.x[S.twist] * dt
         return bool(np.abs(zhat).max() < self.config.standstill_counts)
 
@@ -518,7 +617,11 @@ class EkfOdometry:
             self.P,
             z,
             dt,
+            frame.report_interval_s
+            if frame.report_interval_s is not None
+            else self._default_intervals,
             cal,
+            self.ripple,
             gk,
             all_present,
             have_prev,
@@ -526,6 +629,7 @@ class EkfOdometry:
             *self._k_args,
             filtered,
             self._slow_ratios,
+            self._twist_change2,
             self._zhat_buf,
             self._r_buf,
             self._ratios_buf,
@@ -568,60 +672,77 @@ class EkfOdometry:
     def _step(self, frame: Frame, z: np.ndarray, dt: float, predicted: bool = False) -> StepResult:
         """A frame on the numpy (or filterpy) path; ``predicted``: the kernel did step 1."""
         model = self._model
-        cfg_cal = self.self_calibration
-        x = self.x
-        k, psi = model.calibration(x, cfg_cal)
+        if not predicted:
+            self._process_noise(dt)
+        k, psi = model.calibration(self.x, self.self_calibration, self.ripple)
         hv = model.twist_matrix(k, psi)
-        tw = x[S.twist]
         if predicted:
             r = self._r_buf.copy()
         else:
-            r = self._predict(x, z, dt, k, hv, tw)
-            x = self.x
+            r = self._integrate_counts(z, dt, k, hv, frame.report_interval_s)
         return self._gate_update(frame, z, dt, k, psi, hv, r)
 
-    def _predict(
-        self,
-        x: np.ndarray,
-        z: np.ndarray,
-        dt: float,
-        k: np.ndarray,
-        hv: np.ndarray,
-        tw: np.ndarray,
-    ) -> np.ndarray:
-        """Step 1 (process) on the numpy or filterpy path; returns the counts' variance R."""
+    def _process_noise(self, dt: float) -> None:
+        """Step 1a: the twist within the robot's limits over the frame, the calibration's
+        random walk (per metre driven), the ripple moving on along each sensor's travel
+        (Gauss-Markov in distance). All from the prior twist."""
         model = self._model
-        cfg_cal = self.self_calibration
-        # 1. process: twist random walk, calibration random walk (per metre driven)
-        qtw = self._q_twist * dt
+        tw = self.x[S.twist]
+        qtw = (self._twist_limits * dt) ** 2
         qc = None
-        if cfg_cal:
+        if self.self_calibration:
             dist_m = (math.hypot(tw[0], tw[1]) + abs(tw[2]) * model.mean_radius_mm) * dt
             qc = self._q_calib_per_m * (dist_m * 1e-3)
-        #    then the count residual integrates the frame's counts: rho += H_v v T
-        zhat_rate = hv @ tw
+        decay = q_rip = None
+        if self.ripple:
+            decay = np.exp(-model.sensor_travel_mm(tw, dt) / self._ripple_len_mm)
+            q_rip = self._ripple_var * (1.0 - decay * decay)
+        if self._kf is not None:
+            self._process_noise_filterpy(qtw, qc, decay, q_rip)
+            return
+        p = self.P
+        if decay is not None:
+            rp = S.ripple
+            p[rp] *= decay[:, None]
+            p[:, rp] *= decay[None, :]
+            p[self._rip_idx, self._rip_idx] += q_rip
+            self.x[rp] *= decay
+        p[self._tw_idx, self._tw_idx] += qtw
+        if qc is not None:
+            p[S.calib, S.calib] += qc
+
+    def _integrate_counts(
+        self, z: np.ndarray, dt: float, k: np.ndarray, hv: np.ndarray,
+        interval_s: np.ndarray | None,
+    ) -> np.ndarray:
+        """Step 1b: the count residual integrates the frame's predicted counts, rho += H_v v
+        T, with their process noise; returns the counts' (edge) variance R."""
+        model = self._model
+        x = self.x
+        zhat_rate = hv @ x[S.twist]
         zhat = zhat_rate * dt
         g = np.zeros((2 * N_SENSORS, S.motion.stop - S.motion.start))
         g[:, : S.twist.stop - S.twist.start] = hv * dt
-        if cfg_cal:
-            g[:, S.calib.start - S.motion.start :] = model.calib_jacobian(zhat, k)
+        if self.self_calibration:
+            g[:, S.calib.start - S.motion.start : S.calib.stop - S.motion.start] = (
+                model.calib_jacobian(zhat, k)
+            )
+        if self.ripple:
+            g[:, S.ripple.start - S.motion.start :] = model.ripple_jacobian(zhat)
         dz = None
         if self._prev_zhat_rate is not None:
             dz = (zhat_rate - self._prev_zhat_rate) * dt
-        q_rho = self._noise.process_variance(zhat, dz, dt)
-        r = self._noise.quantisation_variance(zhat, z, dt)
+        q_rho = self._noise.process_variance(zhat)
+        r = self._noise.quantisation_variance(zhat, z, dt, interval_s, dz)
         if self._kf is None:
             p = self.P
-            p[self._tw_idx, self._tw_idx] += qtw
-            if qc is not None:
-                p[S.calib, S.calib] += qc
             m, rr_ = S.motion, S.residual
             p[rr_] += g @ p[m]
             p[:, rr_] += p[:, m] @ g.T
             p[self._rho_idx, self._rho_idx] += q_rho
             x[rr_] += zhat
         else:
-            self._predict_filterpy(qtw, qc, g, q_rho, zhat)
+            self._integrate_counts_filterpy(g, q_rho, zhat)
         return r
 
     def _gate_update(
@@ -645,9 +766,10 @@ class EkfOdometry:
         present = np.asarray(frame.present, dtype=bool)
         outcome: GateOutcome | None = None
         # 3. the gate
+        tw_prior = self.x[S.twist].copy()
         if self._gate is not None:
             b = self._gate.matrix(k, psi, model.signs)
-            outcome = self._gate.test(b, y, s, present)
+            outcome = self._gate.test(b, y, s, present, self._isolation_cov(s, hv, dt))
             use = outcome.use
         else:
             use = present
@@ -658,32 +780,24 @@ class EkfOdometry:
             else:
                 yr, sr, rr = y[rows], s[np.ix_(rows, rows)], r[rows]
                 idx = self._rho_idx[rows]
+            sinv = _inv(sr)
+            self.last_nis = float(yr @ sinv @ yr)
+            pc = self.P[:, idx]
+            kg = pc @ sinv
+            self._calibration_gain(kg, pc, sr, use, k, psi)
+            self.x = self.x + kg @ yr
             if self._kf is None:
-                sinv = _inv(sr)
-                self.last_nis = float(yr @ sinv @ yr)
-                pc = self.P[:, idx]
-                kg = pc @ sinv
-                self.x = self.x + kg @ yr
                 # Joseph form (I-KH)P(I-KH)^T + KRK^T with H the row selector, expanded
                 # to thin products: P - K P_r. - P_.r K^T + K (P_rr + R) K^T (exact for
-                # any K; the same matrix as filterpy's, tested to 1e-9).
+                # any K; the same matrix as the full product, tested to 1e-9).
                 kp = kg @ pc.T
                 pj = self.P - kp - kp.T + (kg @ sr) @ kg.T
-                self.P = 0.5 * (pj + pj.T)
-            else:
-                self.last_nis = float(yr @ np.linalg.solve(sr, yr))
+            else:  # the reference: filterpy's predictions, the full Joseph product
                 hsel = np.zeros((idx.size, self.n))
                 hsel[np.arange(idx.size), idx] = 1.0
-                kf = self._kf
-                kf.x, kf.P = self.x, self.P
-                kf.update(
-                    yr + hsel @ self.x,
-                    lambda _x, h=hsel: h,
-                    lambda _x, h=hsel: h @ _x,
-                    R=np.diag(rr),
-                )
-                self.x = kf.x
-                self.P = 0.5 * (kf.P + kf.P.T)
+                a = np.eye(self.n) - kg @ hsel
+                pj = a @ self.P @ a.T + (kg * rr) @ kg.T
+            self.P = 0.5 * (pj + pj.T)
             self.last_nis_dof = int(yr.size)
         else:
             self.last_nis = float("nan")
@@ -712,6 +826,10 @@ class EkfOdometry:
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
         self._prev_zhat_rate = hv @ self.x[S.twist]
+        lam = self._change_memory(dt)
+        self._twist_change2 = lam * self._twist_change2 + (1.0 - lam) * np.square(
+            self.x[S.twist] - tw_prior
+        )
         if cfg_cal and outcome is not None and rows.any():
             self._watch_steps(outcome, z, k, dt)
         health_ok = self._health()
@@ -729,37 +847,87 @@ class EkfOdometry:
         calib = xx[S.calib].copy() if cfg_cal else None
         return StepResult(pose, rec, calib)
 
-    def _predict_filterpy(
+    def _change_memory(self, dt: float) -> float:
+        return math.exp(-dt / _CHANGE_MEMORY_S)
+
+    def _isolation_cov(self, s: np.ndarray, hv: np.ndarray, dt: float) -> np.ndarray:
+        """S with the twist's prior narrowed from the robot's limits to what the twist has
+        been doing (4 x the recent mean square change per frame, at least a tenth of the
+        limits): the leave-one-out hypotheses are told apart by the motion prior, and
+        a limit-wide prior lets a faulty sensor's reading pass for a manoeuvre. Only the
+        isolation is scored with it; the estimate keeps the limits."""
+        lim = (self._twist_limits * dt) ** 2
+        narrow = np.clip(4.0 * self._twist_change2, _ISOLATION_FLOOR**2 * lim, lim)
+        g = hv * dt
+        return s - (g * (lim - narrow)) @ g.T
+
+    def _calibration_gain(
+        self,
+        kg: np.ndarray,
+        pc: np.ndarray,
+        sr: np.ndarray,
+        use: np.ndarray,
+        k: np.ndarray,
+        psi: np.ndarray,
+    ) -> None:
+        """The calibration's and the ripple's rows of the gain, from the parity relations
+        alone (in place): what makes them change is a violation of the rig's rigidity,
+        never the motion prior. A calibration error that looks like a motion (in a
+        straight run, scales of the sensors' axes that read as a turn) cannot then be
+        traded for one, whatever the twist's prior says; the Joseph form keeps P exact for
+        this gain. ``kg`` (n, m), ``pc`` = P[:, rows] (n, m), ``sr`` (m, m)."""
+        learn = self._learn_idx
+        if not learn.size:
+            return
+        b = parity_matrix(self._pair_dirs, counts_to_body_maps(k, psi, self._model.signs))
+        n_use = int(use.sum())
+        if n_use == N_SENSORS:
+            bu = b
+        elif n_use == N_SENSORS - 1:  # relation j is the pair of the other two
+            j = int(np.flatnonzero(~use)[0])
+            bu = b[j : j + 1, np.repeat(use, 2)]
+        else:
+            kg[learn] = 0.0
+            return
+        c = bu @ sr @ bu.T
+        kg[learn] = (pc[learn] @ bu.T) @ np.linalg.solve(c, bu)
+
+    def _process_noise_filterpy(
         self,
         qtw: np.ndarray,
         qc: np.ndarray | None,
-        g: np.ndarray,
-        q_rho: np.ndarray,
-        zhat: np.ndarray,
+        decay: np.ndarray | None,
+        q_rip: np.ndarray | None,
     ) -> None:
-        kf = self._kf
         n = self.n
-        q1 = np.zeros((n, n))
-        q1[self._tw_idx, self._tw_idx] = qtw
-        if qc is not None:
-            q1[S.calib, S.calib] = qc
-        kf.x, kf.P = self.x, self.P
-        kf.F, kf.Q, kf.fx = np.eye(n), q1, None
-        kf.predict()
         f = np.eye(n)
-        f[S.residual, S.motion] = g
-        q2 = np.zeros((n, n))
-        q2[self._rho_idx, self._rho_idx] = q_rho
-        kf.F, kf.Q = f, q2
-        kf.fx = lambda xx: _shift(xx, S.residual, zhat)
+        q = np.zeros((n, n))
+        q[self._tw_idx, self._tw_idx] = qtw
+        if qc is not None:
+            q[S.calib, S.calib] = qc
+        if decay is not None:
+            f[self._rip_idx, self._rip_idx] = decay
+            q[self._rip_idx, self._rip_idx] = q_rip
+        kf = self._kf
+        kf.x, kf.P = self.x, self.P
+        kf.F, kf.Q, kf.fx = f, q, None
         kf.predict()
         self.x, self.P = kf.x, kf.P
 
-    def _joseph_fast(self, h: np.ndarray, r: np.ndarray, y: np.ndarray, k: np.ndarray) -> None:
-        self.x = self.x + k @ y
-        a = np.eye(self.n) - k @ h
-        p = a @ self.P @ a.T + (k * r) @ k.T
-        self.P = 0.5 * (p + p.T)
+    def _integrate_counts_filterpy(
+        self, g: np.ndarray, q_rho: np.ndarray, zhat: np.ndarray
+    ) -> None:
+        n = self.n
+        f = np.eye(n)
+        f[S.residual, S.motion] = g
+        q = np.zeros((n, n))
+        q[self._rho_idx, self._rho_idx] = q_rho
+        kf = self._kf
+        kf.x, kf.P = self.x, self.P
+        kf.F, kf.Q = f, q
+        kf.fx = lambda xx: _shift(xx, S.residual, zhat)
+        kf.predict()
+        self.x, self.P = kf.x, kf.P
 
     def _joseph(self, h: np.ndarray, r: np.ndarray, y: np.ndarray, s: np.ndarray) -> None:
         k = self.P @ h.T @ np.linalg.inv(s)
@@ -769,24 +937,42 @@ class EkfOdometry:
         self.P = 0.5 * (p + p.T)
 
     def _propagate_pose(self, dt: float) -> None:
+        """Step 4: pose (+)= exp(u), u = twist T e^{-(a_mean + h_mean)}, with P <- F P F^T.
+
+        The counts see the robot's motion at the common scale of the resolutions (their
+        mean log ratio, which the given parameters fix no better than they are known) and
+        of the floor's ripple (its mean over the sensors); neither can be told from the
+        speed, so the twist state is the motion at that scale and the pose takes it off
+        here: the common scale enters the pose, and its covariance, but no count.
+        """
         x = self.x
-        u = x[S.twist] * dt
+        common = float(x[S.scale])
+        if self.ripple:
+            common += float(np.mean(x[S.ripple]))
+        scale = math.exp(-common)
+        u = x[S.twist] * (dt * scale)
         inc = se2.exp(u)
         phi = float(x[S.heading])
         c, s = math.cos(phi), math.sin(phi)
         dx, dy = float(inc[0]), float(inc[1])
         fp = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
         ej = exp_jacobian(u)
-        ft = np.empty((3, 3))
-        ft[0] = (c * ej[0] - s * ej[1]) * dt
-        ft[1] = (s * ej[0] + c * ej[1]) * dt
-        ft[2] = ej[2] * dt
+        fu = np.empty((3, 3))  # d pose / d u
+        fu[0] = c * ej[0] - s * ej[1]
+        fu[1] = s * ej[0] + c * ej[1]
+        fu[2] = ej[2]
+        ft = fu * (dt * scale)
+        dscale = -(fu @ u)  # d pose / d(common log scale)
+        fc = np.zeros((3, self.n))  # d pose / d(scale, ripple)
+        fc[:, S.scale] = dscale
+        if self.ripple:
+            fc[:, S.ripple] = dscale[:, None] / N_SENSORS
         new_pose = np.array([x[0] + c * dx - s * dy, x[1] + s * dx + c * dy, phi + float(inc[2])])
         if self._kf is None:
             p = self.P
-            g = fp @ p[S.pose] + ft @ p[S.twist]
+            g = fp @ p[S.pose] + ft @ p[S.twist] + fc @ p
             p[S.pose] = g
-            col = p[:, S.pose] @ fp.T + p[:, S.twist] @ ft.T
+            col = p[:, S.pose] @ fp.T + p[:, S.twist] @ ft.T + p @ fc.T
             p[:, S.pose] = col
             self.P = 0.5 * (p + p.T)
             x[S.pose] = new_pose
@@ -794,6 +980,7 @@ class EkfOdometry:
             f = np.eye(self.n)
             f[S.pose, S.pose] = fp
             f[S.pose, S.twist] = ft
+            f[S.pose, S.calib.start :] += fc[:, S.calib.start :]
             kf = self._kf
             kf.x, kf.P = self.x, self.P
             kf.F = f
@@ -864,7 +1051,7 @@ class EkfOdometry:
         """(G (6, 6), ks (6,)) at the current calibration: G z = each sensor's counts as
         predicted by the least-squares twist of the other two; ks z = the counts in mm in
         each sensor's right-handed frame."""
-        kk, psi = self._model.calibration(self.x, True)
+        kk, psi = self._model.calibration(self.x, True, self.ripple)
         hv = self._model.twist_matrix(kk, psi)
         g = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
         for i in range(N_SENSORS):
@@ -915,7 +1102,14 @@ class EkfOdometry:
         if resid[j] > _STEP_OTHERS * dev[j] or resid[j] > 0.5 * np.delete(resid, j).min():
             return  # no single sensor explains it
         pj = self.P.diagonal()[S.calib][3 * j : 3 * j + 3]
-        if dev[j] < _STEP_NSIGMA * math.sqrt(max(pj.max(), 0.0)):
+        allowed = pj.max()
+        if self.ripple:  # the floor's ripple moves the sensor's scale too
+            allowed += self.P[S.ripple_of(j + 1), S.ripple_of(j + 1)]
+        # and the floor's texture noise scatters the window's own estimate: over a travel
+        # D = sqrt(n_blocks * sum |v|^2) its variance is about 2 c D / sum |v|^2 (the
+        # measured sensor's noise and that of the two predicting it)
+        allowed += 2.0 * self._texture_mm2_per_mm * math.sqrt(n_blocks / den[j])
+        if dev[j] < _STEP_NSIGMA * math.sqrt(max(allowed, 0.0)):
             return  # within what the filter still allows for that sensor: it learns it
         qj = q[j]
         rel, ang = abs(qj) - 1.0, math.atan2(qj.imag, qj.real)

@@ -157,9 +157,16 @@ class ParityGate:
         )
 
     def test(
-        self, b: np.ndarray, z: np.ndarray, cov: np.ndarray, present: np.ndarray
+        self,
+        b: np.ndarray,
+        z: np.ndarray,
+        cov: np.ndarray,
+        present: np.ndarray,
+        isolation_cov: np.ndarray | None = None,
     ) -> GateOutcome:
-        """Test the counts ``z`` (6,) with covariance ``cov`` (6, 6) under parity ``b``."""
+        """Test the counts ``z`` (6,) with covariance ``cov`` (6, 6) under parity ``b``;
+        ``isolation_cov``: the covariance the leave-one-out hypotheses are scored with (its
+        motion prior may be tighter than the estimate's, see :mod:`estimator.ekf`)."""
         r = b @ z
         c = b @ cov @ b.T
         n_present = int(present.sum())
@@ -171,7 +178,7 @@ class ParityGate:
             self.filtered = lam * previous + (1.0 - lam) * np.minimum(ratios, _CAP)
             if stat <= self.threshold3:
                 return GateOutcome(Decision.ACCEPT, stat, self.threshold3, None, self._all, ratios)
-            j = self.isolate(z, cov)
+            j = self.isolate(z, cov if isolation_cov is None else isolation_cov)
             if j is None:
                 j = self._isolate_by_parity(ratios, previous)
             if j is None:
@@ -243,8 +250,14 @@ class DistanceGate:
     matrix = ParityGate.matrix
 
     def test(
-        self, b: np.ndarray, z: np.ndarray, cov: np.ndarray, present: np.ndarray
+        self,
+        b: np.ndarray,
+        z: np.ndarray,
+        cov: np.ndarray,
+        present: np.ndarray,
+        isolation_cov: np.ndarray | None = None,
     ) -> GateOutcome:
+        """The rule on ``b @ z`` (``cov`` and ``isolation_cov`` unused: it counts mm)."""
         r = np.abs(b @ z)
         if not present.all():
             # Only the pair of the two present sensors is meaningful.

@@ -1,14 +1,24 @@
 r"""Exact per-frame weighted least squares: the simple peer method (no motion prior).
 
 Per frame, with the twist Jacobian :math:`H_v` (6, 3) of :mod:`estimator.kinematics`
-and the count variances :math:`W^{-1} = \mathrm{diag}(\sigma^2)` of :mod:`estimator.noise`
-(evaluated on the measured counts, there being no prediction),
+and the count variances :math:`W^{-1} = \mathrm{diag}(\sigma^2)` of :mod:`estimator.noise`,
 
 .. math::  \hat u = (H_v^\top W H_v)^{-1} H_v^\top W z,\qquad
            \mathrm{cov}(\hat u) = (H_v^\top W H_v)^{-1}
 
 is the displacement :math:`u = (v_x, v_y, \omega)T`, and the pose moves by
 :math:`\exp(\hat u)`; its covariance is propagated with the same Jacobians as the EKF's.
+
+The weights are the noise model evaluated on each axis's count magnitude averaged over
+:data:`WEIGHT_TIME_S` (an exponential mean), not on the frame's own counts. A frame's
+count is the difference of two cumulative quantisation errors, so with fixed weights the
+errors of consecutive frames cancel in the pose (the sum of the counts is exact to a
+count); weights that jump with each frame's own quantised counts (an axis reading 0, then
+1, then 0) break that cancellation, and the pose random-walks by a fraction of a count
+per frame: at 1 ms frames, 4x the thesis method's error. An axis that does not move at
+all still gets its exact weight (its mean magnitude decays to zero). The gate's
+covariance takes the same mean magnitudes as the counts' prediction, with the frame's own
+counts in the quantisation term's bound, where the test is per frame.
 The parity gate (the same object as the EKF's, with :math:`\Sigma = R`) leaves a sensor
 out (4 counts, 3 unknowns) or coasts: the previous frame's displacement is repeated.
 """
@@ -28,6 +38,8 @@ from estimator.noise import CountNoise
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS, Frame, PoseSample
 
+WEIGHT_TIME_S = 0.1  # slow against 1-8 ms frames, fast against a manoeuvre's 0.3-2 s
+
 
 class LeastSquaresOdometry:
     """Per-frame weighted least squares twist, SE(2) pose (see the module docstring)."""
@@ -38,7 +50,7 @@ class LeastSquaresOdometry:
         g = Geometry.from_params(params)
         self._g = g
         self._hv = twist_jacobian(g)
-        self._noise = CountNoise(params.estimator)
+        self._noise = CountNoise(params.estimator, g.counts_per_mm)
         self._gate: ParityGate | DistanceGate | None
         if gate is Gate.PARITY:
             self._gate = ParityGate(g.positions_mm, params.estimator)
@@ -56,6 +68,7 @@ class LeastSquaresOdometry:
         self.t_s = start_time_s
         self._last_u = np.zeros(3)
         self._last_cov = np.zeros((3, 3))
+        self._mean_abs_counts: np.ndarray | None = None  # per axis, for the weights
 
     def update(self, frame: Frame) -> StepResult:
         z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
@@ -64,12 +77,25 @@ class LeastSquaresOdometry:
         present = np.asarray(frame.present, dtype=bool)
         rec = None
         if not z.any():
+            if self._mean_abs_counts is not None:  # nothing moved: the mean magnitudes decay
+                self._mean_abs_counts = self._mean_abs_counts * math.exp(-dt / WEIGHT_TIME_S)
             if self._gate is not None:
                 rec = GateRecord(frame.t_end_s, self._gate.name, 0.0, 0.0, Decision.IDLE)
             self._last_u = np.zeros(3)
             self._last_cov = np.zeros((3, 3))
             return StepResult(self._sample(frame.t_end_s), rec)
-        var = self._noise.variance(z, z, None, dt)
+        intervals = frame.report_interval_s
+        az = np.abs(z)
+        if self._mean_abs_counts is None:
+            self._mean_abs_counts = az
+        else:
+            lam = math.exp(-dt / WEIGHT_TIME_S)
+            self._mean_abs_counts = lam * self._mean_abs_counts + (1.0 - lam) * az
+        mean_az = self._mean_abs_counts
+        weight_var = self._noise.variance(mean_az, mean_az, None, dt, intervals)
+        # the mean magnitudes stand for the prediction lsq does not have: an axis reading 0
+        # while it moves a third of a count a frame is a quantisation error, not certainty
+        var = self._noise.variance(mean_az, z, None, dt, intervals)
         use = present
         outcome = None
         if self._gate is not None:
@@ -78,10 +104,10 @@ class LeastSquaresOdometry:
         rows = np.repeat(use, 2)
         if rows.sum() >= 4:
             h = self._hv[rows]
-            w = 1.0 / var[rows]
-            info = h.T @ (h * w[:, None])
-            cov = np.linalg.inv(info)
-            u = cov @ (h.T @ (w * z[rows]))
+            w = 1.0 / weight_var[rows]
+            gain = np.linalg.solve(h.T @ (h * w[:, None]), h.T * w[None, :])  # (3, n)
+            u = gain @ z[rows]
+            cov = (gain * var[rows][None, :]) @ gain.T  # with the frame's own variances
             self._last_u, self._last_cov = u, cov
         else:  # coast: repeat the last displacement, with its covariance
             u, cov = self._last_u, self._last_cov

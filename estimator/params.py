@@ -189,6 +189,10 @@ def to_thesis_view(params: RobotParams) -> ThesisView:
     return ThesisView(sensors=tuple(sensors), axis_remainder_rad=tuple(remainders))  # type: ignore[arg-type]
 
 
+NOMINAL_RES_STD_FRAC = 0.05  # a datasheet resolution: the part's spread and the lens height
+NOMINAL_ORIENTATION_STD_RAD = math.radians(0.5)  # a sensor glued by hand
+
+
 def nominal(
     radius_mm: float,
     cpi: float,
@@ -196,12 +200,25 @@ def nominal(
     flip_y: bool = True,
     name: str = "nominal",
     estimator: EstimatorConfig | None = None,
+    with_std: bool = False,
 ) -> RobotParams:
-    """The thesis's nominal geometry: radius ``radius_mm``, 120 deg apart, ``cpi`` counts/inch."""
+    """The thesis's nominal geometry: radius ``radius_mm``, 120 deg apart, ``cpi`` counts/inch.
+
+    ``with_std``: say how well a nominal value is known, as ``*_std`` beside it
+    (:data:`NOMINAL_RES_STD_FRAC` of each resolution, :data:`NOMINAL_ORIENTATION_STD_RAD`),
+    so that an estimator given these parameters does not take them for a calibration.
+    """
     if not (radius_mm > 0.0 and math.isfinite(radius_mm)):
         raise ValueError(f"radius must be positive, got {radius_mm}")
     if not (cpi > 0.0 and math.isfinite(cpi)):
         raise ValueError(f"cpi must be positive, got {cpi}")
     res = MM_PER_INCH / cpi
     ts = ThesisSensor(radius_mm=radius_mm, delta_rad=0.0, res_x_mm=res, res_y_mm=res)
-    return from_thesis_view((ts, ts, ts), flip_y=flip_y, estimator=estimator, name=name)
+    out = from_thesis_view((ts, ts, ts), flip_y=flip_y, estimator=estimator, name=name)
+    if with_std:
+        std = res * NOMINAL_RES_STD_FRAC
+        out = replace(out, sensors=tuple(
+            replace(s, res_x_mm_std=std, res_y_mm_std=std,
+                    orientation_rad_std=NOMINAL_ORIENTATION_STD_RAD)
+            for s in out.sensors))
+    return out

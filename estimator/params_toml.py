@@ -136,11 +136,25 @@ def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> Senso
     )
 
 
+# Keys of earlier versions, with what took their place.
+_REPLACED_KEYS = {
+    "accel_psd_mm2_s3": "replaced by max_accel_mm_s2, the robot's acceleration limit",
+    "angular_accel_psd_rad2_s3": "replaced by max_angular_accel_rad_s2",
+    "scale_noise_rms": "replaced by scale_ripple_rms and scale_ripple_length_mm",
+    "asynchrony_gain": "replaced by poll_interpolation_gain (a per-edge error, see README)",
+    "distance_noise_count2_per_count": (
+        "replaced by distance_noise_mm_per_sqrt_m = sqrt(value * res_mm * 1000)"
+    ),
+}
+
+
 def _parse_estimator(table: dict, path: Path, where: _Locator) -> EstimatorConfig:
     known = {f.name: f for f in fields(EstimatorConfig)}
     values: dict[str, object] = {}
     for key, value in table.items():
         line = where.table_key(where.estimator_line, key)
+        if key in _REPLACED_KEYS:
+            raise InputError(path, _REPLACED_KEYS[key], line=line, field=f"estimator.{key}")
         if key not in known:
             raise InputError(path, "unknown key", line=line, field=f"estimator.{key}")
         default = known[key].default

@@ -71,6 +71,9 @@ class Frame:
     ``present``: shape (3,), bool, False where the sensor was disconnected during the frame
     (its counts are then zero and carry no information).
     ``n_reports``: shape (3,), reports that contributed to the frame.
+    ``report_interval_s``: shape (3,), each mouse's report interval as the framer knows it
+    (given or measured), or None when unknown: the noise model's interpolation term and its
+    quantisation of mice that report less than once a poll depend on it.
     """
 
     t_start_s: float
@@ -78,6 +81,7 @@ class Frame:
     counts: np.ndarray
     present: np.ndarray
     n_reports: np.ndarray = field(default_factory=lambda: np.zeros(3, dtype=np.int64))
+    report_interval_s: np.ndarray | None = None
 
     @property
     def dt_s(self) -> float:

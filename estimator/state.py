@@ -1,6 +1,6 @@
 r"""The EKF's state, declared once: named slices, never bare indices.
 
-State vector (length :data:`S.dim` = 21):
+State vector (length :data:`S.dim` = 25):
 
 =============  ====  ================================================================
 slice          size  meaning
@@ -10,6 +10,12 @@ slice          size  meaning
 ``S.res(i)``   2     sensor i's log resolution ratio (a_x, a_y):
                      :math:`k = k_0 \exp(a)`, counts per mm against the given value
 ``S.misalign`` 1     sensor i's misalignment b (rad): :math:`\psi = \psi_0 + b`
+``S.ripple``   3     per sensor the floor-height ripple h (log scale of both axes):
+                     :math:`k = k_0 \exp(a + h)`; a Gauss-Markov process in the
+                     sensor's own travel, not a calibration
+``S.scale``    1     g, the error of the given resolutions' common log scale (their
+                     mean, which the mice cannot observe): no count depends on it, only
+                     the pose, :math:`\exp(-(g + \bar h))` of the counted motion
 ``S.residual`` 6     count residual :math:`\rho`: the predicted minus the measured
                      cumulative counts of each sensor axis (its quantisation state)
 =============  ====  ================================================================
@@ -69,14 +75,28 @@ class StateLayout:
         return slice(_CALIB_START, _CALIB_START + _CALIB_PER_SENSOR * self.n_sensors)
 
     @property
+    def ripple(self) -> slice:
+        """Floor-height ripple h (3,), one per sensor, sensors in order."""
+        return slice(self.calib.stop, self.calib.stop + self.n_sensors)
+
+    def ripple_of(self, sensor: int) -> int:
+        """Index of sensor ``sensor``'s (1-3) ripple state."""
+        return self.ripple.start + self._index(sensor)
+
+    @property
     def motion(self) -> slice:
-        """Twist and calibration: the states a frame's counts depend on."""
-        return slice(_TWIST.start, self.calib.stop)
+        """Twist, calibration and ripple: the states a frame's counts depend on."""
+        return slice(_TWIST.start, self.ripple.stop)
+
+    @property
+    def scale(self) -> int:
+        """Index of g, the common log scale error of the given resolutions."""
+        return self.ripple.stop
 
     @property
     def residual(self) -> slice:
         """Count residual rho (6,): predicted minus measured cumulative counts, per axis."""
-        return slice(self.calib.stop, self.calib.stop + 2 * self.n_sensors)
+        return slice(self.scale + 1, self.scale + 1 + 2 * self.n_sensors)
 
     @property
     def dim(self) -> int:

@@ -67,14 +67,23 @@ def make_run(
     substeps: int = 8,
     true_params: RobotParams | None = None,
     quantise: bool = True,
-    distance_noise: float = 0.0,
+    distance_noise_mm2_per_mm: float = 0.0,
+    ripple_rms: float = 0.0,
+    ripple_length_mm: float = 500.0,
     hold: bool = False,
 ) -> Run:
     """Frames for the twist sequence ``twists`` (n, 3), one twist per frame (linearly
-    interpolated from the previous one inside the frame, or held constant with ``hold``)."""
+    interpolated from the previous one inside the frame, or held constant with ``hold``).
+
+    ``distance_noise_mm2_per_mm``: white noise of each sensor axis, variance per mm the
+    sensor travels; ``ripple_rms``, ``ripple_length_mm``: each sensor's counts scaled by
+    exp(h), h a stationary Gauss-Markov process in that sensor's travel.
+    """
     rng = rng or np.random.default_rng(0)
     g = Geometry.from_params(true_params or params)
     hv = twist_jacobian(g)
+    k_axes = np.repeat(g.counts_per_mm, 1, axis=0).reshape(6)
+    ripple = rng.normal(size=3) * ripple_rms
     n = len(twists)
     cum = rng.uniform(0.0, 1.0, 6)  # sub-count phase of each axis at the start
     reported = np.floor(cum)
@@ -91,9 +100,14 @@ def make_run(
             pose = se2.compose(pose, se2.exp(tw * dt / substeps))
             mean_tw[k] += tw / substeps
         prev = twists[k]
-        if distance_noise:  # surface: white count noise of variance c_d per count each
-            travel = np.repeat(np.hypot(step[0::2], step[1::2]), 2)  # sensor travels, both axes
-            step = step + rng.normal(size=6) * np.sqrt(distance_noise * travel)
+        travel_mm = np.hypot(step[0::2] / k_axes[0::2], step[1::2] / k_axes[1::2])
+        if ripple_rms:  # the floor's height: each sensor's scale, along its own travel
+            decay = np.exp(-travel_mm / ripple_length_mm)
+            ripple = ripple * decay + rng.normal(size=3) * ripple_rms * np.sqrt(1 - decay**2)
+            step = step * np.repeat(np.exp(ripple), 2)
+        if distance_noise_mm2_per_mm:  # the floor's texture, on both axes of each sensor
+            std = np.sqrt(distance_noise_mm2_per_mm * np.repeat(travel_mm, 2)) * k_axes
+            step = step + rng.normal(size=6) * std
         cum = cum + step
         if quantise:
             now = np.floor(cum)

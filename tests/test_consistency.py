@@ -1,9 +1,11 @@
 """Statistical consistency: seeded Monte-Carlo NEES and NIS inside 95 % chi-squared bounds.
 
-The truth follows the filter's own process model (white-noise acceleration of the body
-twist, from rest) and its measurement model (exact kinematics, cumulative quantisation
-to whole counts, white surface noise proportional to the distance), so the test checks
-the filter's algebra and its noise bookkeeping, not the tuning to some other motion.
+The truth follows the filter's own process model (the body twist a random walk at the
+robot's acceleration limits over each frame, from rest; each sensor's floor ripple a
+Gauss-Markov process in its own travel) and its measurement model (exact kinematics,
+cumulative quantisation to whole counts, white texture noise proportional to the
+distance), so the test checks the filter's algebra and its noise bookkeeping, the ripple's
+common scale in the pose included, not the tuning to some other motion.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ N_FRAMES = 1000
 NIS_EVERY = 25  # decimated, so that the NIS samples are nearly independent
 
 
-def wna_twists(rng: np.random.Generator, n: int, dt: float, q: np.ndarray) -> np.ndarray:
-    steps = rng.normal(size=(n, 3)) * np.sqrt(q * dt)
+def limit_twists(rng: np.random.Generator, n: int, dt: float, limits: np.ndarray) -> np.ndarray:
+    """The filter's twist process: a random walk of (limit * dt) per frame."""
+    steps = rng.normal(size=(n, 3)) * (limits * dt)
     return np.cumsum(steps, axis=0)
 
 
@@ -46,19 +49,22 @@ def draw_truth(p: RobotParams, rng: np.random.Generator) -> RobotParams:
 
 
 def test_nees_and_nis_inside_95_percent_bounds() -> None:
+    # limits of a gentle robot, so that 1000 frames of its random walk stay a drive
     p = robot(
-        report_jitter_s=0.0, asynchrony_gain=0.0, scale_noise_rms=0.0,
-        quantisation_count_rms=EDGE_QUANTISED_RMS,
+        report_jitter_s=0.0, poll_interpolation_gain=0.0, max_accel_mm_s2=300.0,
+        max_angular_accel_rad_s2=1.5, quantisation_count_rms=EDGE_QUANTISED_RMS,
+        scale_ripple_rms=0.004, scale_ripple_length_mm=200.0,
     )
     cfg = p.estimator
     dt = cfg.frame_period_s
-    q = np.array([cfg.accel_psd_mm2_s3, cfg.accel_psd_mm2_s3, cfg.angular_accel_psd_rad2_s3])
+    limits = np.array([cfg.max_accel_mm_s2, cfg.max_accel_mm_s2, cfg.max_angular_accel_rad_s2])
     nees, nis, nis_dof = [], [], []
     for seed in range(N_RUNS):
         rng = np.random.default_rng(1000 + seed)
         run = make_run(
-            p, wna_twists(rng, N_FRAMES, dt, q), dt, rng=rng,
-            distance_noise=cfg.distance_noise_count2_per_count, hold=True,
+            p, limit_twists(rng, N_FRAMES, dt, limits), dt, rng=rng,
+            distance_noise_mm2_per_mm=cfg.distance_noise_mm_per_sqrt_m**2 / 1000.0, hold=True,
+            ripple_rms=cfg.scale_ripple_rms, ripple_length_mm=cfg.scale_ripple_length_mm,
             true_params=draw_truth(p, rng),
         )
         ekf = EkfOdometry(p)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -48,17 +50,19 @@ def test_measurement_jacobian_matches_finite_differences() -> None:
     x = np.zeros(S.dim)
     x[S.twist] = [120.0, -60.0, 0.7]
     x[S.calib] = rng.normal(0, 0.02, S.dim_calib)
+    x[S.ripple] = rng.normal(0, 0.01, 3)
     dt = 0.008
 
     def h(xx: np.ndarray) -> np.ndarray:
-        k, psi = model.calibration(xx, True)
+        k, psi = model.calibration(xx, True, True)
         return model.twist_matrix(k, psi) @ xx[S.twist] * dt
 
-    k, psi = model.calibration(x, True)
+    k, psi = model.calibration(x, True, True)
     zhat = h(x)
     jac = np.zeros((6, S.dim))
     jac[:, S.twist] = model.twist_matrix(k, psi) * dt
     jac[:, S.calib] = model.calib_jacobian(zhat, k)
+    jac[:, S.ripple] = model.ripple_jacobian(zhat)
     num = np.zeros_like(jac)
     for i in range(S.dim):
         e = np.zeros(S.dim)
@@ -105,26 +109,33 @@ def test_process_jacobian_matches_finite_differences(th: float) -> None:
 
 
 def test_pose_propagation_jacobian_matches_finite_differences() -> None:
+    # The pose moves by exp(twist T e^{-(scale + mean ripple)}): its Jacobian over pose,
+    # twist, calibration, ripple and scale against central differences.
     p = robot()
-    ekf = EkfOdometry(p, self_calibration=False)
-    x0 = np.array([10.0, -5.0, 0.6, 150.0, 30.0, 0.8])
+    ekf = EkfOdometry(p)
+    x0 = np.zeros(S.dim)
+    x0[S.pose] = [10.0, -5.0, 0.6]
+    x0[S.twist] = [150.0, 30.0, 0.8]
+    x0[S.calib] = np.random.default_rng(5).normal(0.0, 0.02, S.dim_calib)
+    x0[S.ripple] = [0.004, -0.001, 0.002]
+    x0[S.scale] = -0.003
     dt = 0.008
     ekf.x = x0.copy()
-    ekf.P = np.eye(6)
+    ekf.P = np.eye(S.dim)
     ekf._propagate_pose(dt)
-    f_an = ekf.P[:3, :]  # rows of F P F^T with P = I: F F^T; compare F itself below
+    ffT = ekf.P[:3, :]  # rows of F P F^T with P = I: (F F^T)[pose, :]
 
     def prop(x: np.ndarray) -> np.ndarray:
-        return se2.compose(x[:3], se2.exp(x[3:6] * dt))
+        scale = np.exp(-x[S.scale] - np.mean(x[S.ripple]))
+        return se2.compose(x[S.pose], se2.exp(x[S.twist] * dt * scale))
 
-    num = np.zeros((3, 6))
-    for i in range(6):
-        e = np.zeros(6)
+    num = np.eye(S.dim)
+    for i in range(S.dim):
+        e = np.zeros(S.dim)
         e[i] = 1e-6
-        num[:, i] = (prop(x0 + e) - prop(x0 - e)) / 2e-6
-    full = np.eye(6)
-    full[:3] = num
-    np.testing.assert_allclose(f_an, (full @ full.T)[:3], atol=1e-6)
+        num[:3, i] = (prop(x0 + e) - prop(x0 - e)) / 2e-6
+    np.testing.assert_allclose(ffT, (num @ num.T)[:3], atol=1e-6)
+    np.testing.assert_allclose(ekf.x[S.pose], prop(x0), atol=1e-12)
 
 
 def test_health_over_a_long_run() -> None:
@@ -285,3 +296,90 @@ def test_a_coasted_frame_is_measured_with_the_next_one() -> None:
     assert dec[300] is Decision.COAST and dec[301] is Decision.COAST
     assert all(d is Decision.ACCEPT for d in dec[302:])
     assert math.hypot(pose.x_mm - pose0.x_mm, pose.y_mm - pose0.y_mm) < 1.0
+
+
+def test_calibration_learns_from_the_rigs_rigidity_only() -> None:
+    # GIVEN the filter mid-drive, with a loose calibration prior, and a frame's counts,
+    # WHEN the same frame instead carries the counts of another rigid motion (the counts
+    # plus H_v du: what a wrong motion prior would make of it), THEN the calibration and
+    # ripple states are updated exactly alike (their gain sees the parity relations only),
+    # while the twist and pose are not
+    p = robot(res_prior_std=0.02, misalign_prior_std_rad=0.01)
+    _, run = _run(seed=6, n=400)
+    base = EkfOdometry(p, backend="numpy")
+    for f in run.frames[:300]:
+        base.update(f)
+    f = run.frames[300]
+    model = base._model
+    k, psi = model.calibration(base.x, True, True)
+    du = np.array([0.4, -0.25, 0.004])  # mm, mm, rad over the frame
+    moved = f.counts.reshape(6) + model.twist_matrix(k, psi) @ du
+    def both(full_gain: bool) -> tuple[np.ndarray, np.ndarray, float]:
+        a, b = copy.deepcopy(base), copy.deepcopy(base)
+        if full_gain:  # the plain Kalman gain, for comparison
+            a._calibration_gain = b._calibration_gain = lambda *args: None
+        ra = a.update(f)
+        rb = b.update(Frame(f.t_start_s, f.t_end_s, moved.reshape(3, 2), f.present))
+        assert ra.gate.decision is rb.gate.decision is Decision.ACCEPT
+        return a.x - base.x, b.x - base.x, abs(a.x[S.heading] - b.x[S.heading])
+
+    learnt = np.r_[np.arange(S.calib.start, S.calib.stop), np.arange(S.ripple.start, S.ripple.stop)]
+    da, db, heading = both(full_gain=False)
+    change = np.abs(da[learnt]).max()
+    assert change > 1e-6  # the frame did teach them
+    # alike up to the noise model's own dependence on the counts (their quantisation bound)
+    assert np.abs(da[learnt] - db[learnt]).max() < 1e-3 * change
+    assert heading > 1e-4  # while the motion is the counts'
+    fa, fb, _ = both(full_gain=True)
+    assert np.abs(fa[learnt] - fb[learnt]).max() > 1e-2 * np.abs(fa[learnt]).max()
+
+
+def test_the_scale_error_is_seen_by_the_pose_only() -> None:
+    # GIVEN parameters known to 3 % each (nominal ones, say), WHEN the robot drives,
+    # THEN the common scale error keeps its prior (no count tells it), and the pose's
+    # covariance carries it: the position variance along the path grows like
+    # (scale std * distance)^2
+    p = robot()
+    p = replace(p, sensors=tuple(replace(s, res_x_mm_std=0.03 * s.res_x_mm,
+                                         res_y_mm_std=0.03 * s.res_y_mm) for s in p.sensors))
+    dt = p.estimator.frame_period_s
+    tw = np.tile([300.0, 0.0, 0.0], (1000, 1))  # 2.4 m straight along x
+    run = make_run(p, tw, dt, rng=np.random.default_rng(3))
+    ekf = EkfOdometry(p)
+    var0 = ekf.P[S.scale, S.scale]
+    assert var0 == pytest.approx(0.03**2 / 6)  # the mean of six independent log ratios
+    for f in run.frames:
+        ekf.update(f)
+    assert ekf.x[S.scale] == 0.0 and ekf.P[S.scale, S.scale] == pytest.approx(var0)
+    along = math.sqrt(ekf.P[0, 0])
+    assert along >= 0.95 * math.sqrt(var0) * ekf.x[0]  # the scale, and the ratios not learnt
+    calibrated = EkfOdometry(robot())
+    for f in run.frames:
+        calibrated.update(f)
+    assert math.sqrt(calibrated.P[0, 0]) < 0.1 * along
+
+
+def test_the_floor_ripple_is_tracked_and_keeps_its_turns_out_of_the_heading() -> None:
+    # GIVEN drives over a floor whose height changes each sensor's resolution by 0.4 %
+    # rms over 200 mm (made independently of the filter by estimator_frames.make_run),
+    # WHEN the EKF tracks the ripple, THEN its heading error at the end is, over the
+    # drives, well below that of the same filter without ripple states and of the thesis
+    # method (which read one sensor's longer counts as a turn)
+    floor = dict(scale_ripple_rms=0.004, scale_ripple_length_mm=200.0)
+    p = robot(**floor)
+    flat = robot(scale_ripple_rms=0.0)
+    dt = p.estimator.frame_period_s
+    errs = {"ripple": [], "none": [], "thesis": []}
+    for seed in range(6):
+        rng = np.random.default_rng(40 + seed)
+        run = make_run(p, smooth_twists(rng, 2500, dt, speed_mm_s=300.0), dt, rng=rng,
+                       ripple_rms=0.004, ripple_length_mm=200.0)
+        for name, params, method in (("ripple", p, Method.EKF), ("none", flat, Method.EKF),
+                                     ("thesis", p, Method.THESIS)):
+            est = make_estimator(method, params)
+            for f in run.frames:
+                res = est.update(f)
+            errs[name].append(abs(res.pose.phi_rad - run.truth[-1, 2]))
+    rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errs.items()}
+    assert rms["ripple"] < 0.6 * rms["none"], rms
+    assert rms["ripple"] < 0.6 * rms["thesis"], rms

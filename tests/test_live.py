@@ -12,12 +12,14 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import pytest
+from scipy.stats import chi2
 
 from devices.simulator import FaultConfig, Interval, Scenario, SimConfig, arc, simulate, translate
 from devices.simulator import spin as sim_spin
 from devices.source import ListSource
 from devices.tum import read_tum
-from estimator.methods import Method, default_gate
+from estimator.methods import Decision, Method, default_gate
 from estimator.records import Report, Watermark
 from trimouse.live import LivePipeline, PacedSource
 from trimouse.pipeline import replay_steps
@@ -61,8 +63,15 @@ def test_paced_source_sends_watermarks_while_the_mice_are_silent():
     assert len(marks) >= 5 and all(0.0 < t < 0.3 for t in marks) and marks == sorted(marks)
 
 
+def _replay(items: list, params) -> list:
+    return list(replay_steps(ListSource(items), params, Method.EKF, default_gate(Method.EKF)))
+
+
 def _trajectory(items: list, params) -> np.ndarray:
-    steps = replay_steps(ListSource(items), params, Method.EKF, default_gate(Method.EKF))
+    return _poses(_replay(items, params))
+
+
+def _poses(steps: list) -> np.ndarray:
     return np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
 
 
@@ -89,14 +98,22 @@ def test_a_mouse_lost_and_back_while_moving_is_taken_back_at_no_cost():
         ]
         # WHEN both are replayed
         clean = _trajectory(reports, sim.true_params)
-        interrupted = _trajectory(list(unplugged), sim.true_params)
+        steps = _replay(list(unplugged), sim.true_params)
+        interrupted = _poses(steps)
         assert len(interrupted) == len(clean)  # a frame for every frame, mouse or no mouse
-        # THEN once the mouse is back, the heading follows the uninterrupted run's, up to the
-        # returned mouse's fresh sub-count remainders: measured 0.023 deg at most over the
-        # spin's end and the arc in 12 drives (a mouse left out instead drifts 0.10-0.77 deg)
+        # THEN once the mouse is back, every moving frame tests all three sensors (the
+        # three-relation threshold) and takes them (a mouse left out is tested on one)
+        back = [s.gate for s in steps if s.gate.t_s > t_back + 0.3 and s.gate.decision
+                is not Decision.IDLE]
+        three = chi2.isf(sim.true_params.estimator.gate_false_alarm_prob, 3)
+        assert back and all(g.threshold == pytest.approx(three) for g in back)
+        assert sum(g.decision is Decision.ACCEPT for g in back) >= 0.99 * len(back)
+        # ... and the heading follows the uninterrupted run's, up to the returned mouse's
+        # fresh sub-count remainders and its floor ripple learnt afresh: measured 0.15 deg at
+        # most over the spin's end and the arc in 12 drives
         k = np.searchsorted(clean[:, 0], t_back + 0.3)
         drift = (interrupted[-1, 3] - clean[-1, 3]) - (interrupted[k, 3] - clean[k, 3])
-        assert abs(math.degrees(drift)) < 0.05, (seed, math.degrees(drift))
+        assert abs(math.degrees(drift)) < 0.2, (seed, math.degrees(drift))
         final = sim.final_pose
         end_errors.append(
             [

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     nom.add_argument("--cpi", type=float, required=True, metavar="N", help="counts per inch")
     nom.add_argument("--no-flip-y", action="store_true", help="raw y grows away from the user")
     nom.add_argument("--name", default="nominal")
+    nom.add_argument("--no-std", action="store_true",
+                     help="write no *_std keys (the estimator then takes the values for a "
+                          "calibration, known to its res_prior_std)")
     nom.add_argument("--out", metavar="P.toml", help="file to write (default: stdout)")
     show = sub.add_parser("show", help="print a parameters file in the general and thesis views")
     show.add_argument("file", metavar="P.toml")
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         if not (args.cpi > 0 and math.isfinite(args.cpi)):
             print("trimouse params: --cpi must be positive", file=sys.stderr)
             return 2
-        params = nominal(args.radius_mm, args.cpi, flip_y=not args.no_flip_y, name=args.name)
+        params = nominal(args.radius_mm, args.cpi, flip_y=not args.no_flip_y, name=args.name,
+                         with_std=not args.no_std)
         comment = f"nominal: radius {args.radius_mm} mm, {args.cpi} CPI (trimouse params nominal)"
         if args.out:
             save_params(args.out, params, comment=comment)

@@ -1,0 +1,95 @@
+"""The count noise model (estimator/noise.py) against the simulator's truth, and its keys."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from estimator_frames import make_run, robot
+
+from devices.framer import frames_from_items
+from devices.simulator import SURFACES, SimConfig, simulate
+from estimator.errors import InputError
+from estimator.kinematics import Geometry
+from estimator.methods import Method, make_estimator
+from estimator.noise import CountNoise
+from estimator.params_toml import parse_params
+
+_NO_FLOOR = replace(SURFACES["flat"], height_std_frac=0.0, noise_mm2_per_mm=0.0)
+
+
+@pytest.fixture(scope="module")
+def framed_errors():
+    """Per frame of an agile drive on a floor without ripple or texture (so only the
+    quantisation and the mice's timing are left): the counts, the frame's true count-space
+    motion (the simulator's own sensor readings, interpolated at the frame's edges), and
+    the report intervals the framer knew."""
+    result = simulate("agile", SimConfig.for_surface("flat", surface=_NO_FLOOR), seed=2)
+    frames = list(frames_from_items(result.reports, 0.008, result.source().report_interval_s))
+    t0 = np.array([f.t_start_s for f in frames])
+    t1 = np.array([f.t_end_s for f in frames])
+    z = np.array([f.counts.reshape(6) for f in frames])
+    true = np.zeros_like(z)
+    for i, st in enumerate(result.sensors):
+        for a in range(2):
+            q = st.poll_measured_counts[:, a]
+            ts = st.poll_sample_times_s
+            true[:, 2 * i + a] = np.interp(t1, ts, q) - np.interp(t0, ts, q)
+    return result, z, true, frames[0].report_interval_s
+
+
+@pytest.mark.parametrize(("lo", "hi"), [(0.2, 1.5), (1.5, 5.0), (5.0, 20.0), (20.0, 60.0),
+                                        (60.0, 200.0)])
+def test_edge_variance_matches_the_simulated_quantisation_and_timing(framed_errors, lo, hi):
+    # GIVEN the simulator's own count-space truth (independent of the model), THEN the
+    # frames' count errors have the variance the model gives them, within 40 %, from
+    # mice that report less than once a poll to 1 m/s (where the timing dominates; the
+    # model's 0.1 ms rms is the 125 Hz mice's read lead, 1 kHz mice's is 72 us)
+    result, z, true, intervals = framed_errors
+    config = replace(result.config.nominal.estimator, distance_noise_mm_per_sqrt_m=0.0)
+    noise = CountNoise(config, Geometry.from_params(result.true_params).counts_per_mm)
+    a = np.abs(true)
+    sel = (a >= lo) & (a < hi)
+    assert sel.sum() > 500
+    emp = float(np.mean((z - true)[sel] ** 2))
+    model = np.array([noise.variance(true[k], z[k], None, 0.008, intervals)
+                      for k in range(len(z))])
+    mod = float(np.mean(model[sel]))
+    # at speed the timing term dominates, and the model's 0.1 ms is the 125 Hz mice's
+    # read lead, where these 1 kHz mice's is 72 us: (0.72)^2 of its variance
+    lower = 0.45 if lo >= 20.0 else 0.6
+    assert lower * mod <= emp <= 1.4 * mod, (emp, mod)
+
+
+def test_lsq_keeps_the_counts_sum_exact_at_1_ms_frames() -> None:
+    # GIVEN a long constant arc at 1 ms frames (counts of 0-3 per frame, each quantised),
+    # THEN lsq's end heading is the counts' own to a fraction of a count: its weights
+    # move slowly, so consecutive frames' quantisation errors cancel (weights from each
+    # frame's own counts let the pose random-walk by a fraction of a count per frame)
+    p = robot(frame_period_s=0.001)
+    tw = np.tile([150.0, 40.0, 0.5], (20000, 1))
+    run = make_run(p, tw, 0.001, rng=np.random.default_rng(1), hold=True)
+    est = make_estimator(Method.LSQ, p)
+    for f in run.frames:
+        res = est.update(f)
+    lever_count = 0.0635 / 104.0  # rad: one count across the sensors' 104 mm baseline
+    assert abs(res.pose.phi_rad - run.truth[-1, 2]) < 2.0 * lever_count
+    assert math.hypot(res.pose.x_mm - run.truth[-1, 0], res.pose.y_mm - run.truth[-1, 1]) < 1.0
+
+
+@pytest.mark.parametrize(("key", "replacement"), [
+    ("accel_psd_mm2_s3", "max_accel_mm_s2"),
+    ("scale_noise_rms", "scale_ripple_rms"),
+    ("distance_noise_count2_per_count", "distance_noise_mm_per_sqrt_m"),
+    ("asynchrony_gain", "poll_interpolation_gain"),
+])
+def test_a_key_of_an_earlier_version_names_what_replaced_it(key: str, replacement: str) -> None:
+    text = "\n".join(
+        f'[[sensor]]\nx_mm = {x}\ny_mm = {y}\norientation_deg = {o}\nres_x_mm = 0.0635\n'
+        f'res_y_mm = 0.0635\n' for x, y, o in ((0, 60, 0), (-52, -30, 120), (52, -30, 240))
+    ) + f"\n[estimator]\n{key} = 1.0\n"
+    with pytest.raises(InputError, match=replacement) as err:
+        parse_params(text, "old.toml")
+    assert err.value.line is not None and key in str(err.value)
