@@ -483,7 +483,9 @@ class EkfOdometry:
         self._ratios_buf = np.zeros(N_SENSORS)
         self._out_buf = np.zeros(kn.N_OUT)
         self._prev_buf = np.zeros(2 * N_SENSORS)
+        # read-only like the framer's (devices.framer), so that numba compiles one kernel
         self._default_intervals = np.full(N_SENSORS, nz.interval_s)
+        self._default_intervals.flags.writeable = False
         self._no_filter = np.zeros(N_SENSORS)
         self._all3 = np.ones(N_SENSORS, dtype=bool)
 
