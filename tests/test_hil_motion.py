@@ -40,7 +40,11 @@ Tolerances (stated once, used below):
   only the framer's timer flushes differ);
 - unplugged run vs an uninterrupted run of the same motion, the worse of the clean rig run
   and the host replay of the unplugged run's injected motion with every mouse (the two
-  rig runs' stalls differ): error <= 2 x + 1 mm / 0.1 deg (the floor: a few counts).
+  rig runs' stalls differ): error <= 2 x + 3 mm / 0.3 deg. The heading floor is the two
+  remaining mice's timing: their reports are mis-timed against each other by up to a poll
+  (1.6 mm of travel, 25 counts, on a 104 mm baseline), which the three mice of the clean run
+  average out and two cannot (tests/test_unplug_timing.py measures it on the host); the
+  position floor is that heading over the arc's 566 mm chord.
 
 The host's stalls are this VM's: it pauses every 0.5 s for 15-130 ms (a 1 ms sleep of an
 idle, memory-locked process wakes that late; not DAMON, measured with it off), so a run
@@ -100,6 +104,11 @@ UNPLUG_AT_S, REPLUG_AT_S = 4.0, 7.3
 RIG_JITTER_S = 0.008 / math.sqrt(12.0)
 POS_FACTOR, POS_FLOOR_MM = 2.0, 8.0
 PHI_FACTOR, PHI_FLOOR_DEG = 2.0, 1.0
+# the unplugged run against the uninterrupted one: a heading floor of 0.3 deg, which two mice
+# mis-timed against each other by the rig's polls need (measured on the host emulation of
+# the rig's timing: tests/test_unplug_timing.py), and the position it moves over the
+# arc's 566 mm chord after the unplug, 3 mm
+UNPLUG_POS_FLOOR_MM, UNPLUG_PHI_FLOOR_DEG = 3.0, 0.3
 # a pause of the whole injected motion longer than this disturbs the run (see "Tolerances")
 LONG_PAUSE_S = 0.05
 
@@ -518,9 +527,17 @@ def test_unplug_pose_error_stays_within_twice_the_uninterrupted_run(motion_run):
     with _expected_to_fail_if_disturbed(r, "clean", "unplug"):
         for key in ("errors", "live_errors"):
             got = r["unplug"][key]
-            # THEN within 2x of it (+ 1 mm / 0.1 deg: a few counts)
-            assert np.all(got[:, 0] <= 2.0 * reference[:, 0] + 1.0), (key, got, reference)
-            assert np.all(got[:, 1] <= 2.0 * reference[:, 1] + 0.1), (key, got, reference)
+            # THEN within 2x of it, plus the floors
+            assert np.all(got[:, 0] <= 2.0 * reference[:, 0] + UNPLUG_POS_FLOOR_MM), (
+                key,
+                got,
+                reference,
+            )
+            assert np.all(got[:, 1] <= 2.0 * reference[:, 1] + UNPLUG_PHI_FLOOR_DEG), (
+                key,
+                got,
+                reference,
+            )
 
 
 def test_event_to_pose_latency_on_the_rig_and_figures(motion_run):
