@@ -29,11 +29,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one BLAS thread a process: the processes share cores
 
 import argparse  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from dataclasses import replace  # noqa: E402
-from multiprocessing import Pool  # noqa: E402
 
 import numpy as np  # noqa: E402
 from common import (  # noqa: E402
@@ -58,6 +56,7 @@ from families import (  # noqa: E402
 
 from devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
 from estimator.methods import Decision, Gate, Method  # noqa: E402
+from trimouse.work_pool import map_in_processes  # noqa: E402
 
 # Expensive families first, so the pool's last jobs are short ones.
 _COST = {"long": 10.0, "agile-1ms": 2.5}
@@ -71,16 +70,8 @@ def run_families(names: list[str], seeds: int, jobs: int) -> dict[str, list[Driv
     work = sorted(((f, s) for f in names for s in range(seeds)),
                   key=lambda j: -_COST.get(j[0], 1.0))
     out: dict[str, list[DriveScore]] = defaultdict(list)
-    t0 = time.monotonic()
-    tty = sys.stderr.isatty()
-    with Pool(jobs) as pool:
-        for n, res in enumerate(pool.imap_unordered(_job, work), 1):
-            out[res.family].append(res)
-            if tty:  # a progress line on a terminal only
-                print(f"\r  {n}/{len(work)} drives, {time.monotonic() - t0:.0f} s", end="",
-                      file=sys.stderr, flush=True)
-    if tty:
-        print(file=sys.stderr)
+    for res in map_in_processes(_job, work, workers=jobs, desc="drives", unit="drive"):
+        out[res.family].append(res)
     for v in out.values():
         v.sort(key=lambda d: d.seed)
     return out

@@ -14,7 +14,8 @@ from devices.framer import frames_from_items  # noqa: E402
 from devices.simulator import SimConfig, simulate  # noqa: E402
 from estimator.methods import Gate, Method, StepResult, make_estimator  # noqa: E402
 from estimator.params import RobotParams  # noqa: E402
-from estimator.records import Frame  # noqa: E402
+from estimator.records import Frame, FrameBatch  # noqa: E402
+from estimator.step_batch import run_batch  # noqa: E402
 
 METHODS = (Method.THESIS, Method.LSQ, Method.EKF)
 
@@ -47,13 +48,10 @@ def estimate(method: Method, sim: Sim, *, gate: Gate | None = None, params=None,
     params = params or sim.params
     est = make_estimator(method, params, gate=gate or default_gate(method),
                          self_calibration=self_calibration)
-    out = np.zeros((len(sim.frames), 4))
-    steps: list[StepResult] = []
-    for k, f in enumerate(sim.frames):
-        r = est.update(f)
-        out[k] = (r.pose.t_s, r.pose.x_mm, r.pose.y_mm, r.pose.phi_rad)
-        if keep:
-            steps.append(r)
+    # the batch path (estimator.step_batch): the per-frame results, to the bit, compiled
+    batch = run_batch(est, FrameBatch.from_frames(sim.frames))
+    out = np.column_stack([batch.t_s, batch.pose]) if len(sim.frames) else np.zeros((0, 4))
+    steps: list[StepResult] = list(batch.steps()) if keep else []
     return out, steps, est
 
 

@@ -7,8 +7,12 @@ stamp (the kernel's CLOCK_MONOTONIC time on a real reader) to the moment the pip
 the first pose whose frame includes it (the first frame with end >= the report's time).
 Printed per stream and method: median and p99 in ms, the ratio to the baseline method (the
 thesis's closed form, the cheapest estimator, measured in the same run), and the framer's
-designed hold-back (a frame is released once no later report can reach it, 1.5 x the
-slowest report interval + one frame after its end), which is most of the latency by design.
+bound for a silent mouse. A frame is released once no later report can reach it: when every
+mouse has reported at or after its end (each one's next report covers a window from its
+last on), which for three mice polled at 1 kHz is well within a poll; or, when a mouse is
+silent, once the stream's time has passed the frame's end by 1.5 x the slowest report
+interval + one frame (the bound printed), the most a silent mouse's next report reaches
+back.
 
 Streams: simulated runs (125 Hz mice with 8 ms frames, the xHCI default; 1 kHz mice with
 1 ms frames), and optionally a recording from the QEMU rig (``--recording``, e.g.
@@ -78,7 +82,7 @@ def recorded(path: str, params_path: str, seconds: float) -> tuple[list, RobotPa
     return [i for i in items if i.t_s <= start + seconds], load_params(params_path)
 
 
-def hold_back_ms(params: RobotParams, items: list[SourceItem]) -> float:
+def silent_bound_ms(params: RobotParams, items: list[SourceItem]) -> float:
     interval = params.estimator.report_interval_s
     if not interval:
         t = {}
@@ -129,7 +133,7 @@ def main() -> None:
     print(f"event-to-pose latency, streams played in real time ({args.seconds:g} s each)")
     print(
         f"  {'stream':48s} {'method':7s} {'reports':>7s} {'median ms':>9s} {'p99 ms':>8s} "
-        f"{'x base':>6s} {'p99 x base':>10s} {'hold-back ms':>12s}"
+        f"{'x base':>6s} {'p99 x base':>10s} {'silent bound ms':>15s}"
     )
     for label, items, params in streams:
         base = base99 = None
@@ -139,7 +143,7 @@ def main() -> None:
             base, base99 = base or med, base99 or p99
             print(
                 f"  {label:48s} {method.value:7s} {len(lat):7d} {med:9.2f} {p99:8.2f} "
-                f"{med / base:6.2f} {p99 / base99:10.2f} {hold_back_ms(params, items):12.1f}"
+                f"{med / base:6.2f} {p99 / base99:10.2f} {silent_bound_ms(params, items):15.1f}"
             )
 
 

@@ -1,35 +1,67 @@
-"""Speed benchmark: frames per second on one core, moving and standing, EKF beside lsq
-and the thesis method, on the same simulated frames in the same run.
+"""Speed benchmark, one run: the whole replay of a 600 s log of three 1 kHz mice (the
+``long`` drive, 1.25 M reports), per method, on the columnar path against the streaming
+path and against the thesis method; the cost of each stage; peak memory; and the
+estimators alone, frame by frame.
 
-    .venv/bin/python benchmarks/speed.py [--profile]
+    .venv/bin/python benchmarks/speed.py [--quick] [--hour] [--log DIR] [--profile]
 
-Estimator alone: moving = a random drive (simulator, flat); standing = the same number
-of all-zero frames. Cost per second of log = (1 / fps) * frames per second of log.
+- whole replay, in process: ``trimouse.pipeline.replay_to_files`` (reports CSV -> TUM file),
+  best of 3, as x real time; the streaming path (``stream_steps``, the live pipeline's
+  frame by frame, with the same TUM lines written) once, beside it (``--quick`` skips it for
+  the slow methods);
+- the command: ``trimouse replay`` as a user runs it (a fresh interpreter: imports,
+  numba's cache), wall time and peak RSS of that process; and the same on a one-row log
+  (what every command pays before its first report);
+- stages, in ns per report: read (polars, the columns), frame (the compiled framer),
+  estimate (the compiled batch path), write (the TUM text);
+- ``--hour``: the command on a 1 h log (the 600 s log six times, end to end): memory flat
+  in the log's length.
 
-Whole replay (what a user pays per second of log): reports CSV -> framer -> estimator,
-on the random drive's reports and on a log of the same robot standing for 60 s (its
-mice send nothing; the framer still makes every frame), timed end to end.
-
-``--profile`` prints the EKF's cProfile top entries (where the time goes).
+The log is simulated once (``trimouse simulate long --seed 3``, ~2 min) into
+``benchmarks/.cache/long600`` and reused; ``--log DIR`` takes another one.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import io
+import json
+import os
 import pstats
-import tempfile
+import shutil
+import subprocess
+import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from common import run_sim, table
 
-from devices.framer import Framer
-from devices.reports_csv import ReportsCsvSource, write_reports_csv
+from devices.columnar_framer import ColumnarFramer
+from devices.reports_csv import ReportsCsvSource
+from devices.reports_csv_columns import read_columns
 from devices.simulator import SimConfig
-from estimator.methods import Gate, Method, make_estimator
-from estimator.records import Frame, Report
+from devices.tum import tum_line
+from estimator.methods import Gate, Method, default_gate, make_estimator
+from estimator.params import RobotParams
+from estimator.params_toml import load_params
+from estimator.records import Frame
+from estimator.step_batch import run_batch
+from trimouse.pipeline import replay_to_files, stream_steps
+from trimouse.sidecars import write_tum_rows
+
+REPO = Path(__file__).resolve().parents[1]
+CACHE = REPO / "benchmarks" / ".cache"
+PY = sys.executable
+# (label, method, frame period): the thesis's own method first, the baseline of the ratios
+CONFIGS = (
+    ("thesis, 8 ms frames", Method.THESIS, 0.008),
+    ("ekf, 8 ms frames", Method.EKF, 0.008),
+    ("ekf, 1 ms frames", Method.EKF, 0.001),
+    ("lsq, 8 ms frames", Method.LSQ, 0.008),
+)
 
 
 def fps(method: Method, params, frames, repeat: int = 3, **kw) -> float:
@@ -49,50 +81,196 @@ def fps(method: Method, params, frames, repeat: int = 3, **kw) -> float:
     return len(frames) / best
 
 
-def replay_seconds(path, params, method: Method, **kw) -> float:
-    """Wall time of a whole replay of a reports CSV (best of 3)."""
+def the_log(path: str | None) -> Path:
+    """The benchmark's log directory (reports.csv, params.toml): simulated once, cached."""
+    if path:
+        return Path(path)
+    out = CACHE / "long600"
+    if not (out / "reports.csv").exists():
+        print(f"simulating the 600 s log into {out} (once)", file=sys.stderr)
+        tmp = CACHE / "long600.part"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        cmd = [PY, "-m", "trimouse", "simulate", "long", "--seed", "3", "--out", str(tmp)]
+        subprocess.run(cmd, cwd=REPO, check=True)
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.rename(out)
+    return out
+
+
+def with_period(params: RobotParams, period: float) -> RobotParams:
+    return replace(params, estimator=replace(params.estimator, frame_period_s=period))
+
+
+def columnar_s(log: Path, params: RobotParams, method: Method, out: Path, repeat: int) -> float:
     best = float("inf")
-    for _ in range(3):
+    for _ in range(repeat):
         t0 = time.perf_counter()
-        framer = Framer(params.estimator.frame_period_s)
-        est = None
-        for frame in framer.frames(ReportsCsvSource(path)):
-            if est is None:
-                est = make_estimator(method, params, start_time_s=frame.t_start_s, **kw)
-            est.update(frame)
+        replay_to_files(log, params, out, method=method, gate=default_gate(method))
         best = min(best, time.perf_counter() - t0)
     return best
 
 
-def whole_replay_table(sim) -> str:
-    with tempfile.TemporaryDirectory() as tmp:
-        moving_csv = Path(tmp) / "moving.csv"
-        write_reports_csv(moving_csv, sim.result.reports)
-        moving_s = sim.result.reports[-1].t_s - sim.result.reports[0].t_s
-        standing_csv = Path(tmp) / "standing.csv"
-        standing_s = 60.0
-        write_reports_csv(standing_csv, [Report(0.0, 1, 1, 0), Report(standing_s, 1, -1, 0)])
-        rows = []
-        for method, kw in [(Method.THESIS, {}), (Method.LSQ, {}), (Method.EKF, {})]:
-            per_moving = replay_seconds(moving_csv, sim.params, method, **kw) / moving_s
-            per_standing = replay_seconds(standing_csv, sim.params, method, **kw) / standing_s
-            rows.append(
-                [
-                    method.value,
-                    f"{1e3 * per_moving:.2f}",
-                    f"{1e3 * per_standing:.3f}",
-                    f"{per_moving / per_standing:.1f}",
-                ]
-            )
-    return table(
-        rows, ["method", "ms CPU per s of log, moving", "standing", "standing / moving cost ratio"]
+def streaming_s(log: Path, params: RobotParams, method: Method) -> float:
+    t0 = time.perf_counter()
+    with open(os.devnull, "w") as sink:
+        for step in stream_steps(ReportsCsvSource(log), params, method, default_gate(method)):
+            sink.write(tum_line(step.pose))
+    return time.perf_counter() - t0
+
+
+def stages_ns(log: Path, params: RobotParams, method: Method, n_reports: int) -> list[float]:
+    """read, frame, estimate, write: ns per report, each stage alone on the one before's
+    output (held in memory)."""
+    t0 = time.perf_counter()
+    columns = list(read_columns(log))
+    t1 = time.perf_counter()
+    framer = ColumnarFramer(params.estimator.frame_period_s)
+    batches = [framer.push(c) for c in columns] + [framer.finish()]
+    t2 = time.perf_counter()
+    est = make_estimator(
+        method, params, gate=default_gate(method), start_time_s=float(batches[0].t_start_s[0])
+    )
+    steps = [run_batch(est, b) for b in batches if len(b)]
+    t3 = time.perf_counter()
+    sink = io.StringIO()
+    for st in steps:
+        write_tum_rows(sink, st.t_s, st.pose)
+    t4 = time.perf_counter()
+    return [1e9 * d / n_reports for d in (t1 - t0, t2 - t1, t3 - t2, t4 - t3)]
+
+
+def readers_s(log: Path) -> list[list[str]]:
+    """The reports CSV read whole into columns: polars (the replay's reader, with its
+    checks) against numpy's C reader (``loadtxt``), best of 3 each."""
+    rows = []
+    for name, read in (
+        ("polars, chunks, checked (devices.reports_csv_columns)", lambda: list(read_columns(log))),
+        (
+            "numpy.loadtxt, whole file",
+            lambda: np.loadtxt(log, delimiter=",", comments="#", skiprows=2, dtype=float),
+        ),
+    ):
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            read()
+            best = min(best, time.perf_counter() - t0)
+        rows.append([name, f"{best:.2f}"])
+    return rows
+
+
+def command(log: Path, params_path: Path, out: Path, *extra: str) -> tuple[float, float]:
+    """``trimouse replay`` in a fresh interpreter: (wall s, peak RSS MB of that process),
+    launched by benchmarks/peak_rss.py (so the peak is the command's, not this process's)."""
+    cmd = [PY, "-m", "trimouse", "replay", str(log), "--params", str(params_path)]
+    cmd += ["--out", str(out), *extra]
+    launcher = [PY, str(REPO / "benchmarks" / "peak_rss.py"), *cmd]
+    run = json.loads(subprocess.run(launcher, cwd=REPO, capture_output=True, check=True).stdout)
+    if run["rc"] != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed: {run['stderr']}")
+    return run["wall_s"], run["peak_rss_mb"]
+
+
+def hour_log(log: Path) -> Path:
+    """The 600 s log six times end to end (each copy shifted past the last): 1 h."""
+    out = CACHE / "hour.csv"
+    if out.exists():
+        return out
+    import polars as pl
+
+    df = pl.read_csv(log, comment_prefix="#")
+    span = float(df["t"].max() - df["t"].min()) + 1.0
+    pl.concat([df.with_columns(pl.col("t") + k * span) for k in range(6)]).write_csv(
+        out, float_precision=None
+    )
+    return out
+
+
+def whole_replay(args: argparse.Namespace) -> None:
+    log_dir = the_log(args.log)
+    log, params_path = log_dir / "reports.csv", log_dir / "params.toml"
+    params = load_params(params_path)
+    n = sum(1 for line in open(log, "rb") if line[:1].isdigit())
+    seconds = _span_s(log)
+    print(f"log: {log} ({n:,} reports, {seconds:.0f} s, {log.stat().st_size / 1e6:.0f} MB)")
+    out = CACHE / "speed.tum"
+    rows, base = [], None
+    stage_rows = []
+    for label, method, period in CONFIGS:
+        p = with_period(params, period)
+        slow = method is Method.LSQ
+        col = columnar_s(log, p, method, out, 1 if slow else 3)
+        stream = None if (args.quick and (slow or period < 0.008)) else streaming_s(log, p, method)
+        base = base or col
+        rows.append(
+            [
+                label,
+                f"{col:.2f}",
+                f"{seconds / col:,.0f}",
+                f"{col / base:.2f}",
+                "-" if stream is None else f"{stream:.1f}",
+                "-" if stream is None else f"{stream / col:.1f}",
+            ]
+        )
+        stage_rows.append([label, *(f"{v:,.0f}" for v in stages_ns(log, p, method, n))])
+    print("\nwhole replay in process (reports CSV -> TUM file), one core:")
+    print(
+        table(
+            rows,
+            ["", "columnar s", "x real time", "/ thesis", "streaming s", "streaming / columnar"],
+        )
+    )
+    print("\nreading the reports CSV into columns, s:")
+    print(table(readers_s(log), ["reader", "s"]))
+    print("\nstages, ns per report:")
+    print(table(stage_rows, ["", "read", "frame", "estimate", "write"]))
+    tiny = CACHE / "one_row.csv"
+    tiny.write_text("t,sensor,dx,dy\n0.001,1,1,0\n")
+    cmd_rows = []
+    for label, method, period in CONFIGS[:3]:
+        extra = ["--method", method.value, "--frame-period-s", str(period)]
+        wall, rss = command(log, params_path, out, *extra)
+        wall0, rss0 = command(tiny, params_path, out, *extra)
+        cmd_rows.append(
+            [label, f"{wall:.2f}", f"{seconds / wall:,.0f}", f"{rss:.0f}", f"{wall0:.2f}",
+             f"{rss0:.0f}"]
+        )  # fmt: skip
+    if args.hour:
+        hour = hour_log(log)
+        wall, rss = command(hour, params_path, out)
+        cmd_rows.append(
+            ["ekf, 8 ms frames, 1 h log", f"{wall:.2f}", f"{6 * seconds / wall:,.0f}",
+             f"{rss:.0f}", "", ""]
+        )  # fmt: skip
+    print("\nthe command (`trimouse replay`, a fresh interpreter):")
+    print(
+        table(
+            cmd_rows,
+            ["", "wall s", "x real time", "peak RSS MB", "one-row log: wall s", "peak RSS MB"],
+        )
     )
 
 
+def _span_s(log: Path) -> float:
+    with open(log, "rb") as f:
+        first = last = None
+        for line in f:
+            if line[:1].isdigit():
+                first = first or line
+                last = line
+    return float(last.split(b",")[0]) - float(first.split(b",")[0])
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--profile", action="store_true")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="no streaming replay of the slow ones")
+    ap.add_argument("--hour", action="store_true", help="also the command on a 1 h log")
+    ap.add_argument("--log", metavar="DIR", help="another log (reports.csv, params.toml)")
+    ap.add_argument("--profile", action="store_true", help="the EKF's cProfile top entries")
     args = ap.parse_args()
+    whole_replay(args)
+    print("\nthe estimators alone, frame by frame (the streaming path):")
     sim = run_sim("random", SimConfig.for_surface("flat"), 3)
     moving = [f for f in sim.frames if f.moving][:4000]
     dt = sim.params.estimator.frame_period_s
@@ -135,8 +313,6 @@ def main() -> None:
             ],
         )
     )
-    print("\nwhole replay (reports CSV -> framer -> estimator):")
-    print(whole_replay_table(sim))
     if args.profile:
         est = make_estimator(Method.EKF, sim.params)
         pr = cProfile.Profile()

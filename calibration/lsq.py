@@ -81,7 +81,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calibration.manifest import Manifest, Run, iter_reports
-from devices.framer import Framer
+from devices.source_columns import frame_batches
 from estimator import kinematics
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS
@@ -150,19 +150,13 @@ class LsqResult:
 
 
 def frame_run(run: Run, frame_period_s: float) -> RunData:
-    """Frame a run's reports; keep the frames where something moved."""
-    framer = Framer(frame_period_s)
-    counts, present = [], []
-    for fr in framer.frames(iter_reports(run.file)):
-        if not fr.moving or fr.present.sum() < 2:
-            continue
-        counts.append(fr.counts.reshape(6))
-        present.append(fr.present.copy())
-    return RunData(
-        run=run,
-        counts=np.array(counts, dtype=float).reshape(-1, 6),
-        present=np.array(present, dtype=bool).reshape(-1, 3),
-    )
+    """Frame a run's reports; keep the frames where something moved (and two sensors saw)."""
+    counts, present = [np.zeros((0, 6))], [np.zeros((0, 3), dtype=bool)]
+    for frames in frame_batches(iter_reports(run.file), frame_period_s):
+        keep = np.any(frames.counts != 0.0, axis=1) & (frames.present.sum(axis=1) >= 2)
+        counts.append(frames.counts[keep])
+        present.append(frames.present[keep])
+    return RunData(run=run, counts=np.concatenate(counts), present=np.concatenate(present))
 
 
 # ---------------------------------------------------------------------------------------

@@ -13,9 +13,11 @@ poll window, not of an instant, so the framer
    proportion to the overlap, so the sum of counts over frames equals the sum over
    reports exactly (the last share gets the remainder; up to float rounding, ~1e-12);
 4. emits frame k, covering :math:`(t_0 + kT_f,\ t_0 + (k+1)T_f]`, once no later report can
-   still reach it: when the stream's time (its latest report, status or
-   :class:`estimator.records.Watermark`) has passed its end by
-   :math:`1.5\max_i T_i + T_f`.
+   still reach it: when every mouse, connected, has reported at or after its end (each
+   one's next window starts at its last report), or else when the stream's time (its
+   latest report, status or :class:`estimator.records.Watermark`) has passed its end by
+   :math:`1.5\max_i T_i + T_f` (a silent mouse's next window reaches back at most
+   :math:`1.5\,T_i`).
 
 Timing tolerance: where a mouse's reports are spread over their window, the frame's
 counts equal the true motion of the frame to within the motion of one report interval's
@@ -170,7 +172,7 @@ class Framer:
             horizon = now_s
         else:
             lag = 1.5 * max(m.value_s for m in self.meters) + self.frame_period_s
-            horizon = now_s - lag
+            horizon = max(now_s - lag, self._heard_up_to())
         while self._frame_end(self._next_k) <= horizon + 1e-12 or (
             final and self._frame_start(self._next_k) < now_s
         ):
@@ -178,6 +180,15 @@ class Framer:
             self._next_k += 1
 
     # -- internals -------------------------------------------------------------------
+    def _heard_up_to(self) -> float:
+        """The time every mouse has reported up to, when all are connected and have
+        reported: the next report of each covers a window from its last report on, so no
+        frame ending by then can change (-inf otherwise: the time rule decides)."""
+        last = self._last_report_t
+        if not all(self._connected) or None in last:
+            return -math.inf
+        return min(last)  # type: ignore[type-var]
+
     def _interval_array(self) -> np.ndarray:
         out = np.array([m.value_s for m in self.meters])
         out.flags.writeable = False

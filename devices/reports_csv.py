@@ -86,6 +86,111 @@ def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
     return SensorStatus(t, sensor, connected, dropped, "" if reason == "-" else reason)
 
 
+class RowParser:
+    """The rows of a reports CSV, validated one by one, resumable: :meth:`parse` takes the
+    file's lines from any line on (its state, the header's columns and the last time, is
+    kept), so a reader of whole chunks (devices.reports_csv_columns) hands a chunk it
+    cannot take in one go to the same rules, and refuses it with the same message."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.columns: dict[str, int] | None = None
+        self.width = 0
+        self.last_t = -math.inf
+
+    def finish(self) -> None:
+        """At the file's end: a file without a header is refused."""
+        if self.columns is None:
+            raise InputError(
+                self.path, "empty file: no header 't,sensor,dx,dy'", line=1, field="header"
+            )
+
+    def parse(self, lines: Iterable[str], first_line: int) -> Iterator[SourceItem]:
+        """The items of ``lines``, the first of which is the file's line ``first_line``."""
+        path = self.path
+        line_number = first_line - 1
+        try:
+            for line_number, raw in enumerate(lines, start=first_line):
+                line = raw.strip()
+                if not line:
+                    continue
+                if line.startswith("#"):
+                    if line.startswith(STATUS_PREFIX) and self.columns is not None:
+                        yield self._status(line, line_number)
+                    continue
+                if self.columns is None:
+                    self._header(line, line_number)
+                    continue
+                yield self._report(line.split(","), line_number)
+        except UnicodeDecodeError:
+            raise InputError(path, "not a text file", line=line_number + 1) from None
+
+    def _status(self, line: str, line_number: int) -> SensorStatus:
+        status = _parse_status(line, self.path, line_number)
+        if status.t_s < self.last_t:
+            raise InputError(self.path, "time goes backwards", line=line_number, field="t")
+        _refuse_leap(status.t_s, self.last_t, self.path, line_number)
+        self.last_t = status.t_s
+        return status
+
+    def _header(self, line: str, line_number: int) -> None:
+        names = [c.strip() for c in line.split(",")]
+        missing = [c for c in REQUIRED_COLUMNS if c not in names]
+        if missing:
+            raise InputError(
+                self.path,
+                f"header lacks column(s) {', '.join(missing)} (found: {line!r})",
+                line=line_number,
+                field="header",
+            )
+        self.columns = {name: names.index(name) for name in REQUIRED_COLUMNS}
+        self.width = max(self.columns.values()) + 1
+
+    def _report(self, cells: list[str], line_number: int) -> Report:
+        path, columns = self.path, self.columns
+        assert columns is not None
+        if len(cells) < self.width:
+            present = len(cells)
+            lacking = [n for n, i in columns.items() if i >= present]
+            raise InputError(
+                path,
+                f"row has {present} column(s), missing {', '.join(lacking)}",
+                line=line_number,
+                field=lacking[0],
+            )
+        t_text = cells[columns["t"]].strip()
+        try:
+            t = float(t_text)
+        except ValueError:
+            raise InputError(
+                path, f"not a number: {t_text!r}", line=line_number, field="t"
+            ) from None
+        if not math.isfinite(t):
+            raise InputError(
+                path, f"time must be finite, got {t_text}", line=line_number, field="t"
+            )
+        if t < self.last_t:
+            raise InputError(
+                path,
+                f"time goes backwards ({t!r} after {self.last_t!r})",
+                line=line_number,
+                field="t",
+            )
+        _refuse_leap(t, self.last_t, path, line_number)
+        self.last_t = t
+        sensor_text = cells[columns["sensor"]].strip()
+        if sensor_text not in ("1", "2", "3"):
+            raise InputError(
+                path,
+                f"sensor must be 1, 2 or 3, got {sensor_text!r}",
+                line=line_number,
+                field="sensor",
+            )
+        dx = _parse_int(cells[columns["dx"]], path, line_number, "dx")
+        dy = _parse_int(cells[columns["dy"]], path, line_number, "dy")
+        return Report(t, int(sensor_text), dx, dy)
+
+
 class ReportsCsvSource(SourceBase):
     """A reports CSV file as a :class:`devices.source.ReportSource` (streamed, validated)."""
 
@@ -109,84 +214,9 @@ class ReportsCsvSource(SourceBase):
 
     @staticmethod
     def _rows(handle: Iterable[str], path: Path) -> Iterator[SourceItem]:
-        columns: dict[str, int] | None = None
-        width = 0
-        last_t = -math.inf
-        line_number = 0
-        try:
-            for line_number, raw in enumerate(handle, start=1):
-                line = raw.strip()
-                if not line:
-                    continue
-                if line.startswith("#"):
-                    if line.startswith(STATUS_PREFIX) and columns is not None:
-                        status = _parse_status(line, path, line_number)
-                        if status.t_s < last_t:
-                            raise InputError(
-                                path, "time goes backwards", line=line_number, field="t"
-                            )
-                        _refuse_leap(status.t_s, last_t, path, line_number)
-                        last_t = status.t_s
-                        yield status
-                    continue
-                cells = line.split(",")
-                if columns is None:
-                    names = [c.strip() for c in cells]
-                    missing = [c for c in REQUIRED_COLUMNS if c not in names]
-                    if missing:
-                        raise InputError(
-                            path,
-                            f"header lacks column(s) {', '.join(missing)} (found: {line!r})",
-                            line=line_number,
-                            field="header",
-                        )
-                    columns = {name: names.index(name) for name in REQUIRED_COLUMNS}
-                    width = max(columns.values()) + 1
-                    continue
-                if len(cells) < width:
-                    present = len(cells)
-                    lacking = [n for n, i in columns.items() if i >= present]
-                    raise InputError(
-                        path,
-                        f"row has {present} column(s), missing {', '.join(lacking)}",
-                        line=line_number,
-                        field=lacking[0],
-                    )
-                t_text = cells[columns["t"]].strip()
-                try:
-                    t = float(t_text)
-                except ValueError:
-                    raise InputError(
-                        path, f"not a number: {t_text!r}", line=line_number, field="t"
-                    ) from None
-                if not math.isfinite(t):
-                    raise InputError(
-                        path, f"time must be finite, got {t_text}", line=line_number, field="t"
-                    )
-                if t < last_t:
-                    raise InputError(
-                        path,
-                        f"time goes backwards ({t!r} after {last_t!r})",
-                        line=line_number,
-                        field="t",
-                    )
-                _refuse_leap(t, last_t, path, line_number)
-                last_t = t
-                sensor_text = cells[columns["sensor"]].strip()
-                if sensor_text not in ("1", "2", "3"):
-                    raise InputError(
-                        path,
-                        f"sensor must be 1, 2 or 3, got {sensor_text!r}",
-                        line=line_number,
-                        field="sensor",
-                    )
-                dx = _parse_int(cells[columns["dx"]], path, line_number, "dx")
-                dy = _parse_int(cells[columns["dy"]], path, line_number, "dy")
-                yield Report(t, int(sensor_text), dx, dy)
-        except UnicodeDecodeError:
-            raise InputError(path, "not a text file", line=line_number + 1) from None
-        if columns is None:
-            raise InputError(path, "empty file: no header 't,sensor,dx,dy'", line=1, field="header")
+        parser = RowParser(path)
+        yield from parser.parse(handle, 1)
+        parser.finish()
 
     def close(self) -> None:
         if self._handle is not None:

@@ -8,7 +8,7 @@ trimouse. An optional covariance sidecar is not part of TUM; see ``write_tum``.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -74,3 +74,19 @@ def read_tum(path: str | Path) -> np.ndarray:
     if len(out):
         out[:, 3] = np.unwrap(out[:, 3])
     return out
+
+
+_ROWS_PER_FORMAT = 4096  # rows formatted by one %-operation (one C call, not one per value)
+_TUM_ROW = "%.9f %.9f %.9f 0 0 0 %.12f %.12f\n"  # tum_line's formats, to the character
+
+
+def tum_rows(t_s: np.ndarray, pose: np.ndarray) -> Iterator[str]:
+    """:func:`tum_line` for rows of times ``t_s`` (N,) and poses ``pose`` (N, 3) (x_mm,
+    y_mm, phi_rad), as text blocks of many rows each."""
+    half = 0.5 * pose[:, 2]
+    table = np.column_stack(
+        [t_s, pose[:, 0] / MM_PER_M, pose[:, 1] / MM_PER_M, np.sin(half), np.cos(half)]
+    )
+    for start in range(0, len(table), _ROWS_PER_FORMAT):
+        block = table[start : start + _ROWS_PER_FORMAT]
+        yield (_TUM_ROW * len(block)) % tuple(block.ravel().tolist())

@@ -39,3 +39,25 @@ def numba_cache_usable(package_dir: str | None = None, home: str | None = None) 
     if "numba" in sys.modules:  # numba read its settings already
         sys.modules["numba"].config.CACHE_DIR = folder
     return True
+
+
+def load_numba_numpy_support() -> None:
+    """Load numba's numpy support (its CPU target's registries) without its BLAS check.
+
+    The check imports scipy.linalg (and through it numpy.f2py) to find BLAS for ``np.dot``
+    in compiled code, at the first compile or cache load of every process: about half a
+    second of every command's start. The kernels here use no BLAS (plain loops), so the
+    check is made to fail for that one import; where scipy.linalg is loaded already,
+    numba finds it as usual. Called by the kernel modules before their first compile.
+    """
+    if "numba.np.arraymath" in sys.modules:
+        return
+    key = "scipy.linalg.cython_blas"
+    hide = key not in sys.modules
+    if hide:
+        sys.modules[key] = None  # type: ignore[assignment]  # an import of it now fails
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if hide and sys.modules.get(key, 0) is None:
+            del sys.modules[key]

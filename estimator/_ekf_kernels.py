@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from estimator import numba_cache_usable
+from estimator import load_numba_numpy_support, numba_cache_usable
 from estimator.noise import INTERPOLATED as _INTERPOLATED
 from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
@@ -34,6 +34,8 @@ from estimator.state import S
 _CACHE = numba_cache_usable()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 
 from numba import njit  # noqa: E402
+
+load_numba_numpy_support()  # no BLAS check: half a second of every start (estimator)
 
 ACCEPTED = 0  # the frame is done: update, pose, health
 FALLBACK = 1  # only the process model was applied: the caller finishes the frame
@@ -58,9 +60,11 @@ _STEP_CAP = 4.0  # as EkfOdometry._watch_steps
 
 
 @njit(cache=_CACHE)
-def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
-    """out = a^{-1} for SPD a (n x n) via Cholesky; False if not PD."""
-    low = np.zeros((n, n))
+def cholesky_into(a, n, low):  # noqa: ANN001, ANN202
+    """The lower Cholesky factor of SPD a (n x n) into ``low`` (zeroed); False if not PD."""
+    for j in range(n):
+        for i in range(n):
+            low[j, i] = 0.0
     for j in range(n):
         d = a[j, j]
         for k in range(j):
@@ -74,6 +78,15 @@ def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
             for k in range(j):
                 v -= low[i, k] * low[j, k]
             low[i, j] = v / d
+    return True
+
+
+@njit(cache=_CACHE)
+def _chol_inv(a, n, out):  # noqa: ANN001, ANN202
+    """out = a^{-1} for SPD a (n x n) via Cholesky; False if not PD."""
+    low = np.empty((n, n))
+    if not cholesky_into(a, n, low):
+        return False
     # inverse of the lower factor
     li = np.zeros((n, n))
     for j in range(n):
@@ -97,6 +110,63 @@ _exp_jacobian = njit(cache=_CACHE)(exp_jacobian_into)  # the one definition, com
 
 
 @njit(cache=_CACHE)
+def calibration_into(x, k0, psi0, self_cal, rip_on, k, psi):  # noqa: ANN001, ANN202
+    """EkfOdometry._model.calibration: counts per mm ``k`` (3, 2) and orientations ``psi``
+    (3,) at the state, the floor ripple about its mean included when ``rip_on``."""
+    h_mean = (x[_RIP] + x[_RIP + 1] + x[_RIP + 2]) / 3.0 if rip_on else 0.0
+    for i in range(3):
+        la = x[_CAL + 3 * i] if self_cal else 0.0
+        lb = x[_CAL + 3 * i + 1] if self_cal else 0.0
+        h = x[_RIP + i] - h_mean if rip_on else 0.0
+        k[i, 0] = k0[i, 0] * math.exp(la + h) if (self_cal or rip_on) else k0[i, 0]
+        k[i, 1] = k0[i, 1] * math.exp(lb + h) if (self_cal or rip_on) else k0[i, 1]
+        psi[i] = psi0[i] + x[_CAL + 3 * i + 2] if self_cal else psi0[i]
+
+
+@njit(cache=_CACHE)
+def twist_matrix_into(k, psi, signs, jp, hv):  # noqa: ANN001, ANN202
+    """H_v (6, 3) into ``hv``: the counts per unit twist (EkfOdometry._model.twist_matrix)."""
+    for i in range(3):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        kx = k[i, 0]
+        ky = signs[i] * k[i, 1]
+        jx, jy = jp[i, 0], jp[i, 1]
+        hv[2 * i, 0] = kx * c
+        hv[2 * i, 1] = kx * s
+        hv[2 * i, 2] = kx * (c * jx + s * jy)
+        hv[2 * i + 1, 0] = -ky * s
+        hv[2 * i + 1, 1] = ky * c
+        hv[2 * i + 1, 2] = ky * (-s * jx + c * jy)
+
+
+@njit(cache=_CACHE)
+def se2_step(ux, uy, th, phi, fp, fu):  # noqa: ANN001, ANN202
+    """The pose's step by u = (ux, uy, th) from heading ``phi``: returns (dx, dy) of
+    estimator.se2.exp's body-frame increment and (cos, sin) of ``phi``; fills ``fp``
+    (3, 3) = d pose' / d pose and ``fu`` (3, 3) = d pose' / d u."""
+    if abs(th) < _SMALL_ANGLE:  # estimator.se2._sinc_terms
+        t2 = th * th
+        sa, sb = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
+    else:
+        half = 0.5 * th
+        sa, sb = math.sin(th) / th, 2.0 * math.sin(half) ** 2 / th
+    dx, dy = sa * ux - sb * uy, sb * ux + sa * uy
+    c, s = math.cos(phi), math.sin(phi)
+    for i in range(3):
+        for j in range(3):
+            fp[i, j] = 1.0 if i == j else 0.0
+    fp[0, 2] = -s * dx - c * dy
+    fp[1, 2] = c * dx - s * dy
+    ej = np.empty((3, 3))
+    _exp_jacobian(ux, uy, th, ej)
+    for j in range(3):
+        fu[0, j] = c * ej[0, j] - s * ej[1, j]
+        fu[1, j] = s * ej[0, j] + c * ej[1, j]
+        fu[2, j] = ej[2, j]
+    return dx, dy, c, s
+
+
+@njit(cache=_CACHE)
 def propagate_pose(x, p, dt, rip_on):  # noqa: ANN001, ANN202
     """Pose <- pose (+) exp(twist dt e^{-(g + h_mean)}), P <- F P F^T, symmetrised
     (EkfOdometry._propagate_pose)."""
@@ -106,25 +176,10 @@ def propagate_pose(x, p, dt, rip_on):  # noqa: ANN001, ANN202
         common += (x[_RIP] + x[_RIP + 1] + x[_RIP + 2]) / 3.0
     scale = math.exp(-common)
     ux, uy, th = x[_TW] * dt * scale, x[_TW + 1] * dt * scale, x[_TW + 2] * dt * scale
-    if abs(th) < _SMALL_ANGLE:
-        t2 = th * th
-        sa, sb = 1.0 - t2 / 6.0, th / 2.0 - th * t2 / 24.0
-    else:
-        half = 0.5 * th
-        sa, sb = math.sin(th) / th, 2.0 * math.sin(half) ** 2 / th
-    dx, dy = sa * ux - sb * uy, sb * ux + sa * uy
     phi = x[2]
-    c, s = math.cos(phi), math.sin(phi)
-    fp = np.eye(3)
-    fp[0, 2] = -s * dx - c * dy
-    fp[1, 2] = c * dx - s * dy
-    ej = np.empty((3, 3))
-    _exp_jacobian(ux, uy, th, ej)
+    fp = np.empty((3, 3))
     fu = np.empty((3, 3))  # d pose / d u
-    for j in range(3):
-        fu[0, j] = c * ej[0, j] - s * ej[1, j]
-        fu[1, j] = s * ej[0, j] + c * ej[1, j]
-        fu[2, j] = ej[2, j]
+    dx, dy, c, s = se2_step(ux, uy, th, phi, fp, fu)
     ft = np.empty((3, 3))
     ds = np.zeros(3)  # d pose / d(common log scale)
     for i in range(3):
@@ -199,26 +254,9 @@ def frame_step(  # noqa: ANN201, PLR0913
     # --- calibration (with the floor ripple) and the twist matrix H_v (6, 3)
     k = np.empty((3, 2))
     psi = np.empty(3)
-    h_mean = (x[_RIP] + x[_RIP + 1] + x[_RIP + 2]) / 3.0 if rip_on else 0.0
-    for i in range(3):
-        la = x[_CAL + 3 * i] if self_cal else 0.0
-        lb = x[_CAL + 3 * i + 1] if self_cal else 0.0
-        h = x[_RIP + i] - h_mean if rip_on else 0.0
-        k[i, 0] = k0[i, 0] * math.exp(la + h) if (self_cal or rip_on) else k0[i, 0]
-        k[i, 1] = k0[i, 1] * math.exp(lb + h) if (self_cal or rip_on) else k0[i, 1]
-        psi[i] = psi0[i] + x[_CAL + 3 * i + 2] if self_cal else psi0[i]
+    calibration_into(x, k0, psi0, self_cal, rip_on, k, psi)
     hv = np.empty((6, 3))
-    for i in range(3):
-        c, s = math.cos(psi[i]), math.sin(psi[i])
-        kx = k[i, 0]
-        ky = signs[i] * k[i, 1]
-        jx, jy = jp[i, 0], jp[i, 1]
-        hv[2 * i, 0] = kx * c
-        hv[2 * i, 1] = kx * s
-        hv[2 * i, 2] = kx * (c * jx + s * jy)
-        hv[2 * i + 1, 0] = -ky * s
-        hv[2 * i + 1, 1] = ky * c
-        hv[2 * i + 1, 2] = ky * (-s * jx + c * jy)
+    twist_matrix_into(k, psi, signs, jp, hv)
     # --- 1. process noise: twist within the robot's limits, calibration (per metre)
     qv = (cfg[C_AMAX] * dt) ** 2
     p[_TW, _TW] += qv

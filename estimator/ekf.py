@@ -141,7 +141,6 @@ product with the same gain, and is the reference the fast paths are tested again
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
@@ -159,15 +158,19 @@ from estimator.kinematics import Geometry
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
 from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, PoseSample
+from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
 from estimator.state import S
+from estimator.step_batch import StepBatch
 
 try:  # the per-frame kernels (estimator._ekf_kernels); without numba, the numpy path
     from estimator import _ekf_kernels as _kern
+    from estimator import _step_detector_kernels as _step_kern
 except ImportError:  # pragma: no cover - numba missing
-    _kern = None
+    _kern = _step_kern = None
 
 HAVE_NUMBA = _kern is not None
+from estimator.ekf_batch import update_batch as _update_batch  # noqa: E402 - uses _STEP_BLOCK
+
 _new_tuple = tuple.__new__
 _NO_DETAIL = GateRecord._field_defaults["detail"]
 _N_CALIB = S.dim_calib
@@ -194,6 +197,7 @@ _STEP_NSIGMA = 5.0  # a step: a similarity change beyond this many std of the st
 _STEP_OTHERS = 0.6  # the other sensors' similarity deviations, at most this share of it
 _STEP_COND = 0.05  # predicted-motion eigenvalue ratio for a per-axis (not isotropic) fit
 _STEP_CHUNKS = 5  # chunks per calib_step_window_s
+_RING_LEN, _RING_HEAD, _RING_QUIET_UNTIL = 0, 1, 2  # as _step_detector_kernels.R_*
 _CHANGE_MEMORY_S = 0.25  # time constant of the twist's recent change, for isolation
 _ISOLATION_FLOOR = 0.1  # the isolation's twist prior: at least this share of the limits
 _KEEP_ROWS = [np.array([r for r in range(2 * N_SENSORS) if r // 2 != i]) for i in range(N_SENSORS)]
@@ -406,10 +410,12 @@ class EkfOdometry:
         self._rho_idx = np.arange(S.residual.start, S.residual.stop)
         self._rip_idx = np.arange(S.ripple.start, S.ripple.stop)
         # states learnt from the parity relations alone (_calibration_gain)
-        self._learn_idx = np.concatenate([
-            np.arange(S.calib.start, S.calib.stop) if self_calibration else [],
-            self._rip_idx if self.ripple else [],
-        ]).astype(int)
+        self._learn_idx = np.concatenate(
+            [
+                np.arange(S.calib.start, S.calib.stop) if self_calibration else [],
+                self._rip_idx if self.ripple else [],
+            ]
+        ).astype(int)
         self._pair_dirs = pair_directions(self._model.positions)
         self.t_s = start_time_s
         self.health_failures = 0
@@ -428,12 +434,16 @@ class EkfOdometry:
         self._step_szz = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
         self._step_n = 0
         self._step_chunk_t0: float | None = None
-        self._step_chunks: deque = deque()
+        # the window's chunks: a ring of their block moments and blocks (close_chunk)
         self._step_n_chunks = _STEP_CHUNKS
+        self._ring_szz = np.zeros((_STEP_CHUNKS, 2 * N_SENSORS, 2 * N_SENSORS))
+        self._ring_blocks = np.zeros(_STEP_CHUNKS)
+        self._ring_st = np.array([0.0, 0.0, -math.inf])  # held, oldest's slot, quiet until
+        self.step_block_frames = _STEP_BLOCK
+        self.step_screen = (float(_STEP_BLOCK * _STEP_MIN_RATE) ** 2, _STEP_MIN)
         self._step_chunk_s = cfg.calib_step_window_s / _STEP_CHUNKS
         self._step_zsum = np.zeros(2 * N_SENSORS)
         self._step_blocks = 0
-        self._step_quiet_until = -math.inf
         self._backend = backend
         self._kf = None
         if backend == "filterpy":
@@ -549,6 +559,11 @@ class EkfOdometry:
             return self._step_kernel(frame, z, dt)
         return self._step(frame, z, dt)
 
+    def update_batch(self, frames: FrameBatch) -> StepBatch:
+        """Frames in a row, on the compiled batch path (estimator.ekf_batch): row j is what
+        :meth:`update` gives for frame j."""
+        return _update_batch(self, frames)
+
     def update_measurement(
         self, z: np.ndarray, h: np.ndarray, H: np.ndarray, R: np.ndarray
     ) -> float:
@@ -640,12 +655,21 @@ class EkfOdometry:
         if code != _kern.ACCEPTED:
             return self._step(frame, z, dt, predicted=True)
         self._prev_zhat_rate = prev
-        self.last_nis = float(out[_kern.O_NIS])
-        self.last_nis_dof = 2 * N_SENSORS
         steps = self.calibration_steps
         if cal and gk == 1 and all_present:
             self._watch_steps_tail(z, dt)
-        if self.calibration_steps != steps:
+        return self._accepted_result(frame, steps)
+
+    def _accepted_result(self, frame: Frame, steps_before: int) -> StepResult:
+        """The end of a frame the kernel accepted: health, the pose and the gate record
+        (``steps_before``: the calibration steps before the frame's step detector)."""
+        out = self._out_buf
+        gk = self._gate_kind
+        gate = self._gate
+        cal = self.self_calibration
+        self.last_nis = float(out[_kern.O_NIS])
+        self.last_nis_dof = 2 * N_SENSORS
+        if self.calibration_steps != steps_before:
             health_ok = self._health()  # a step changed P: the full check
         else:
             health_ok = self._health(bool(out[_kern.O_HEALTH]))
@@ -714,7 +738,11 @@ class EkfOdometry:
             p[S.calib, S.calib] += qc
 
     def _integrate_counts(
-        self, z: np.ndarray, dt: float, k: np.ndarray, hv: np.ndarray,
+        self,
+        z: np.ndarray,
+        dt: float,
+        k: np.ndarray,
+        hv: np.ndarray,
         interval_s: np.ndarray | None,
     ) -> np.ndarray:
         """Step 1b: the count residual integrates the frame's predicted counts, rho += H_v v
@@ -1053,6 +1081,11 @@ class EkfOdometry:
         """(G (6, 6), ks (6,)) at the current calibration: G z = each sensor's counts as
         predicted by the least-squares twist of the other two; ks z = the counts in mm in
         each sensor's right-handed frame."""
+        if self._fast:
+            g = np.empty((2 * N_SENSORS, 2 * N_SENSORS))
+            ks = np.empty(2 * N_SENSORS)
+            if _step_kern.step_maps(self.x, *self._k_args[:4], self.ripple, g, ks):
+                return g, ks
         kk, psi = self._model.calibration(self.x, True, self.ripple)
         hv = self._model.twist_matrix(kk, psi)
         g = np.zeros((2 * N_SENSORS, 2 * N_SENSORS))
@@ -1065,33 +1098,69 @@ class EkfOdometry:
         return g, ks
 
     def _close_step_chunk(self, t: float) -> None:
-        cfg = self.config
-        self._step_chunks.append((self._step_szz.copy(), self._step_blocks))
-        self._step_szz[:] = 0.0
+        """The end of a chunk: its moments into the window's ring, the screens, and when a
+        step is a candidate, its hypotheses (:meth:`_step_candidate`)."""
+        if self._fast:
+            candidate = _step_kern.close_chunk(
+                self._ring_szz, self._ring_blocks, self._ring_st, self._step_szz,
+                float(self._step_blocks), t, self.x, *self._k_args[:4], self.ripple,
+                *self.step_screen,
+                np.empty((2 * N_SENSORS, 2 * N_SENSORS)), np.empty(2 * N_SENSORS),
+            )  # fmt: skip
+        else:
+            candidate = self._close_chunk_numpy(t)
         self._step_blocks = 0
         self._step_chunk_t0 = t
-        n_win = self._step_n_chunks
-        while len(self._step_chunks) > n_win:
-            self._step_chunks.popleft()
-        if len(self._step_chunks) < n_win or t < self._step_quiet_until:
-            return
+        if candidate:
+            self._step_candidate(t)
+
+    def _window_chunks(self) -> tuple[np.ndarray, float]:
+        """The window's chunks' block moments, oldest first (n, 6, 6), and their blocks."""
+        ln, head = int(self._ring_st[_RING_LEN]), int(self._ring_st[_RING_HEAD])
+        order = [(head + c) % self._step_n_chunks for c in range(ln)]
+        return self._ring_szz[order], float(self._ring_blocks[order].sum())
+
+    def _close_chunk_numpy(self, t: float) -> bool:
+        """close_chunk (estimator._step_detector_kernels) on the numpy path."""
+        st, n_win = self._ring_st, self._step_n_chunks
+        ln, head = int(st[_RING_LEN]), int(st[_RING_HEAD])
+        if ln < n_win:
+            slot, ln = (head + ln) % n_win, ln + 1
+        else:
+            slot, head = head, (head + 1) % n_win
+        self._ring_szz[slot] = self._step_szz
+        self._ring_blocks[slot] = self._step_blocks
+        self._step_szz[:] = 0.0
+        st[_RING_LEN], st[_RING_HEAD] = ln, head
+        if ln < n_win or t < st[_RING_QUIET_UNTIL]:
+            return False
         g, ks = self._step_maps()
-        chunks = np.array([c_[0] for c_ in self._step_chunks])  # (n, 6, 6) block moments
-        n_blocks = sum(c_[1] for c_ in self._step_chunks)
-        tot = chunks.sum(axis=0)
-        q, den, _, _ = _similarities(tot, g, ks)
+        chunks, n_blocks = self._window_chunks()
+        q, den, _, _ = _similarities(chunks.sum(axis=0), g, ks)
         # enough motion: on average _STEP_MIN_RATE predicted counts per frame (smaller k)
         kmin = 1.0 / np.max(np.abs(ks).reshape(N_SENSORS, 2), axis=1)
         if np.any(den * kmin**2 < n_blocks * (_STEP_BLOCK * _STEP_MIN_RATE) ** 2):
-            return
+            return False
+        return bool(np.abs(q - 1.0).max() >= _STEP_MIN)  # smaller: left to the random walk
+
+    def _step_candidate(self, t: float) -> None:
+        """A similarity change in the window: which sensor's step explains it, if one."""
+        cfg = self.config
+        g, ks = self._step_maps()
+        chunks, n_blocks = self._window_chunks()
+        tot = chunks.sum(axis=0)
+        q, den, _, _ = _similarities(tot, g, ks)
+        kmin = 1.0 / np.max(np.abs(ks).reshape(N_SENSORS, 2), axis=1)
+        if np.any(den * kmin**2 < n_blocks * (_STEP_BLOCK * _STEP_MIN_RATE) ** 2):
+            return  # (screened already, unless the kernel's maps were singular)
         dev = np.abs(q - 1.0)
         if dev.max() < _STEP_MIN:
-            return  # smaller changes are left to the random walk
+            return
         # hypotheses: sensor j stepped by q_j; correct its counts, re-predict the others
         resid = np.full(N_SENSORS, np.inf)
         for j in range(N_SENSORS):
             corr = np.eye(2 * N_SENSORS)
-            corr[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] /= q[j].real**2 + q[j].imag**2
+            corr[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] /= q[j].real ** 2 + q[j].imag ** 2
             c_, s_ = q[j].real, q[j].imag  # u' = conj(q) u / |q|^2 in the complex frame
             blk = np.array([[c_, s_], [-s_, c_]])
             ksj = ks[2 * j : 2 * j + 2]
@@ -1132,15 +1201,13 @@ class EkfOdometry:
         if w[0] > _STEP_COND * w[1]:
             amat = cuv @ np.linalg.inv(cvv)
             ex, ey = math.hypot(*amat[0]), math.hypot(*amat[1])
-            delta = 0.5 * (
-                math.atan2(amat[0, 1], amat[0, 0]) + math.atan2(-amat[1, 0], amat[1, 1])
-            )
+            delta = 0.5 * (math.atan2(amat[0, 1], amat[0, 0]) + math.atan2(-amat[1, 0], amat[1, 1]))
             dax, day = math.log(ex), math.log(ey)
         else:  # one direction barely excited: the isotropic similarity
             dax = day = math.log1p(rel)
             delta = -ang
         self._declare_step(j + 1, dax, day, delta)
-        self._step_quiet_until = t + cfg.calib_step_window_s
+        self._ring_st[_RING_QUIET_UNTIL] = t + cfg.calib_step_window_s
 
     def _declare_step(self, sensor: int, dax: float, day: float, delta: float) -> None:
         """Re-initialise the sensor's calibration states at the direct estimate."""
@@ -1156,7 +1223,7 @@ class EkfOdometry:
         self.P[idx, idx] = cfg.calib_step_res_std**2
         self.P[idx_mis, idx_mis] = cfg.calib_step_misalign_std_rad**2
         self.calibration_steps += 1
-        self._step_chunks.clear()
+        self._ring_st[_RING_LEN] = self._ring_st[_RING_HEAD] = 0.0
         self._step_szz[:] = 0.0
         self._step_zsum[:] = 0.0
         self._step_n = 0

@@ -26,12 +26,19 @@ class InputError(ValueError):
         self.reason = reason
         super().__init__(self._format())
 
+    def __reduce__(self) -> tuple:  # rebuilt whole where a worker process raised it
+        return _rebuild, (self.path, self.reason, self.line, self.field)
+
     def _format(self) -> str:
         where = self.path or "<input>"
         if self.line is not None:
             where = f"{where}:{self.line}"
         what = f"{self.field}: {self.reason}" if self.field else self.reason
         return f"{where}: {what}"
+
+
+def _rebuild(path: str | None, reason: str, line: int | None, field: str | None) -> InputError:
+    return InputError(path, reason, line=line, field=field)
 
 
 def read_text(path: str | Path) -> str:

@@ -34,9 +34,15 @@ from estimator.ekf import exp_jacobian
 from estimator.gate import DistanceGate, ParityGate
 from estimator.kinematics import Geometry, twist_jacobian
 from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.noise import CountNoise
+from estimator.noise import FLOOR_COUNT2, CountNoise
 from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, PoseSample
+from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
+from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_batch
+
+try:  # the compiled common frame; without numba, the numpy path
+    from estimator import _lsq_kernel as _lk
+except ImportError:  # pragma: no cover - numba missing
+    _lk = None
 
 WEIGHT_TIME_S = 0.1  # slow against 1-8 ms frames, fast against a manoeuvre's 0.3-2 s
 
@@ -69,6 +75,101 @@ class LeastSquaresOdometry:
         self._last_u = np.zeros(3)
         self._last_cov = np.zeros((3, 3))
         self._mean_abs_counts: np.ndarray | None = None  # per axis, for the weights
+        self._gate_kind = 0 if self._gate is None else 1 if gate is Gate.PARITY else 2
+        self._no_filter = np.zeros(N_SENSORS)
+        self._kernel_args = self._make_kernel_args(params) if _lk is not None else None
+
+    def _make_kernel_args(self, params: RobotParams) -> tuple:
+        nz = np.zeros(_lk.N_NZ)
+        noise = self._noise
+        nz[_lk.N_QUANT2], nz[_lk.N_FLOOR] = noise.quant2, FLOOR_COUNT2
+        nz[_lk.N_JITTER] = noise.jitter_s or 0.0
+        nz[_lk.N_WEIGHT_TIME] = WEIGHT_TIME_S
+        if isinstance(self._gate, ParityGate):
+            nz[_lk.N_THR3], nz[_lk.N_THR1] = self._gate.threshold3, self._gate.threshold1
+            nz[_lk.N_MEMORY] = self._gate.memory
+        b = self._b if self._b is not None else np.zeros((3, 2 * N_SENSORS))
+        default_iv = np.full(N_SENSORS, noise.interval_s)
+        default_iv.flags.writeable = False  # as the framer's intervals: one compiled kernel
+        return (
+            np.ascontiguousarray(b, dtype=float),
+            nz,
+            np.ascontiguousarray(noise.dist_count2_per_mm, dtype=float),
+            np.ascontiguousarray(noise.counts_per_mm, dtype=float),
+            np.ascontiguousarray(self._hv, dtype=float),
+            default_iv,
+        )
+
+    def _kernel_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mean magnitudes, the gate's filtered ratios, [have mean, statistic]): arrays the
+        kernels update in place (the mean a scratch array while there is none yet)."""
+        have = self._mean_abs_counts is not None
+        if not have:
+            self._mean_abs_counts = np.zeros(2 * N_SENSORS)
+        filtered = self._gate.filtered if self._gate_kind == 1 else self._no_filter
+        return self._mean_abs_counts, filtered, np.array([float(have), 0.0])  # type: ignore[return-value]
+
+    def _kernel_done(self, st: np.ndarray) -> None:
+        if not st[_lk.S_HAVE_MEAN]:
+            self._mean_abs_counts = None  # still none: no moving frame taken
+
+    def update_batch(self, frames: FrameBatch) -> StepBatch:
+        """Frames in a row on the compiled path (estimator._lsq_kernel.run_frames): row j
+        is what :meth:`update` gives for frame j."""
+        if self._kernel_args is None:
+            return run_batch(_PerFrame(self), frames)
+        n = len(frames)
+        out = StepBatch.empty(n, self._gate.name if self._gate is not None else None)
+        out.accept_detail = ACCEPT_PLAIN
+        b, nz, dist_c2, k0, hv, default_iv = self._kernel_args
+        counts = np.ascontiguousarray(frames.counts, dtype=float)
+        present = np.ascontiguousarray(frames.present, dtype=bool)
+        intervals = np.ascontiguousarray(frames.report_interval_s, dtype=float)
+        t_start = np.ascontiguousarray(frames.t_start_s, dtype=float)
+        t_end = np.ascontiguousarray(frames.t_end_s, dtype=float)
+        idle, accept = DECISION_CODE[Decision.IDLE], DECISION_CODE[Decision.ACCEPT]
+        j = 0
+        while j < n:
+            mean, filtered, st = self._kernel_state()
+            self.pose = np.ascontiguousarray(self.pose, dtype=float)
+            j, event = _lk.run_frames(
+                j, n, t_start, t_end, counts, present, intervals, default_iv,
+                self._gate_kind, b, nz, dist_c2, k0, hv, mean, filtered, st, self.pose, self.P,
+                self._last_u, self._last_cov, idle, accept,
+                out.t_s, out.pose, out.cov, out.statistic, out.threshold, out.decision,
+            )  # fmt: skip
+            self._kernel_done(st)
+            if event == _lk.EV_DONE:
+                self.t_s = float(t_end[-1])
+                break
+            out.set_row(j, self.update(frames.frame(j)))
+            j += 1
+        return out
+
+    def _kernel_frame(
+        self, frame: Frame, z: np.ndarray, dt: float, intervals: np.ndarray | None
+    ) -> StepResult | None:
+        """A frame on the compiled path (estimator._lsq_kernel); None: the numpy path's."""
+        b, nz, dist_c2, k0, hv, default_iv = self._kernel_args  # type: ignore[misc]
+        mean, filtered, st = self._kernel_state()
+        code = _lk.lsq_frame(
+            z, dt, intervals if intervals is not None else default_iv, self._gate_kind, b, nz,
+            dist_c2, k0, hv, mean, filtered, st, self.pose, self.P, self._last_u,
+            self._last_cov,
+        )  # fmt: skip
+        self._kernel_done(st)
+        if code != _lk.ACCEPTED:
+            return None
+        rec = None
+        if self._gate is not None:
+            rec = GateRecord(
+                frame.t_end_s,
+                self._gate.name,
+                float(st[_lk.S_STAT]),
+                self._gate.threshold3,
+                Decision.ACCEPT,
+            )  # type: ignore[union-attr]
+        return StepResult(self._sample(frame.t_end_s), rec)
 
     def update(self, frame: Frame) -> StepResult:
         z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
@@ -85,6 +186,10 @@ class LeastSquaresOdometry:
             self._last_cov = np.zeros((3, 3))
             return StepResult(self._sample(frame.t_end_s), rec)
         intervals = frame.report_interval_s
+        if self._kernel_args is not None and self._gate_kind < 2 and present.all():
+            step = self._kernel_frame(frame, z, dt, intervals)
+            if step is not None:
+                return step
         az = np.abs(z)
         if self._mean_abs_counts is None:
             self._mean_abs_counts = az
@@ -131,3 +236,8 @@ class LeastSquaresOdometry:
         return PoseSample(
             t_s, float(self.pose[0]), float(self.pose[1]), float(self.pose[2]), self.P.copy()
         )
+
+
+class _PerFrame:
+    def __init__(self, odo: LeastSquaresOdometry) -> None:
+        self.update = odo.update

@@ -104,3 +104,55 @@ class PoseSample(NamedTuple):
     y_mm: float
     phi_rad: float
     covariance: np.ndarray | None = None  # (3, 3) over (x_mm, y_mm, phi_rad) when known
+
+
+@dataclass(frozen=True, slots=True)
+class FrameBatch:
+    """Consecutive frames as columns (the replay's batch path): what a list of
+    :class:`Frame` holds, frame j in row j.
+
+    ``t_start_s``, ``t_end_s`` (N,); ``counts`` (N, 6) raw, sensor by sensor (x, y);
+    ``present`` (N, 3) bool; ``n_reports`` (N, 3); ``report_interval_s`` (N, 3).
+    """
+
+    t_start_s: np.ndarray
+    t_end_s: np.ndarray
+    counts: np.ndarray
+    present: np.ndarray
+    n_reports: np.ndarray
+    report_interval_s: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_start_s.shape[0])
+
+    def frame(self, j: int) -> Frame:
+        """Row j as a :class:`Frame` (for the per-frame path)."""
+        intervals = self.report_interval_s[j].copy()
+        intervals.flags.writeable = False
+        return Frame(
+            float(self.t_start_s[j]),
+            float(self.t_end_s[j]),
+            self.counts[j].reshape(N_SENSORS, 2).copy(),
+            self.present[j].copy(),
+            self.n_reports[j].copy(),
+            intervals,
+        )
+
+    @classmethod
+    def from_frames(cls, frames: list[Frame]) -> FrameBatch:
+        """Frames as columns (frames without intervals get NaN there)."""
+        n = len(frames)
+        return cls(
+            np.array([f.t_start_s for f in frames], dtype=float).reshape(n),
+            np.array([f.t_end_s for f in frames], dtype=float).reshape(n),
+            np.array([np.asarray(f.counts, dtype=float).reshape(6) for f in frames]).reshape(n, 6),
+            np.array([np.asarray(f.present, dtype=bool) for f in frames]).reshape(n, 3),
+            np.array([np.asarray(f.n_reports) for f in frames], dtype=np.int64).reshape(n, 3),
+            np.array(
+                [
+                    f.report_interval_s if f.report_interval_s is not None else np.full(3, np.nan)
+                    for f in frames
+                ],
+                dtype=float,
+            ).reshape(n, 3),
+        )

@@ -150,7 +150,9 @@ import numpy as np
 
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.params import NOMINAL_ANGLE_RAD, RobotParams, ThesisView, to_thesis_view
-from estimator.records import N_SENSORS, Frame, PoseSample
+from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
+from estimator.step_batch import StepBatch
+from estimator.thesis_batch import update_batch as _update_batch
 
 DISTANCE_TOLERANCE_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
 GATE_NAME = "distance"
@@ -353,6 +355,11 @@ class ThesisOdometry:
         )
         return StepResult(pose=pose, gate=record)
 
+    def update_batch(self, frames: FrameBatch) -> StepBatch:
+        """Frames in a row on the compiled path (estimator.thesis_batch): row j is what
+        :meth:`update` gives for frame j."""
+        return _update_batch(self, frames, GATE_NAME)
+
     def increment(self, counts: np.ndarray, present: np.ndarray | None = None) -> ThesisIncrement:
         """Eqs. 11-25 (and Appendix I when gated) on one frame's raw counts (3, 2)."""
         flat = np.asarray(counts, dtype=float).reshape(-1).tolist()
@@ -416,8 +423,10 @@ class ThesisOdometry:
         nx = [self._px[i] + dx[i] for i in range(N_SENSORS)]
         ny = [self._py[i] + dy[i] for i in range(N_SENSORS)]
         # Eqs. 39-41 against distances 1, 2, 3.
+        # sqrt of the sum of squares as eqs. 39-41 write it (and the compiled batch path
+        # computes it: math.hypot's own rounding is CPython's, not the C library's)
         changes = tuple(
-            math.hypot(nx[i] - nx[j], ny[i] - ny[j]) - self.distances_mm[k]
+            _distance(nx[i] - nx[j], ny[i] - ny[j]) - self.distances_mm[k]
             for k, (i, j) in enumerate(DISTANCE_PAIRS)
         )
         testable = [
@@ -468,6 +477,10 @@ class ThesisOdometry:
         dx[k] = new_x - self._px[k]  # eqs. 46, 51, 56
         dy[k] = new_y - self._py[k]
         return True
+
+
+def _distance(dx: float, dy: float) -> float:
+    return math.sqrt(dx * dx + dy * dy)
 
 
 def _pair_index(i: int, j: int) -> int:

@@ -119,20 +119,21 @@ LAUNCH = (
     "import os, runpy, sys; os.environ['NUMBA_CACHE_DIR'] = sys.argv.pop(1); "
     "runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)"
 )
-# ... and compiled (that cache filled) before the motion, by the estimator on a few reports:
+# ... and compiled (that cache filled) before the motion, by the estimator on a few reports
+# on the streaming path, the live pipeline's:
 # under TCG the JIT compile takes long enough to fall inside the first run otherwise
 WARM = """
 import os, pickle, sys
 os.environ['NUMBA_CACHE_DIR'] = sys.argv[1]
 from devices.source import SourceBase
 from estimator.methods import Method, default_gate
-from trimouse.pipeline import replay_steps
+from trimouse.pipeline import stream_steps
 reports, params, method = pickle.load(open(sys.argv[2], 'rb'))
 class Source(SourceBase):
     def __iter__(self):
         return iter(reports)
 method = Method(method)
-print(sum(1 for _ in replay_steps(Source(), params, method, default_gate(method))))
+print(sum(1 for _ in stream_steps(Source(), params, method, default_gate(method))))
 """
 
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 import re
 from pathlib import Path
 
 from conftest import run_trimouse
 
-from trimouse.cli import build_parser
+from trimouse.cli import COMMAND_MODULES, build_parser, command_name
 from trimouse.cmd_params import settings_markdown
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,6 +41,16 @@ def test_every_trimouse_command_in_the_readme_exists():
     used = set(re.findall(r"`?trimouse ([a-z][a-z-]+)", README))
     assert "live" in used and "calibrate" in used  # the search finds them at all
     assert used <= known, used - known
+
+
+def test_each_command_module_defines_the_command_its_name_says():
+    # the command line imports only the module of the command it runs, found by its name
+    for module_name in COMMAND_MODULES:
+        module = importlib.import_module(module_name)
+        assert module.NAME == command_name(module_name), module_name
+        parser = build_parser(module.NAME)
+        sub = next(a for a in parser._actions if a.dest == "command")
+        assert set(sub.choices) == {module.NAME}
 
 
 def test_every_benchmark_named_in_the_readme_exists():

@@ -41,11 +41,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_name(module_name: str) -> str:
+    """The subcommand a module defines: ``trimouse.cmd_tune_gate`` -> ``tune-gate`` (each
+    module's ``NAME``; a test holds them equal)."""
+    return module_name.rsplit(".cmd_", 1)[1].replace("_", "-")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or with the one subcommand ``only``: a command imports its own
+    module and nothing of the others (their imports cost a replay half a second)."""
     parser = _Parser(prog="trimouse", description="Dead reckoning from three optical mice.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module_name in COMMAND_MODULES:
+    modules = [m for m in COMMAND_MODULES if only is None or command_name(m) == only]
+    for module_name in modules:
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as err:
@@ -59,7 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = argv[0] if argv else None
+    names = {command_name(m) for m in COMMAND_MODULES}
+    parser = build_parser(first if first in names else None)
     args = parser.parse_args(argv)
     try:
         return int(args._run(args))

@@ -1,22 +1,37 @@
-"""Replay: source -> framer -> estimator -> outputs, streamed (memory flat in log length)."""
+"""Replay: source -> framer -> estimator -> outputs, in chunks (memory flat in log length).
+
+The replay's path is columnar: the source's items as arrays (a reports CSV read by polars,
+devices.reports_csv_columns), framed chunk by chunk (devices.columnar_framer), the
+estimator stepping through each chunk of frames in compiled calls (estimator.step_batch),
+the outputs written from the columns (devices.tum, trimouse.sidecars). :func:`stream_steps` is the
+streaming path the live pipeline runs, frame object by frame object; both give the same
+frames and the same steps (tests/test_columnar.py).
+"""
 
 from __future__ import annotations
 
 import contextlib
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from devices.columnar_framer import ColumnarFramer
 from devices.framer import Framer
 from devices.source import ReportSource, open_reports
-from devices.tum import tum_line
+from devices.source_columns import frame_batches
 from estimator.atomic import atomic_write
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
-from estimator.records import PoseSample
+from estimator.records import FrameBatch, PoseSample
+from estimator.step_batch import DECISION_CODE, DECISIONS, StepBatch, run_batch
+from trimouse.sidecars import (
+    COVARIANCE_HEADER,
+    write_covariance_rows,
+    write_gate_rows,
+    write_tum_rows,
+)
 
 
 def make_framer(params: RobotParams, source: ReportSource) -> Framer:
@@ -39,7 +54,7 @@ class ReplaySummary:
     dropped: list[int] = field(default_factory=lambda: [0, 0, 0])
 
 
-def replay_steps(
+def stream_steps(
     source: ReportSource,
     params: RobotParams,
     method: Method,
@@ -48,7 +63,7 @@ def replay_steps(
     self_calibration: bool = True,
     summary: ReplaySummary | None = None,
 ) -> Iterator[StepResult]:
-    """Yield one StepResult per frame of ``source`` (the estimator starts at the origin)."""
+    """The streaming path (the live pipeline's): one StepResult per frame of ``source``."""
     framer = make_framer(params, source)
     estimator = None
     with source:
@@ -77,13 +92,72 @@ def replay_steps(
         summary.dropped = list(framer.dropped)
 
 
-def _covariance_row(pose: PoseSample) -> str:
-    cov = pose.covariance if pose.covariance is not None else np.full((3, 3), np.nan)
-    upper = (cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 1], cov[1, 2], cov[2, 2])
-    return f"{pose.t_s:.9f}," + ",".join(f"{v:.9g}" for v in upper) + "\n"
+def replay_batches(
+    source: ReportSource,
+    params: RobotParams,
+    method: Method,
+    gate: Gate,
+    *,
+    self_calibration: bool = True,
+    summary: ReplaySummary | None = None,
+) -> Iterator[tuple[FrameBatch, StepBatch]]:
+    """The columnar path: (frames, steps) chunk by chunk (the estimator starts at the
+    origin at the first frame's start)."""
+    config = params.estimator
+    from_source = getattr(source, "report_interval_s", (None, None, None))
+    framer = ColumnarFramer(
+        config.frame_period_s, [config.report_interval_s or s or None for s in from_source]
+    )
+    estimator = None
+    with source:
+        for frames in frame_batches(source, config.frame_period_s, framer=framer):
+            if estimator is None:
+                estimator = make_estimator(
+                    method,
+                    params,
+                    gate=gate,
+                    self_calibration=self_calibration,
+                    start_time_s=float(frames.t_start_s[0]),
+                )
+            steps = run_batch(estimator, frames)
+            if summary is not None:
+                _summarise(summary, frames, steps)
+            yield frames, steps
+    if summary is not None:
+        summary.report_intervals_s = framer.report_intervals_s
+        summary.dropped = list(framer.dropped)
 
 
-COVARIANCE_HEADER = "t,xx_mm2,xy_mm2,xphi_mm_rad,yy_mm2,yphi_mm_rad,phiphi_rad2\n"
+def _summarise(summary: ReplaySummary, frames: FrameBatch, steps: StepBatch) -> None:
+    summary.frames += len(frames)
+    summary.moving_frames += int(np.count_nonzero(np.any(frames.counts != 0.0, axis=1)))
+    if steps.gate is not None:
+        codes, n = np.unique(steps.decision, return_counts=True)
+        for code, count in zip(codes.tolist(), n.tolist(), strict=True):
+            key = DECISIONS[code].value
+            summary.decisions[key] = summary.decisions.get(key, 0) + count
+        isolated = steps.decision == DECISION_CODE[Decision.ISOLATE]
+        for sensor in steps.sensor[isolated].tolist():
+            if sensor:
+                summary.isolated_by_sensor[sensor - 1] += 1
+    summary.final_pose = steps.step(len(steps) - 1).pose
+
+
+def replay_steps(
+    source: ReportSource,
+    params: RobotParams,
+    method: Method,
+    gate: Gate,
+    *,
+    self_calibration: bool = True,
+    summary: ReplaySummary | None = None,
+) -> Iterator[StepResult]:
+    """One StepResult per frame of ``source``, on the columnar path (the estimator starts
+    at the origin)."""
+    for _, steps in replay_batches(
+        source, params, method, gate, self_calibration=self_calibration, summary=summary
+    ):
+        yield from steps.steps()
 
 
 def replay_to_files(
@@ -105,7 +179,7 @@ def replay_to_files(
         covs = stack.enter_context(atomic_write(covariance_out)) if covariance_out else None
         if covs is not None:
             covs.write(COVARIANCE_HEADER)
-        steps = replay_steps(
+        batches = replay_batches(
             open_reports(log),
             params,
             method,
@@ -113,10 +187,10 @@ def replay_to_files(
             self_calibration=self_calibration,
             summary=summary,
         )
-        for step in steps:
-            tum.write(tum_line(step.pose))
-            if gates is not None and step.gate is not None:
-                gates.write(json.dumps(step.gate.to_json_dict()) + "\n")
+        for _, steps in batches:
+            write_tum_rows(tum, steps.t_s, steps.pose)
+            if gates is not None:
+                write_gate_rows(gates, steps)
             if covs is not None:
-                covs.write(_covariance_row(step.pose))
+                write_covariance_rows(covs, steps.t_s, steps.cov)
     return summary

@@ -1,0 +1,253 @@
+"""numba kernels of the per-frame least squares (estimator.lsq): one frame
+(:func:`lsq_frame`, which :meth:`LeastSquaresOdometry.update` calls for its common
+frames) and many (:func:`run_frames`, the batch path). The common frame: every sensor
+present, and the parity gate accepting (or no gate). Any other frame returns FALLBACK
+with nothing changed, and the numpy path does it (the gate object decides).
+
+The arithmetic is the numpy path's (estimator.noise.CountNoise.variance, the weighted
+normal equations, the SE(2) step) up to the order of sums; both replay paths call these
+same kernels, so they agree to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from estimator._ekf_kernels import _CACHE, _chol_inv, njit, se2_step
+from estimator.noise import INTERPOLATED as _INTERPOLATED
+from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
+
+ACCEPTED, FALLBACK = 0, 1
+EV_DONE, EV_PYTHON = 0, 1
+_CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
+# Layout of ``nz`` (float64): the noise model's constants (estimator.noise.CountNoise)
+N_QUANT2, N_FLOOR, N_JITTER, N_WEIGHT_TIME, N_THR3, N_THR1, N_MEMORY = 0, 1, 2, 3, 4, 5, 6
+N_NZ = 7
+# Layout of ``st`` (float64): the filter's state besides arrays
+S_HAVE_MEAN, S_STAT = 0, 1
+
+
+@njit(cache=_CACHE)
+def _variance(z_pred, z_meas, dt, iv, nz, dist_c2, k0, out):  # noqa: ANN001, ANN202
+    """CountNoise.variance(z_pred, z_meas, None, dt, iv) into ``out`` (6,)."""
+    half = nz[N_QUANT2] * 0.5
+    sparse = max(_PHASE_UNKNOWN - half, 0.0)
+    jitter = nz[N_JITTER]
+    floor = nz[N_FLOOR]
+    for i in range(6):
+        a = abs(z_pred[i])
+        m = max(a, abs(z_meas[i]))
+        sparseness = max(1.0 - _SPARSE_GAIN * (a * (iv[i // 2] / dt)), 0.0)
+        edge = min(m, half + sparse * sparseness) + floor
+        if jitter != 0.0:
+            kept = _INTERPOLATED + (1.0 - _INTERPOLATED) * sparseness
+            edge += kept * (jitter / dt * a) ** 2
+        s = i // 2
+        travel = math.hypot(z_pred[2 * s] / k0[s, 0], z_pred[2 * s + 1] / k0[s, 1])
+        out[i] = 2.0 * edge - floor + dist_c2[i] * travel
+
+
+@njit(cache=_CACHE)
+def lsq_frame(  # noqa: ANN201, PLR0913
+    z,
+    dt,
+    iv,
+    gated,
+    b,
+    nz,
+    dist_c2,
+    k0,
+    hv,  # noqa: ANN001
+    mean_abs,
+    filtered,
+    st,
+    pose,
+    p,
+    last_u,
+    last_cov,  # noqa: ANN001
+):
+    """One moving frame with every sensor present (module docstring), ``gated`` 0 (no
+    gate) or 1 (parity); ACCEPTED with the state moved on, or FALLBACK with nothing
+    changed."""
+    # the axes' mean count magnitudes, the weights' (LeastSquaresOdometry.update)
+    mean = np.empty(6)
+    if st[S_HAVE_MEAN] == 0.0:
+        for i in range(6):
+            mean[i] = abs(z[i])
+    else:
+        lam = math.exp(-dt / nz[N_WEIGHT_TIME])
+        for i in range(6):
+            mean[i] = lam * mean_abs[i] + (1.0 - lam) * abs(z[i])
+    weight_var = np.empty(6)
+    var = np.empty(6)
+    _variance(mean, mean, dt, iv, nz, dist_c2, k0, weight_var)
+    _variance(mean, z, dt, iv, nz, dist_c2, k0, var)
+    ratios = np.empty(3)
+    stat = 0.0
+    if gated == 1:  # ParityGate.test, all present: accept, or leave it to the gate object
+        r = np.zeros(3)
+        c = np.zeros((3, 3))
+        for j in range(3):
+            for i in range(6):
+                r[j] += b[j, i] * z[i]
+            for k in range(3):
+                v = 0.0
+                for i in range(6):
+                    v += b[j, i] * var[i] * b[k, i]
+                c[j, k] = v
+        ci = np.empty((3, 3))
+        if not _chol_inv(c, 3, ci):
+            return FALLBACK
+        for j in range(3):
+            for k in range(3):
+                stat += r[j] * ci[j, k] * r[k]
+        if not stat <= nz[N_THR3]:
+            return FALLBACK
+        for j in range(3):
+            ratios[j] = r[j] * r[j] / (c[j, j] * nz[N_THR1])
+    # the weighted normal equations: gain = (H^T W H)^-1 H^T W
+    a = np.zeros((3, 3))
+    for m in range(3):
+        for n in range(3):
+            v = 0.0
+            for i in range(6):
+                v += hv[i, m] * hv[i, n] / weight_var[i]
+            a[m, n] = v
+    ai = np.empty((3, 3))
+    if not _chol_inv(a, 3, ai):
+        return FALLBACK
+    gain = np.zeros((3, 6))
+    for m in range(3):
+        for i in range(6):
+            v = 0.0
+            for n in range(3):
+                v += ai[m, n] * hv[i, n]
+            gain[m, i] = v / weight_var[i]
+    u = np.zeros(3)
+    cov = np.zeros((3, 3))
+    for m in range(3):
+        for i in range(6):
+            u[m] += gain[m, i] * z[i]
+        for n in range(3):
+            v = 0.0
+            for i in range(6):
+                v += gain[m, i] * var[i] * gain[n, i]
+            cov[m, n] = v
+    # committed from here on
+    if gated == 1:
+        lam_g = nz[N_MEMORY]
+        for j in range(3):
+            filtered[j] = lam_g * filtered[j] + (1.0 - lam_g) * min(ratios[j], _CAP)
+    st[S_STAT] = stat
+    st[S_HAVE_MEAN] = 1.0
+    for i in range(6):
+        mean_abs[i] = mean[i]
+    for m in range(3):
+        last_u[m] = u[m]
+        for n in range(3):
+            last_cov[m, n] = cov[m, n]
+    move(u, cov, pose, p)
+    return ACCEPTED
+
+
+@njit(cache=_CACHE)
+def move(u, cov, pose, p):  # noqa: ANN001, ANN201
+    """LeastSquaresOdometry._move: pose (+)= exp(u), P <- Fp P Fp^T + Fu cov Fu^T."""
+    ux, uy, th = u[0], u[1], u[2]
+    phi = pose[2]
+    fp = np.empty((3, 3))
+    fu = np.empty((3, 3))
+    dx, dy, c, s = se2_step(ux, uy, th, phi, fp, fu)
+    pn = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            v = 0.0
+            for k in range(3):
+                for m in range(3):
+                    v += fp[i, k] * p[k, m] * fp[j, m] + fu[i, k] * cov[k, m] * fu[j, m]
+            pn[i, j] = v
+    for i in range(3):
+        for j in range(3):
+            p[i, j] = pn[i, j]
+    pose[0] = pose[0] + c * dx - s * dy
+    pose[1] = pose[1] + s * dx + c * dy
+    pose[2] = phi + th
+
+
+@njit(cache=_CACHE)
+def run_frames(  # noqa: ANN201, PLR0913
+    j0,
+    n,
+    t_start,
+    t_end,
+    counts,
+    present,
+    intervals,
+    default_iv,  # noqa: ANN001
+    gated,
+    b,
+    nz,
+    dist_c2,
+    k0,
+    hv,
+    mean_abs,
+    filtered,
+    st,
+    pose,
+    p,
+    last_u,
+    last_cov,  # noqa: ANN001
+    idle_code,
+    accept_code,
+    o_t,
+    o_pose,
+    o_cov,
+    o_stat,
+    o_thr,
+    o_dec,  # noqa: ANN001
+):
+    """Frames ``j0`` to ``n - 1`` (LeastSquaresOdometry.update each); returns (the frame it
+    stopped at, EV_*)."""
+    for j in range(j0, n):
+        dt = t_end[j] - t_start[j]
+        z = counts[j]
+        moving = False
+        for i in range(6):
+            if z[i] != 0.0:
+                moving = True
+        if not moving:  # nothing moved: the mean magnitudes decay, no displacement
+            if st[S_HAVE_MEAN] != 0.0:
+                decay = math.exp(-dt / nz[N_WEIGHT_TIME])
+                for i in range(6):
+                    mean_abs[i] = mean_abs[i] * decay
+            for m in range(3):
+                last_u[m] = 0.0
+                for k in range(3):
+                    last_cov[m, k] = 0.0
+            o_stat[j] = 0.0
+            o_thr[j] = 0.0
+            o_dec[j] = idle_code
+        else:
+            if gated == 2 or not (present[j, 0] and present[j, 1] and present[j, 2]):
+                return j, EV_PYTHON  # the distance gate, an absent sensor: the numpy path
+            iv = intervals[j]
+            if np.isnan(iv[0]):
+                iv = default_iv
+            code = lsq_frame(
+                z, dt, iv, gated, b, nz, dist_c2, k0, hv,
+                mean_abs, filtered, st, pose, p, last_u, last_cov,
+            )  # fmt: skip
+            if code != ACCEPTED:
+                return j, EV_PYTHON
+            o_stat[j] = st[S_STAT]
+            o_thr[j] = nz[N_THR3]
+            o_dec[j] = accept_code
+        o_t[j] = t_end[j]
+        for a in range(3):
+            o_pose[j, a] = pose[a]
+            for c in range(3):
+                o_cov[j, a, c] = p[a, c]
+    return n, EV_DONE

@@ -1,0 +1,74 @@
+"""Several logs in one ``trimouse replay``: one file per log in the ``--out`` directory
+(and in the sidecars' directories), replayed in processes, each file what a replay of
+that log alone writes; a bad log refused as alone, the other logs' files whole."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from conftest import run_trimouse
+
+from devices.reports_csv import write_reports_csv
+from devices.simulator import SimConfig, simulate
+from estimator.params_toml import save_params
+
+
+def _logs(tmp_path: Path, n: int) -> tuple[list[Path], Path]:
+    logs = []
+    for seed in range(n):
+        result = simulate("arc", SimConfig.for_surface("flat"), seed)
+        log = tmp_path / f"drive{seed}.csv"
+        write_reports_csv(log, result.reports)
+        logs.append(log)
+    params = tmp_path / "params.toml"
+    save_params(params, result.true_params)
+    return logs, params
+
+
+def test_several_logs_give_the_files_each_alone_gives(tmp_path: Path) -> None:
+    # GIVEN three simulated drives
+    logs, params = _logs(tmp_path, 3)
+    # WHEN they are replayed in one command, in two processes, with the gate log
+    out, gates = tmp_path / "out", tmp_path / "gates"
+    result = run_trimouse(
+        "replay", *logs, "--params", params, "--out", out, "--gate-log", gates, "--jobs", "2"
+    )
+    assert result.returncode == 0, result.stderr
+    # THEN each log has its trajectory and gate log, as its own replay writes them
+    for log in logs:
+        alone, alone_gates = tmp_path / f"{log.stem}.alone.tum", tmp_path / f"{log.stem}.g"
+        single = run_trimouse(
+            "replay", log, "--params", params, "--out", alone, "--gate-log", alone_gates
+        )
+        assert single.returncode == 0, single.stderr
+        assert (out / f"{log.stem}.tum").read_text() == alone.read_text()
+        assert (gates / f"{log.stem}.gates.jsonl").read_text() == alone_gates.read_text()
+        # and its summary line names it
+        assert f"{log}: " in result.stderr
+
+
+def test_a_bad_log_among_several_is_refused_and_the_others_written_whole(tmp_path: Path) -> None:
+    logs, params = _logs(tmp_path, 2)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,sensor,dx,dy\n0.001,1,3,-2\n0.002,4,1,0\n")
+    out = tmp_path / "out"
+    result = run_trimouse("replay", logs[0], bad, "--params", params, "--out", out)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{bad}:3: sensor:" in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+    assert not (out / "bad.tum").exists()
+    assert not any(p.name.startswith(".") for p in out.iterdir())  # no temporaries left
+
+
+def test_logs_of_the_same_name_are_refused_before_any_work(tmp_path: Path) -> None:
+    logs, params = _logs(tmp_path, 1)
+    other = tmp_path / "sub"
+    other.mkdir()
+    twin = other / logs[0].name
+    twin.write_bytes(logs[0].read_bytes())
+    out = tmp_path / "out"
+    result = run_trimouse("replay", logs[0], twin, "--params", params, "--out", out)
+    assert result.returncode == 2
+    assert "several logs named drive0" in result.stderr and "Traceback" not in result.stderr
+    assert not out.exists()
