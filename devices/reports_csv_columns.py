@@ -11,9 +11,9 @@ the same ``file:line: field: reason`` as the streaming reader, or, where polars 
 stricter (spaces around a number, a digit of another script), take it as that reader
 does. Status comments (``# status ...``) split a chunk and are read by the same rules.
 
-Why polars: on this repository's 600 s log of three 1 kHz mice (1.25 M rows, 32 MB), one
-core, chunks of 4 MiB with the checks: 0.21 s; numpy's ``loadtxt`` needs 0.64 s for the
-same file whole and has no way to keep a comment's place among the rows.
+Why polars: on the 600 s log of three 1 kHz mice (1.25 M rows, 32 MB), one core, read and
+checked in 0.25 s; numpy's ``loadtxt`` needs 0.56 s for the same file whole, and has no way
+to keep a comment's place among the rows (``benchmarks/speed.py``).
 """
 
 from __future__ import annotations

@@ -71,13 +71,13 @@ def _positive_definite(p, reduce):  # noqa: ANN001, ANN202
             if r != 0.0:
                 for j in range(n):
                     rp[i, j] += r * p[k, j]
-    pr = np.zeros((m, m))
-    for i in range(m):
-        for j in range(m):
-            v = 0.0
-            for k in range(n):
-                v += rp[i, k] * reduce[j, k]
-            pr[i, j] = v
+    pr = np.zeros((m, m))  # rp R^T, over R's few nonzeros per row (most rows pick one state)
+    for j in range(m):
+        for k in range(n):
+            r = reduce[j, k]
+            if r != 0.0:
+                for i in range(m):
+                    pr[i, j] += rp[i, k] * r
     keep = np.empty(m, dtype=np.int64)
     nk = 0
     for i in range(m):

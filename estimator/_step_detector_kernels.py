@@ -1,6 +1,6 @@
 """numba kernel of the calibration-step detector's maps (EkfOdometry._step_maps), which
 the detector needs at the end of every chunk of accepted frames (ten times a second):
-numpy's pinv, an SVD per sensor, cost a replay of three 1 kHz mice a quarter of its time."""
+numpy's pinv, an SVD per sensor, was a replay's largest cost outside the compiled code."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from estimator.methods import Decision, GateRecord
 from estimator.records import N_SENSORS, FrameBatch
-from estimator.step_batch import DECISION_CODE, StepBatch, run_batch
+from estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:
     from estimator import _ekf_batch_kernel as _bk
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
     """``frames`` through ``ekf`` (module docstring)."""
     if _bk is None or not ekf._fast:
-        return run_batch(_PerFrame(ekf), frames)
+        return run_frame_by_frame(ekf.update, frames)
     n = len(frames)
     out = StepBatch.empty(n, ekf._gate.name if ekf._gate is not None else None)
     cf = np.zeros(_bk.N_CF)
@@ -130,10 +130,3 @@ def _unpack(ekf: EkfOdometry, st: np.ndarray, prev: np.ndarray, updates_before: 
     if ekf.updates != updates_before:
         ekf.last_nis_dof = 2 * N_SENSORS
     ekf._held_pose = None  # a cache of the pose: rebuilt when next needed
-
-
-class _PerFrame:
-    """The filter without its batch method, for run_batch's frame-by-frame loop."""
-
-    def __init__(self, ekf: EkfOdometry) -> None:
-        self.update = ekf.update

@@ -37,7 +37,7 @@ from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.noise import FLOOR_COUNT2, CountNoise
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
-from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_batch
+from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:  # the compiled common frame; without numba, the numpy path
     from estimator import _lsq_kernel as _lk
@@ -117,7 +117,7 @@ class LeastSquaresOdometry:
         """Frames in a row on the compiled path (estimator._lsq_kernel.run_frames): row j
         is what :meth:`update` gives for frame j."""
         if self._kernel_args is None:
-            return run_batch(_PerFrame(self), frames)
+            return run_frame_by_frame(self.update, frames)
         n = len(frames)
         out = StepBatch.empty(n, self._gate.name if self._gate is not None else None)
         out.accept_detail = ACCEPT_PLAIN
@@ -236,8 +236,3 @@ class LeastSquaresOdometry:
         return PoseSample(
             t_s, float(self.pose[0]), float(self.pose[1]), float(self.pose[2]), self.P.copy()
         )
-
-
-class _PerFrame:
-    def __init__(self, odo: LeastSquaresOdometry) -> None:
-        self.update = odo.update

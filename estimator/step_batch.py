@@ -11,13 +11,13 @@ record says more than those (a Python frame's details) keep that record whole.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from estimator.methods import Decision, FrameEstimator, GateRecord, StepResult
-from estimator.records import FrameBatch, PoseSample
+from estimator.records import Frame, FrameBatch, PoseSample
 
 DECISIONS = tuple(Decision)
 # what an accepted row's record details (StepBatch.accept_detail)
@@ -139,8 +139,13 @@ def run_batch(estimator: FrameEstimator, frames: FrameBatch) -> StepBatch:
     batch = getattr(estimator, "update_batch", None)
     if batch is not None:
         return batch(frames)
+    return run_frame_by_frame(estimator.update, frames)
+
+
+def run_frame_by_frame(update: Callable[[Frame], StepResult], frames: FrameBatch) -> StepBatch:
+    """``frames`` through ``update``, one Frame object each (no compiled path)."""
     n = len(frames)
-    steps = [estimator.update(frames.frame(j)) for j in range(n)]
+    steps = [update(frames.frame(j)) for j in range(n)]
     gate = next((s.gate.gate for s in steps if s.gate is not None), None)
     out = StepBatch.empty(n, gate)
     for j, step in enumerate(steps):

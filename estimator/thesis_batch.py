@@ -12,7 +12,7 @@ import numpy as np
 
 from estimator.methods import Decision, Gate
 from estimator.records import N_SENSORS, FrameBatch
-from estimator.step_batch import DECISION_CODE, StepBatch, run_batch
+from estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:
     from estimator import _thesis_kernel as _tk
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 def update_batch(odo: ThesisOdometry, frames: FrameBatch, gate_name: str) -> StepBatch:
     """``frames`` through ``odo`` (module docstring)."""
     if _tk is None:
-        return run_batch(_PerFrame(odo), frames)
+        return run_frame_by_frame(odo.update, frames)
     n = len(frames)
     gated = odo.gate is Gate.DISTANCE
     out = StepBatch.empty(n, gate_name if gated else None, has_cov=False)
@@ -64,8 +64,3 @@ def update_batch(odo: ThesisOdometry, frames: FrameBatch, gate_name: str) -> Ste
             changes[j] = rec.detail.get("distance_change_mm", (math.nan,) * N_SENSORS)
         j += 1
     return out
-
-
-class _PerFrame:
-    def __init__(self, odo: ThesisOdometry) -> None:
-        self.update = odo.update
