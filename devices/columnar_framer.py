@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices import framer_kernels as fk
-from devices.framer import _GAP_HISTORY, DEFAULT_INTERVAL_S
+from devices.framer import _GAP_HISTORY, DEFAULT_INTERVAL_S, checked_period, known_intervals
 from estimator.records import FrameBatch, Report, SensorStatus, SourceItem, Watermark
 
 _MAX_ABSENCES = 1024  # per sensor at a time: absences end and are dropped as frames pass
@@ -90,10 +90,8 @@ class ColumnarFramer:
         report_interval_s: Iterable[float | None] | None = None,
         t0_s: float | None = None,
     ) -> None:
-        if not (frame_period_s > 0.0 and math.isfinite(frame_period_s)):
-            raise ValueError(f"frame period must be positive, got {frame_period_s}")
-        known = list(report_interval_s) if report_interval_s is not None else [None] * 3
-        self.frame_period_s = float(frame_period_s)
+        self.frame_period_s = checked_period(frame_period_s)
+        known = known_intervals(report_interval_s)
         self._fs = np.zeros(fk.N_FS)
         self._fs[fk.F_PERIOD] = self.frame_period_s
         self._fs[fk.F_NOW] = -math.inf
@@ -217,13 +215,3 @@ def _concat(parts: list[FrameBatch]) -> FrameBatch:
             for f in ("t_start_s", "t_end_s", "counts", "present", "n_reports", "report_interval_s")
         )
     )
-
-
-def frame_columns(
-    items: ItemColumns,
-    frame_period_s: float,
-    report_interval_s: Iterable[float | None] | None = None,
-) -> FrameBatch:
-    """Frame a whole finite stream of columns (convenience, as devices.framer.frames_from_items)."""
-    framer = ColumnarFramer(frame_period_s, report_interval_s)
-    return _concat([framer.push(items), framer.finish()])

@@ -54,6 +54,18 @@ _MAX_GAP_S = 0.1  # longer gaps are pauses, not poll intervals
 _RECOMPUTE_EVERY = 16
 
 
+def checked_period(frame_period_s: float) -> float:
+    """A frame period, or ValueError (shared by the streaming and columnar framers)."""
+    if not (frame_period_s > 0.0 and math.isfinite(frame_period_s)):
+        raise ValueError(f"frame period must be positive, got {frame_period_s}")
+    return float(frame_period_s)
+
+
+def known_intervals(report_interval_s: Iterable[float | None] | None) -> list[float | None]:
+    """Per sensor the given report interval, or None (measured)."""
+    return list(report_interval_s) if report_interval_s is not None else [None] * N_SENSORS
+
+
 class IntervalMeter:
     """Measures a mouse's report interval: a low percentile of its recent report gaps."""
 
@@ -99,10 +111,8 @@ class Framer:
         report_interval_s: Iterable[float | None] | None = None,
         t0_s: float | None = None,
     ) -> None:
-        if not (frame_period_s > 0.0 and math.isfinite(frame_period_s)):
-            raise ValueError(f"frame period must be positive, got {frame_period_s}")
-        self.frame_period_s = float(frame_period_s)
-        known = list(report_interval_s) if report_interval_s is not None else [None] * N_SENSORS
+        self.frame_period_s = checked_period(frame_period_s)
+        known = known_intervals(report_interval_s)
         self.meters = [IntervalMeter(k) for k in known]
         self.t0_s = t0_s
         self._last_report_t: list[float | None] = [None] * N_SENSORS

@@ -119,8 +119,9 @@ def _find(fs, k, p_key):  # noqa: ANN001, ANN202
 
 
 @njit(cache=_CACHE)
-def _slot(fs, k, p_key, p_counts, p_nrep, p_present, absences, n_abs):  # noqa: ANN001, ANN202
+def _slot(fs, k, pend, absences, n_abs):  # noqa: ANN001, ANN202
     """Frame k's pending entry (made, with its presence at this moment, if new); -1 if full."""
+    p_key, p_counts, p_nrep, p_present = pend
     r = _find(fs, k, p_key)
     if r >= 0:
         return r
@@ -146,21 +147,12 @@ def _reconnect(i, t, connected, absences, n_abs):  # noqa: ANN001, ANN202
 
 
 @njit(cache=_CACHE)
-def _emit(
-    fs,
-    meter_f,
-    p_key,
-    p_counts,
-    p_nrep,
-    p_present,
-    absences,
-    n_abs,  # noqa: ANN001, ANN202
-    o_k,
-    o_counts,
-    o_nrep,
-    o_present,
-    o_interval,
-):
+def _emit(fs, meter_f, pend, absences, n_abs, out):  # noqa: ANN001, ANN202
+    """Frame fs[F_NEXT] into row fs[F_OUT] of ``out``; ``pend`` (key, counts, reports,
+    present) and ``out`` (k, counts, reports, present, interval): the arrays of the
+    module docstring, as tuples."""
+    p_key, p_counts, p_nrep, p_present = pend
+    o_k, o_counts, o_nrep, o_present, o_interval = out
     k = int(fs[F_NEXT])
     j = int(fs[F_OUT])
     r = _find(fs, k, p_key)
@@ -207,24 +199,10 @@ def _emit(
 
 
 @njit(cache=_CACHE)
-def _flush(
-    fs,
-    meter_f,
-    p_key,
-    p_counts,
-    p_nrep,
-    p_present,
-    absences,
-    n_abs,  # noqa: ANN001, ANN202
-    o_k,
-    o_counts,
-    o_nrep,
-    o_present,
-    o_interval,
-):
+def _flush(fs, meter_f, pend, absences, n_abs, out):  # noqa: ANN001, ANN202
     """Emit the frames up to the horizon in ``fs`` (devices.framer.Framer.flush); NEED_ROOM
     when the output is full, the flush then left standing for the next call."""
-    cap = o_k.shape[0]
+    cap = out[0].shape[0]
     horizon = fs[F_HORIZON]
     final = fs[F_FINAL] != 0.0
     now = fs[F_NOW]
@@ -233,21 +211,7 @@ def _flush(
     ):
         if fs[F_OUT] >= cap:
             return NEED_ROOM
-        _emit(
-            fs,
-            meter_f,
-            p_key,
-            p_counts,
-            p_nrep,
-            p_present,
-            absences,
-            n_abs,
-            o_k,
-            o_counts,
-            o_nrep,
-            o_present,
-            o_interval,
-        )
+        _emit(fs, meter_f, pend, absences, n_abs, out)
     fs[F_FLUSHING] = 0.0
     return OK
 
@@ -285,22 +249,10 @@ def frame_items(  # noqa: ANN201, PLR0913
     emitted are ``o_*[:fs[F_OUT]]`` (``o_k`` their indices). NEED_ROOM: the output is
     full; the caller empties it (fs[F_OUT] = 0) and calls again with the items not taken."""
     period = fs[F_PERIOD]
+    pend = (p_key, p_counts, p_nrep, p_present)
+    out = (o_k, o_counts, o_nrep, o_present, o_interval)
     if fs[F_FLUSHING] != 0.0:  # a flush the last call could not finish
-        if _flush(
-            fs,
-            meter_f,
-            p_key,
-            p_counts,
-            p_nrep,
-            p_present,
-            absences,
-            n_abs,
-            o_k,
-            o_counts,
-            o_nrep,
-            o_present,
-            o_interval,
-        ):
+        if _flush(fs, meter_f, pend, absences, n_abs, out):
             return NEED_ROOM, 0
     for n in range(n_items):
         t = t_in[n]
@@ -344,7 +296,7 @@ def frame_items(  # noqa: ANN201, PLR0913
                         r = q
                         break
                 if r < 0:
-                    r = _slot(fs, last_k, p_key, p_counts, p_nrep, p_present, absences, n_abs)
+                    r = _slot(fs, last_k, pend, absences, n_abs)
                 if r < 0:
                     return TOO_MANY_PENDING, n
                 p_counts[r, 2 * i] += dx
@@ -356,7 +308,7 @@ def frame_items(  # noqa: ANN201, PLR0913
                 given_x = 0.0
                 given_y = 0.0
                 for k in range(first_k, last_k + 1):
-                    r = _slot(fs, k, p_key, p_counts, p_nrep, p_present, absences, n_abs)
+                    r = _slot(fs, k, pend, absences, n_abs)
                     if r < 0:
                         return TOO_MANY_PENDING, n
                     if k == last_k:
@@ -377,7 +329,7 @@ def frame_items(  # noqa: ANN201, PLR0913
                 interval = meter_f[i, 0]
                 lo = max(_index(fs, t - interval), int(fs[F_NEXT]))
                 for k in range(lo, _index(fs, t) + 1):
-                    r = _slot(fs, k, p_key, p_counts, p_nrep, p_present, absences, n_abs)
+                    r = _slot(fs, k, pend, absences, n_abs)
                     if r < 0:
                         return TOO_MANY_PENDING, n
                     p_present[r, i] = 0.0
@@ -415,40 +367,12 @@ def frame_items(  # noqa: ANN201, PLR0913
         # more than the rest of an item's work, and most items complete no frame
         if fs[F_T0] + (fs[F_NEXT] + 1.0) * period <= horizon + 1e-12:
             fs[F_FLUSHING] = 1.0
-            if _flush(
-                fs,
-                meter_f,
-                p_key,
-                p_counts,
-                p_nrep,
-                p_present,
-                absences,
-                n_abs,
-                o_k,
-                o_counts,
-                o_nrep,
-                o_present,
-                o_interval,
-            ):
+            if _flush(fs, meter_f, pend, absences, n_abs, out):
                 return NEED_ROOM, n + 1
     if final and fs[F_HAS_NEXT] != 0.0:
         fs[F_HORIZON] = fs[F_NOW]
         fs[F_FINAL] = 1.0
         fs[F_FLUSHING] = 1.0
-        if _flush(
-            fs,
-            meter_f,
-            p_key,
-            p_counts,
-            p_nrep,
-            p_present,
-            absences,
-            n_abs,
-            o_k,
-            o_counts,
-            o_nrep,
-            o_present,
-            o_interval,
-        ):
+        if _flush(fs, meter_f, pend, absences, n_abs, out):
             return NEED_ROOM, n_items
     return OK, n_items

@@ -22,6 +22,7 @@ from estimator._ekf_kernels import (  # numba's, after its cache dir is set
     cholesky_into,
     frame_step,
     njit,
+    pose_row,
     twist_matrix_into,
 )
 from estimator._step_detector_kernels import close_chunk
@@ -89,15 +90,6 @@ def _positive_definite(p, reduce):  # noqa: ANN001, ANN202
         for b in range(nk):
             sub[a, b] = pr[keep[a], keep[b]]
     return cholesky_into(sub, nk, np.empty((nk, nk)))
-
-
-@njit(cache=_CACHE)
-def _row(j, t, x, p, o_t, o_pose, o_cov):  # noqa: ANN001, ANN202
-    o_t[j] = t
-    for a in range(3):
-        o_pose[j, a] = x[a]
-        for b in range(3):
-            o_cov[j, a, b] = p[a, b]
 
 
 @njit(cache=_CACHE)
@@ -185,7 +177,7 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
                     for r in range(_RHO, _RHO + 6):
                         p[r, r] = _PHASE_UNKNOWN
             if idle:
-                _row(j, t_end[j], x, p, o_t, o_pose, o_cov)
+                pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
                 o_stat[j] = 0.0
                 o_thr[j] = 0.0
                 o_dec[j] = cf[CF_IDLE]
@@ -240,7 +232,7 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
         if not ok:
             st[ST_HEALTH_FAIL] += 1.0
         st[ST_UPDATES] += 1.0
-        _row(j, t_end[j], x, p, o_t, o_pose, o_cov)
+        pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
         o_stat[j] = out[O_STAT] if gate_kind == 1 else 0.0
         o_thr[j] = cf[CF_THR3] if gate_kind == 1 else 0.0
         o_dec[j] = cf[CF_ACCEPT]

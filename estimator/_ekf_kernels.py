@@ -140,6 +140,16 @@ def twist_matrix_into(k, psi, signs, jp, hv):  # noqa: ANN001, ANN202
 
 
 @njit(cache=_CACHE)
+def pose_row(j, t, x, p, o_t, o_pose, o_cov):  # noqa: ANN001, ANN202
+    """Row ``j`` of a batch's output: the time, the pose x[:3] and its covariance p[:3, :3]."""
+    o_t[j] = t
+    for a in range(3):
+        o_pose[j, a] = x[a]
+        for b in range(3):
+            o_cov[j, a, b] = p[a, b]
+
+
+@njit(cache=_CACHE)
 def se2_step(ux, uy, th, phi, fp, fu):  # noqa: ANN001, ANN202
     """The pose's step by u = (ux, uy, th) from heading ``phi``: returns (dx, dy) of
     estimator.se2.exp's body-frame increment and (cos, sin) of ``phi``; fills ``fp``

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from estimator._ekf_kernels import _CACHE, _chol_inv, njit, se2_step
+from estimator._ekf_kernels import _CACHE, _chol_inv, njit, pose_row, se2_step
 from estimator.noise import INTERPOLATED as _INTERPOLATED
 from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
@@ -48,6 +48,18 @@ def _variance(z_pred, z_meas, dt, iv, nz, dist_c2, k0, out):  # noqa: ANN001, AN
         s = i // 2
         travel = math.hypot(z_pred[2 * s] / k0[s, 0], z_pred[2 * s + 1] / k0[s, 1])
         out[i] = 2.0 * edge - floor + dist_c2[i] * travel
+
+
+@njit(cache=_CACHE)
+def _congruence(a, w, out):  # noqa: ANN001, ANN202
+    """out = A diag(w) A^T for A (m, 6): a covariance carried through a linear map."""
+    m = a.shape[0]
+    for j in range(m):
+        for k in range(m):
+            v = 0.0
+            for i in range(6):
+                v += a[j, i] * w[i] * a[k, i]
+            out[j, k] = v
 
 
 @njit(cache=_CACHE)
@@ -89,15 +101,11 @@ def lsq_frame(  # noqa: ANN201, PLR0913
     stat = 0.0
     if gated == 1:  # ParityGate.test, all present: accept, or leave it to the gate object
         r = np.zeros(3)
-        c = np.zeros((3, 3))
         for j in range(3):
             for i in range(6):
                 r[j] += b[j, i] * z[i]
-            for k in range(3):
-                v = 0.0
-                for i in range(6):
-                    v += b[j, i] * var[i] * b[k, i]
-                c[j, k] = v
+        c = np.empty((3, 3))
+        _congruence(b, var, c)
         ci = np.empty((3, 3))
         if not _chol_inv(c, 3, ci):
             return FALLBACK
@@ -127,15 +135,11 @@ def lsq_frame(  # noqa: ANN201, PLR0913
                 v += ai[m, n] * hv[i, n]
             gain[m, i] = v / weight_var[i]
     u = np.zeros(3)
-    cov = np.zeros((3, 3))
     for m in range(3):
         for i in range(6):
             u[m] += gain[m, i] * z[i]
-        for n in range(3):
-            v = 0.0
-            for i in range(6):
-                v += gain[m, i] * var[i] * gain[n, i]
-            cov[m, n] = v
+    cov = np.empty((3, 3))
+    _congruence(gain, var, cov)
     # committed from here on
     if gated == 1:
         lam_g = nz[N_MEMORY]
@@ -245,9 +249,5 @@ def run_frames(  # noqa: ANN201, PLR0913
             o_stat[j] = st[S_STAT]
             o_thr[j] = nz[N_THR3]
             o_dec[j] = accept_code
-        o_t[j] = t_end[j]
-        for a in range(3):
-            o_pose[j, a] = pose[a]
-            for c in range(3):
-                o_cov[j, a, c] = p[a, c]
+        pose_row(j, t_end[j], pose, p, o_t, o_pose, o_cov)
     return n, EV_DONE

@@ -34,19 +34,7 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
         return run_frame_by_frame(ekf.update, frames)
     n = len(frames)
     out = StepBatch.empty(n, ekf._gate.name if ekf._gate is not None else None)
-    cf = np.zeros(_bk.N_CF)
-    cfg = ekf.config
-    cf[_bk.CF_STANDSTILL_FRAMES] = cfg.standstill_frames
-    cf[_bk.CF_STANDSTILL_COUNTS] = cfg.standstill_counts
-    cf[_bk.CF_PD_EVERY] = cfg.pd_check_every_frames
-    cf[_bk.CF_STEP_BLOCK] = ekf.step_block_frames
-    cf[_bk.CF_CHUNK_S] = ekf._step_chunk_s
-    cf[_bk.CF_WATCH] = float(ekf.self_calibration and ekf._gate_kind == 1)
-    cf[_bk.CF_IDLE] = DECISION_CODE[Decision.IDLE]
-    cf[_bk.CF_ACCEPT] = DECISION_CODE[Decision.ACCEPT]
-    cf[_bk.CF_THR3] = ekf._kcfg[C_THR3]
-    cf[_bk.CF_MIN_RATE2], cf[_bk.CF_STEP_MIN] = ekf.step_screen
-    g_buf, ks_buf = np.empty((2 * N_SENSORS, 2 * N_SENSORS)), np.empty(2 * N_SENSORS)
+    cf, g_buf, ks_buf = _constants(ekf)
     counts = np.ascontiguousarray(frames.counts, dtype=float)
     present = np.ascontiguousarray(frames.present, dtype=bool)
     intervals = np.ascontiguousarray(frames.report_interval_s, dtype=float)
@@ -87,6 +75,28 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
             del out.records[j]  # the columns say it all
         j += 1
     return out
+
+
+def _constants(ekf: EkfOdometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The kernel's constants (``cf``) and scratch arrays, built once per filter."""
+    kept = getattr(ekf, "_batch_constants", None)
+    if kept is not None:
+        return kept
+    cf = np.zeros(_bk.N_CF)
+    cfg = ekf.config
+    cf[_bk.CF_STANDSTILL_FRAMES] = cfg.standstill_frames
+    cf[_bk.CF_STANDSTILL_COUNTS] = cfg.standstill_counts
+    cf[_bk.CF_PD_EVERY] = cfg.pd_check_every_frames
+    cf[_bk.CF_STEP_BLOCK] = ekf.step_block_frames
+    cf[_bk.CF_CHUNK_S] = ekf._step_chunk_s
+    cf[_bk.CF_WATCH] = float(ekf.self_calibration and ekf._gate_kind == 1)
+    cf[_bk.CF_IDLE] = DECISION_CODE[Decision.IDLE]
+    cf[_bk.CF_ACCEPT] = DECISION_CODE[Decision.ACCEPT]
+    cf[_bk.CF_THR3] = ekf._kcfg[C_THR3]
+    cf[_bk.CF_MIN_RATE2], cf[_bk.CF_STEP_MIN] = ekf.step_screen
+    kept = (cf, np.empty((2 * N_SENSORS, 2 * N_SENSORS)), np.empty(2 * N_SENSORS))
+    ekf._batch_constants = kept
+    return kept
 
 
 def _plain(rec: GateRecord) -> bool:

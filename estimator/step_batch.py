@@ -28,7 +28,8 @@ NO_SENSOR = 0
 
 @dataclass
 class StepBatch:
-    """Rows of step results. ``pose`` (N, 3) x_mm, y_mm, phi_rad; ``cov`` (N, 3, 3);
+    """Rows of step results. ``pose`` (N, 3) x_mm, y_mm, phi_rad; ``cov`` (N, 3, 3), NaN
+    where the method gives none;
     gate columns (when ``gate`` names one): ``statistic``, ``threshold``, ``decision``
     (codes into :data:`DECISIONS`), ``sensor`` (0 for none); ``nis`` (NaN where none);
     ``health_ok``; ``calibration`` (N, 9) where ``has_calibration``; ``records``: row ->
@@ -46,7 +47,6 @@ class StepBatch:
     health_ok: np.ndarray
     calibration: np.ndarray
     has_calibration: np.ndarray
-    has_cov: bool = True
     records: dict[int, GateRecord] = field(default_factory=dict)
     distance_change_mm: np.ndarray | None = None  # (N, 3): the distance gate's detail
     accept_detail: str = ACCEPT_NIS  # an accepted row's detail: its NIS (the EKF's) or none
@@ -66,7 +66,6 @@ class StepBatch:
             np.ones(n, dtype=bool),
             np.zeros((n, 9)),
             np.zeros(n, dtype=bool),
-            has_cov,
         )
 
     def __len__(self) -> int:
@@ -123,7 +122,7 @@ class StepBatch:
 
     def step(self, j: int) -> StepResult:
         """Row ``j`` as the per-frame path's :class:`StepResult`."""
-        cov = self.cov[j].copy() if self.has_cov and not np.isnan(self.cov[j, 0, 0]) else None
+        cov = None if np.isnan(self.cov[j, 0, 0]) else self.cov[j].copy()  # NaN: none known
         x, y, phi = self.pose[j]
         pose = PoseSample(float(self.t_s[j]), float(x), float(y), float(phi), cov)
         calib = self.calibration[j].copy() if self.has_calibration[j] else None
