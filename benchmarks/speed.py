@@ -12,7 +12,7 @@ estimators alone, frame by frame.
 - the command: ``trimouse replay`` as a user runs it (a fresh interpreter: imports,
   numba's cache), wall time and peak RSS of that process; and the same on a one-row log
   (what every command pays before its first report);
-- stages, in ns per report: read (polars, the columns), frame (the compiled framer),
+- stages, in ns per report: read (numpy's reader, the columns), frame (the compiled framer),
   estimate (the compiled batch path), write (the TUM text);
 - ``--hour``: the command on a 1 h log (the 600 s log six times, end to end): memory flat
   in the log's length.
@@ -141,11 +141,12 @@ def stages_ns(log: Path, params: RobotParams, method: Method, n_reports: int) ->
 
 
 def readers_s(log: Path) -> list[list[str]]:
-    """The reports CSV read whole into columns: polars (the replay's reader, with its
-    checks) against numpy's C reader (``loadtxt``), best of 3 each."""
+    """The reports CSV read whole into columns: the replay's reader (numpy's C reader in
+    chunks, with its checks) against numpy's ``loadtxt`` on the whole file, unchecked (the
+    parser's own cost), best of 3 each."""
     rows = []
     for name, read in (
-        ("polars, chunks, checked (devices.reports_csv_columns)", lambda: list(read_columns(log))),
+        ("chunks, checked (devices.reports_csv_columns)", lambda: list(read_columns(log))),
         (
             "numpy.loadtxt, whole file",
             lambda: np.loadtxt(log, delimiter=",", comments="#", skiprows=2, dtype=float),
@@ -177,13 +178,16 @@ def hour_log(log: Path) -> Path:
     out = CACHE / "hour.csv"
     if out.exists():
         return out
-    import polars as pl
-
-    df = pl.read_csv(log, comment_prefix="#")
-    span = float(df["t"].max() - df["t"].min()) + 1.0
-    pl.concat([df.with_columns(pl.col("t") + k * span) for k in range(6)]).write_csv(
-        out, float_precision=None
-    )
+    rows = np.loadtxt(log, delimiter=",", comments="#", skiprows=2)
+    span = float(rows[:, 0].max() - rows[:, 0].min()) + 1.0
+    tmp = out.with_suffix(".part")
+    with open(tmp, "w") as handle:
+        handle.write("t,sensor,dx,dy\n")
+        for k in range(6):
+            shifted = rows.copy()
+            shifted[:, 0] += k * span
+            np.savetxt(handle, shifted, fmt=("%.17g", "%d", "%d", "%d"), delimiter=",")
+    tmp.rename(out)
     return out
 
 

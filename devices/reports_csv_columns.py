@@ -1,19 +1,21 @@
-"""A reports CSV read as columns, chunk by chunk, by polars' CSV parser (Rust, no Python
-object per row): the replay's batch path (devices.columnar_framer).
+"""A reports CSV read as columns, chunk by chunk, by numpy's C reader (``np.loadtxt``, no
+Python object per row): the replay's batch path (devices.columnar_framer).
 
-The rules are the streaming reader's (devices.reports_csv.RowParser), to the message: a
-chunk of whole lines goes to polars with the types fixed (float times, integer counts,
-the sensor as text, no quoting), and is then validated with numpy on whole columns (times
-finite, non-decreasing, no leap over a day; sensors "1", "2" or "3"; counts within
-+-32767). A chunk that polars cannot take whole, or that fails a check, goes line by
-line to the streaming rules from its first line on: they refuse its first bad row with
-the same ``file:line: field: reason`` as the streaming reader, or, where polars was only
-stricter (spaces around a number, a digit of another script), take it as that reader
-does. Status comments (``# status ...``) split a chunk and are read by the same rules.
+The rules are the streaming reader's (devices.reports_csv.RowParser), to the message. A
+chunk of whole lines in the plain form (only digits, signs, points, exponents, commas;
+every row as wide as the header; the sensor a single digit) goes to numpy with the types
+fixed (float times, integer counts and sensors), and is then validated on whole columns
+(times finite, non-decreasing, no leap over a day; sensors 1, 2 or 3; counts within
++-32767). A chunk in any other form, or that numpy refuses or that fails a check, goes
+line by line to the streaming rules from its first line on: they refuse its first bad row
+with the same ``file:line: field: reason`` as the streaming reader, or take it as that
+reader does. Status comments (``# status ...``) split a chunk and are read by the same
+rules.
 
-Why polars: on the 600 s log of three 1 kHz mice (1.25 M rows, 32 MB), one core, read and
-checked in 0.25 s; numpy's ``loadtxt`` needs 0.56 s for the same file whole, and has no way
-to keep a comment's place among the rows (``benchmarks/speed.py``).
+Why numpy's reader: it costs nothing to import, where a polars reader (Rust, about 2.5x
+faster on the rows: 0.25 s against 0.6 s for the 1.25 M rows of a 600 s log of three
+1 kHz mice) adds 0.4 s and 35 MB to every command's start, and so a sixth of the 200 MB
+that a replay of an hour may take (``benchmarks/speed.py``).
 """
 
 from __future__ import annotations
@@ -26,16 +28,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import polars as pl
 
 from devices.columnar_framer import ItemColumns
 from devices.reports_csv import MAX_COUNT, MAX_LEAP_S, STATUS_PREFIX, ReportsCsvSource, RowParser
 from estimator.errors import InputError
 
-CHUNK_BYTES = 2 << 20  # ~80,000 rows: the read's speed is flat from 1 MiB on (measured up to 4)
+CHUNK_BYTES = 1 << 20  # ~40,000 rows
 _STATUS_BYTES = STATUS_PREFIX.encode()
-# the sensor as its exact text: "01" or "+1" is no sensor (the streaming rules say so)
-_SENSOR_TEXT = pl.Enum(["1", "2", "3"])
+_PLAIN_BYTES = b"0123456789,.-eE\n"  # the plain form of a report line
+_NEWLINE, _COMMA = ord("\n"), ord(",")
+_ROW = np.dtype([("t", np.float64), ("sensor", np.int64), ("dx", np.int64), ("dy", np.int64)])
 
 
 def read_columns(path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[ItemColumns]:
@@ -136,39 +138,14 @@ class _Reader:
         return known_line
 
     def _data(self, block: bytes, base: int) -> ItemColumns:
-        """Lines of reports (and plain comments): polars and numpy, else the rows' rules."""
+        """Lines of reports (and plain comments): numpy's reader, else the rows' rules."""
         if not block or block.isspace():
             return _empty()
-        columns = self.rows.columns
-        assert columns is not None
-        try:
-            frame = pl.read_csv(
-                block,
-                has_header=False,
-                columns=[columns[c] for c in ("t", "sensor", "dx", "dy")],
-                new_columns=["t", "sensor", "dx", "dy"],
-                schema_overrides={
-                    "t": pl.Float64,
-                    "sensor": _SENSOR_TEXT,
-                    "dx": pl.Int64,
-                    "dy": pl.Int64,
-                },
-                comment_prefix="#",
-                quote_char=None,
-                infer_schema=False,
-                truncate_ragged_lines=False,
-            )
-        except Exception:  # noqa: BLE001 - any row polars refuses: the rows' rules decide
+        parsed = self._parse(block)
+        if parsed is None:
             return self._by_rows(block, base)
-        if frame.null_count().sum_horizontal().item():
-            return self._by_rows(block, base)
-        sensor = frame["sensor"].to_physical().to_numpy().astype(np.int64) + 1
-        t = frame["t"].to_numpy()
-        dx = frame["dx"].to_numpy()
-        dy = frame["dy"].to_numpy()
+        t, sensor, dx, dy = parsed
         last = self.rows.last_t
-        if not len(t):
-            return _empty()
         with np.errstate(invalid="ignore"):  # inf - inf: refused below all the same
             steps = np.diff(t, prepend=last if last != -math.inf else t[0])
         ok = (
@@ -176,6 +153,7 @@ class _Reader:
             and steps.min() >= 0.0
             and steps.max() <= MAX_LEAP_S
             and sensor.min() >= 1
+            and sensor.max() <= 3
             and np.abs(dx).max() <= MAX_COUNT
             and np.abs(dy).max() <= MAX_COUNT
         )
@@ -183,6 +161,47 @@ class _Reader:
             return self._by_rows(block, base)
         self.rows.last_t = float(t[-1])
         return ItemColumns.reports(t, sensor, dx.astype(float), dy.astype(float))
+
+    def _parse(self, block: bytes) -> tuple[np.ndarray, ...] | None:
+        """(t, sensor, dx, dy) of a block of whole report lines in the plain form (digits,
+        signs, points and exponents only; every row as wide as the header; the sensor one
+        digit), or None: anything else is for the rows' rules to take or refuse."""
+        if b"\r" in block:  # CR LF line ends (a lone CR went to the rows' rules already)
+            block = block.replace(b"\r\n", b"\n")
+        if block.translate(None, _PLAIN_BYTES):
+            return None  # spaces, '+', comments, letters (nan, inf), other scripts
+        columns = self.rows.columns
+        assert columns is not None
+        width = self.rows.width
+        raw = np.frombuffer(block, dtype=np.uint8)
+        ends = np.flatnonzero(raw == _NEWLINE)
+        commas = np.flatnonzero(raw == _COMMA)
+        rows = len(ends)
+        if not rows or ends[-1] != len(raw) - 1 or len(commas) != rows * (width - 1):
+            return None
+        if width > 1:
+            commas = commas.reshape(rows, width - 1)
+            starts = np.concatenate(([0], ends[:-1] + 1))
+            # each line holds its own width - 1 commas
+            if not ((commas[:, 0] > starts).all() and (commas[:, -1] < ends).all()):
+                return None
+            if not (commas[1:, 0] > ends[:-1]).all():
+                return None
+            bounds = np.column_stack((starts - 1, commas, ends))
+            c = columns["sensor"]
+            if not (bounds[:, c + 1] - bounds[:, c] == 2).all():
+                return None  # "01", "1.0": the streaming rules' exact text
+        try:
+            table = np.loadtxt(
+                io.BytesIO(block),
+                delimiter=",",
+                dtype=_ROW,
+                usecols=tuple(columns[c] for c in ("t", "sensor", "dx", "dy")),
+                ndmin=1,
+            )
+        except ValueError:  # an empty field, "1-2", a count that is no integer, ...
+            return None
+        return table["t"], table["sensor"], table["dx"], table["dy"]
 
     def _by_rows(self, block: bytes, base: int) -> ItemColumns:
         first = self._line_of(base)

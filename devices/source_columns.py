@@ -1,5 +1,5 @@
 """Any report source as chunks of columns, and those framed: the batch path's front end
-(the replay, the calibrator, the benchmarks). A reports CSV is read by polars
+(the replay, the calibrator, the benchmarks). A reports CSV is read by numpy
 (devices.reports_csv_columns); any other source's items are gathered chunk by chunk (a
 recording is decoded by its streaming reader)."""
 

@@ -51,10 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# chi2's inverse survival function, from scipy.special: scipy.stats's chi2.isf to the bit,
-# and an import of 0.3 s instead of 0.9 s on every command's start
-from scipy.special import chdtri
-
+from estimator.chi2 import chi2_upper_quantile
 from estimator.config import EstimatorConfig
 from estimator.methods import Decision, GateRecord
 from estimator.records import N_SENSORS
@@ -142,10 +139,10 @@ class ParityGate:
 
     def __init__(self, positions_mm: np.ndarray, config: EstimatorConfig) -> None:
         self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
-        self.threshold3 = float(chdtri(3, config.gate_false_alarm_prob))
-        self.threshold1_detect = float(chdtri(1, config.gate_false_alarm_prob))
-        self.threshold1 = float(chdtri(1, config.gate_isolation_prob))
-        self.threshold4 = float(chdtri(4, config.gate_isolation_prob))
+        self.threshold3 = chi2_upper_quantile(3, config.gate_false_alarm_prob)
+        self.threshold1_detect = chi2_upper_quantile(1, config.gate_false_alarm_prob)
+        self.threshold1 = chi2_upper_quantile(1, config.gate_isolation_prob)
+        self.threshold4 = chi2_upper_quantile(4, config.gate_isolation_prob)
         self.margin = 2.0 * math.log(1.0 / config.gate_isolation_prob)
         self.memory = math.exp(-1.0 / max(config.gate_memory_frames, 1e-9))
         self.filtered = np.zeros(len(PAIRS))

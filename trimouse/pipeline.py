@@ -1,6 +1,6 @@
 """Replay: source -> framer -> estimator -> outputs, in chunks (memory flat in log length).
 
-The replay's path is columnar: the source's items as arrays (a reports CSV read by polars,
+The replay's path is columnar: the source's items as arrays (a reports CSV read by numpy,
 devices.reports_csv_columns), framed chunk by chunk (devices.columnar_framer), the
 estimator stepping through each chunk of frames in compiled calls (estimator.step_batch),
 the outputs written from the columns (devices.tum, trimouse.sidecars). :func:`stream_steps` is the
