@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+# numba caches run_frames with the kernels below compiled in, keyed on this file alone:
+# after editing estimator/_ekf_kernels.py, clear estimator/__pycache__/*.nb[ci]
 from estimator._ekf_kernels import (  # numba's, after its cache dir is set
     _CACHE,
     ACCEPTED,

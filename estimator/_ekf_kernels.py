@@ -324,7 +324,8 @@ def frame_step(  # noqa: ANN201, PLR0913
             rv += (cfg[C_INTERP] * ratio * ratio * ((zrate[i] - prev_rate[i]) * dt)) ** 2
         r_out[i] = rv
         zhat_out[i] = zhat[i]
-    # rows of the residual: P[rho] += G P[motion]
+    # the residual's rows and columns: P[rho, :] += G P[motion, :], then its columns
+    # likewise; the rho-rho block gets G P[motion, rho] from each side and G P[mm] G^T
     tmp = np.empty((6, n))
     for i in range(6):
         for j in range(n):
@@ -332,20 +333,22 @@ def frame_step(  # noqa: ANN201, PLR0913
             for l in range(_NM):
                 v += g[i, l] * p[_TW + l, j]
             tmp[i, j] = v
+    gmg = np.empty((6, 6))
     for i in range(6):
-        for j in range(n):
-            p[_RHO + i, j] += tmp[i, j]
-    # columns: P[:, rho] += P[:, motion] G^T (with the new rows)
-    tmp2 = np.empty((n, 6))
-    for i in range(n):
         for j in range(6):
             v = 0.0
             for l in range(_NM):
-                v += p[i, _TW + l] * g[j, l]
-            tmp2[i, j] = v
-    for i in range(n):
+                v += tmp[i, _TW + l] * g[j, l]
+            gmg[i, j] = v
+    for i in range(6):
+        for j in range(n):
+            if _RHO <= j < _RHO + 6:
+                continue
+            p[_RHO + i, j] += tmp[i, j]
+            p[j, _RHO + i] = p[_RHO + i, j]
+    for i in range(6):
         for j in range(6):
-            p[i, _RHO + j] += tmp2[i, j]
+            p[_RHO + i, _RHO + j] += tmp[i, _RHO + j] + tmp[j, _RHO + i] + gmg[i, j]
     for i in range(6):
         p[_RHO + i, _RHO + i] += q_rho[i]
         x[_RHO + i] += zhat[i]
@@ -449,43 +452,29 @@ def frame_step(  # noqa: ANN201, PLR0913
                     w += cb[m] * ci[m, j]
                 v += w * b[j, l]
             kg[i, l] = v
-    ks = np.empty((n, 6))
+    # Joseph: P - K P_rho^T - P_rho K^T + K S K^T = P + (B K^T + K B^T) / 2, with
+    # B = K S - 2 P_rho (each entry from its own two: written in place, symmetric)
+    bm = np.empty((n, 6))
     for i in range(n):
         for j in range(6):
             v = 0.0
             for l in range(6):
                 v += kg[i, l] * sm[l, j]
-            ks[i, j] = v
+            bm[i, j] = v - 2.0 * p[i, _RHO + j]
     dx = np.empty(n)
     for i in range(n):
         v = 0.0
         for l in range(6):
             v += kg[i, l] * y[l]
         dx[i] = v
-    pn = np.empty((n, n))
     for i in range(n):
         for j in range(i, n):
-            kp_ij = 0.0
-            kp_ji = 0.0
-            kk = 0.0
+            v = 0.0
             for l in range(6):
-                kp_ij += kg[i, l] * p[j, _RHO + l]
-                kp_ji += kg[j, l] * p[i, _RHO + l]
-                kk += ks[i, l] * kg[j, l]
-            a_ij = p[i, j] - kp_ij - kp_ji + kk
-            if i == j:
-                pn[i, i] = a_ij
-            else:
-                kk2 = 0.0
-                for l in range(6):
-                    kk2 += ks[j, l] * kg[i, l]
-                a_ji = p[j, i] - kp_ji - kp_ij + kk2
-                v = 0.5 * (a_ij + a_ji)
-                pn[i, j] = v
-                pn[j, i] = v
-    for i in range(n):
-        for j in range(n):
-            p[i, j] = pn[i, j]
+                v += bm[i, l] * kg[j, l] + kg[i, l] * bm[j, l]
+            v = 0.5 * (p[i, j] + p[j, i] + v)
+            p[i, j] = v
+            p[j, i] = v
     for i in range(n):
         x[i] += dx[i]
     # re-anchor the residual on the counts
