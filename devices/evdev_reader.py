@@ -2,564 +2,121 @@
 
 What it does, and the walls it avoids:
 
-- **Discovery by capability, through sysfs, before anything is opened.** A device is a
-  mouse when its ``capabilities/ev`` has ``EV_REL`` and ``capabilities/rel`` has ``REL_X``
-  and ``REL_Y``. A device whose ``capabilities/key`` holds keys of a keyboard (letters,
-  digits, Enter, Space) is left out and its node is **never opened** (a keystroke recorder
-  is a security hole). Every device left out gets its reason (:func:`list_input_devices`).
-- **Stable identity**: ``uniq`` (the USB serial), ``phys`` (the port path, stable across a
-  replug), the ``/dev/input/by-path`` / ``by-id`` links where udev made them, and the
-  sysfs topology; never the ``eventN`` number (it changes). A mapping ``{sensor: identity}``
-  assigns sensors 1-3; an identity string matches a device when it equals its uniq, phys,
-  by-path or by-id link (full path or name), topology, or ``eventN``/node.
-- **Opened read-only** (``O_RDONLY | O_NONBLOCK``), capabilities checked again on the fd
-  (closing at once on a mismatch, against a node swapped between scan and open), clock set
-  to ``CLOCK_MONOTONIC`` with ``EVIOCSCLOCKID`` (python-evdev does not wrap it) so the
-  kernel's event timestamps share :func:`time.monotonic`'s clock, then **grabbed**
-  (``EVIOCGRAB``) so the cursor does not move. :meth:`EvdevReader.close` ungrabs and closes
-  every fd; the reader is a context manager and its loop runs in ``try/finally``. Signal
-  handlers belong to the application: they call :meth:`EvdevReader.stop`.
-- **One report per SYN_REPORT**: REL_X / REL_Y are summed until ``SYN_REPORT``; on
-  ``SYN_DROPPED`` (the kernel's client buffer overflowed) everything up to the next
-  ``SYN_REPORT`` is discarded and the loss is counted and reported as a
-  :class:`~estimator.records.SensorStatus` with ``dropped=1`` (:class:`EventAccumulator`).
+- **Discovery by capability, through sysfs, before anything is opened**
+  (:mod:`devices.evdev_discovery`): a device with keyboard keys is never opened.
+- **Which mouse is which sensor** by stable identity, never ``eventN``
+  (:mod:`devices.evdev_mapping`).
+- **Opened read-only with python-evdev**, capabilities checked again on the fd, clock set to
+  ``CLOCK_MONOTONIC`` with ``EVIOCSCLOCKID``, then **grabbed** so the cursor does not move
+  (:mod:`devices.evdev_device`). :meth:`EvdevReader.close` ungrabs and closes every device;
+  the reader is a context manager and its loop runs in ``try/finally``. Signal handlers
+  belong to the application: they call :meth:`EvdevReader.stop`.
+- **One report per SYN_REPORT**, ``SYN_DROPPED`` counted and reported, reports of several
+  mice merged in time order (:mod:`devices.evdev_accumulator`).
 - **One selector loop** with a timeout and a self-pipe, so :meth:`EvdevReader.stop` works
   from a signal handler or another thread.
-- **Unplug**: a read that fails (ENODEV, EIO, any OSError) unregisters and closes that fd at
-  once (no dead fd spinning the loop at 100 % CPU), yields ``SensorStatus(connected=False)``,
-  and the identity is looked for every ``poll_s`` (0.2 s) until the mouse is back; it is then
-  reopened, re-clocked, re-grabbed and announced with ``SensorStatus(connected=True)``.
+- **Unplug**: a read that fails (ENODEV, EIO, any OSError) unregisters and closes that device
+  at once (no dead fd spinning the loop at 100 % CPU), yields
+  ``SensorStatus(connected=False)``, and the identity is looked for every ``poll_s`` (0.2 s)
+  until the mouse is back; it is then reopened, re-clocked, re-grabbed and announced with
+  ``SensorStatus(connected=True)``.
 - **Time order across mice**: each mouse's reports are in kernel-timestamp order, but mice
-  are read one after another. Items are held in a small heap and released once the loop
-  has read every fd that could hold an earlier event: the watermark is the monotonic time
-  taken just before ``select()`` minus ``reorder_s`` (2 ms by default, against the tiny
-  window between the kernel's timestamp and its queueing of the event). An item older than
-  one already released (not seen in practice) is released with the last released time and
-  counted in ``stats[sensor].late``.
+  are read one after another. Items are released once the loop has read every fd that could
+  hold an earlier event: the watermark is the monotonic time taken just before ``select()``
+  minus ``reorder_s`` (2 ms by default, against the tiny window between the kernel's
+  timestamp and its queueing of the event).
 - **Permission denied** gives one line naming the node, its owner group and mode, whether
-  you are in that group, and the udev rule to install (``devices/udev/70-trimouse.rules``).
+  you are in that group, and the udev rule to install (:mod:`devices.evdev_permissions`).
 - **Lean hot loop**: one ``os.read`` of all queued events per ready fd, parsed with
   ``struct.iter_unpack``; no per-event I/O (under emulation, per-event I/O overflows the
   kernel buffer). A tap (the recorder, :class:`devices.recording.RecordingWriter`) gets the
   raw bytes of each read.
 
-Counts are raw, as the mouse gives them (REL_Y grows towards the user); nothing is flipped.
+The names of those modules that callers use are importable from here too.
 """
 
 from __future__ import annotations
 
 import errno
-import fcntl
-import grp
-import heapq
 import os
-import pwd
-import re
 import selectors
-import stat
-import struct
 import sys
 import time
-import tomllib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Protocol
 
+from evdev import InputDevice
+from evdev.ecodes import EV_KEY
+
+from devices.evdev_accumulator import (
+    CLOCK_MONOTONIC,
+    EV_REL,
+    EV_SYN,
+    EVENT_SIZE,
+    EVENT_STRUCT,
+    REL_X,
+    REL_Y,
+    SYN_DROPPED,
+    SYN_REPORT,
+    EventAccumulator,
+    SensorStats,
+    TimeMerger,
+)
+from devices.evdev_device import (
+    EVIOCSCLOCKID,
+    can_grab_all,
+    open_device_fds,
+    open_mouse,
+    release,
+)
+from devices.evdev_discovery import KEYBOARD_KEYS, DeviceInfo, list_input_devices, list_mice
+from devices.evdev_mapping import (
+    SensorMapping,
+    best_identity,
+    format_mapping,
+    load_mapping,
+    resolve_mapping,
+)
+from devices.evdev_permissions import UDEV_RULE_PATH, permission_message
 from devices.source import SourceBase
 from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem, Watermark
+from estimator.records import SensorStatus, SourceItem, Watermark
 
-# --- linux/input.h, linux/input-event-codes.h -------------------------------------------
-EV_SYN = 0x00
-EV_KEY = 0x01
-EV_REL = 0x02
-SYN_REPORT = 0
-SYN_DROPPED = 3
-REL_X = 0x00
-REL_Y = 0x01
-CLOCK_MONOTONIC = 1
+__all__ = [
+    "CLOCK_MONOTONIC",
+    "EVENT_SIZE",
+    "EVENT_STRUCT",
+    "EVIOCSCLOCKID",
+    "EV_KEY",
+    "EV_REL",
+    "EV_SYN",
+    "KEYBOARD_KEYS",
+    "READ_BYTES",
+    "REL_X",
+    "REL_Y",
+    "SYN_DROPPED",
+    "SYN_REPORT",
+    "UDEV_RULE_PATH",
+    "DeviceInfo",
+    "EvdevReader",
+    "EventAccumulator",
+    "ReaderTap",
+    "SensorMapping",
+    "SensorStats",
+    "TimeMerger",
+    "best_identity",
+    "can_grab_all",
+    "format_mapping",
+    "list_input_devices",
+    "list_mice",
+    "load_mapping",
+    "open_device_fds",
+    "permission_message",
+    "resolve_mapping",
+]
 
-_IOC_WRITE = 1
-_IOC_READ = 2
-
-
-def _ioc(direction: int, kind: str, nr: int, size: int) -> int:
-    return (direction << 30) | (size << 16) | (ord(kind) << 8) | nr
-
-
-EVIOCGRAB = _ioc(_IOC_WRITE, "E", 0x90, 4)  # 0x40044590
-EVIOCSCLOCKID = _ioc(_IOC_WRITE, "E", 0xA0, 4)  # 0x400445a0
-KEY_BITMAP_BYTES = 96  # KEY_MAX 0x2ff -> 768 bits
-
-
-def eviocgbit(ev_type: int, length: int) -> int:
-    """``EVIOCGBIT(ev, len)``: read the capability bitmap of one event type."""
-    return _ioc(_IOC_READ, "E", 0x20 + ev_type, length)
-
-
-#: Keys that only a keyboard has: digits 1-0 (2-11), Q-P (16-25), Enter (28), A-L (30-38),
-#: Z-M (44-50), Space (57). A device with any of them is never opened.
-KEYBOARD_KEYS: frozenset[int] = frozenset(
-    [*range(2, 12), *range(16, 26), 28, *range(30, 39), *range(44, 51), 57]
-)
-
-#: struct input_event as the kernel writes it on 64-bit Linux: timeval (sec, usec) + u16 type
-#: + u16 code + s32 value. On a 32-bit userland the native layout is used instead.
-EVENT_STRUCT = struct.Struct("@llHHi")
-EVENT_SIZE = EVENT_STRUCT.size
 READ_BYTES = EVENT_SIZE * 1024  # larger than any evdev client buffer: one read empties it
-
-UDEV_RULE_PATH = Path(__file__).resolve().parent / "udev" / "70-trimouse.rules"
-
-_HID_ID = re.compile(r"^[0-9A-Fa-f]{4}:[0-9A-Fa-f]{4}:[0-9A-Fa-f]{4}\.[0-9A-Fa-f]{4}$")
-
-
-# --- discovery ------------------------------------------------------------------------------
-
-
-def _parse_bitmap(text: str, word_bits: int) -> int:
-    value = 0
-    for word in text.split():
-        value = (value << word_bits) | int(word, 16)
-    return value
-
-
-def _kernel_word_bits() -> int:
-    return 64 if os.uname().machine in ("x86_64", "aarch64", "ppc64le", "s390x", "riscv64") else 32
-
-
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(errors="replace").strip()
-    except OSError:
-        return ""
-
-
-@dataclass(frozen=True, slots=True)
-class DeviceInfo:
-    """One evdev node as found in sysfs (nothing opened), and whether it is a usable mouse.
-
-    ``reason`` says why a device was left out ("" for a mouse). ``topology`` is the sysfs
-    device path up to the USB interface (stable across a replug, unlike ``eventN``).
-    """
-
-    node: str
-    event: str
-    name: str
-    phys: str
-    uniq: str
-    vendor: str
-    product: str
-    bustype: str
-    topology: str
-    links: tuple[str, ...] = ()
-    is_mouse: bool = False
-    reason: str = ""
-
-    @property
-    def by_path(self) -> str:
-        return next((link for link in self.links if "/by-path/" in link), "")
-
-    @property
-    def stable_name(self) -> str:
-        """The best stable name: uniq (USB serial), else by-path link, else phys, else topology."""
-        return self.uniq or self.by_path or self.phys or self.topology or self.node
-
-    def identities(self) -> tuple[str, ...]:
-        names = [self.uniq, self.phys, self.topology, self.node, self.event]
-        for link in self.links:
-            names += [link, os.path.basename(link)]
-        return tuple(n for n in names if n)
-
-    def matches(self, identity: str) -> bool:
-        return identity in self.identities()
-
-    def describe(self) -> dict[str, str]:
-        return {
-            "node": self.node,
-            "name": self.name,
-            "phys": self.phys,
-            "uniq": self.uniq,
-            "vendor": self.vendor,
-            "product": self.product,
-            "bustype": self.bustype,
-            "topology": self.topology,
-            "by_path": self.by_path,
-            "stable_name": self.stable_name,
-        }
-
-
-def _links(dev_root: Path) -> dict[str, list[str]]:
-    found: dict[str, list[str]] = {}
-    for sub in ("by-path", "by-id"):
-        folder = dev_root / "input" / sub
-        try:
-            entries = sorted(os.listdir(folder))
-        except OSError:
-            continue
-        for entry in entries:
-            link = folder / entry
-            try:
-                target = os.path.realpath(link)
-            except OSError:
-                continue
-            found.setdefault(os.path.basename(target), []).append(str(link))
-    return found
-
-
-def _topology(sys_input: Path) -> str:
-    try:
-        real = os.path.realpath(sys_input)
-    except OSError:
-        return ""
-    parts = real.split("/")
-    if "input" in parts:
-        parts = parts[: len(parts) - 1 - parts[::-1].index("input")]
-    if parts and _HID_ID.match(parts[-1]):
-        parts = parts[:-1]
-    text = "/".join(parts)
-    return text.split("/devices/", 1)[-1] if "/devices/" in text else text
-
-
-def _classify(ev: int, key: int, rel: int) -> tuple[bool, str]:
-    keyboard = sorted(k for k in KEYBOARD_KEYS if key >> k & 1)
-    if keyboard:
-        return False, f"has keyboard keys (codes {keyboard[:4]}...): never opened"
-    if not ev >> EV_REL & 1:
-        return False, "no relative axes (EV_REL): not a mouse"
-    if not (rel >> REL_X & 1 and rel >> REL_Y & 1):
-        return False, "EV_REL without both REL_X and REL_Y (a wheel or knob): not a mouse"
-    return True, ""
-
-
-def list_input_devices(
-    sys_root: str | Path = "/sys", dev_root: str | Path = "/dev"
-) -> list[DeviceInfo]:
-    """Every evdev node, classified from sysfs alone (no device is opened).
-
-    ``sys_root`` / ``dev_root`` may point at a copy of those trees (tests).
-    """
-    sys_root, dev_root = Path(sys_root), Path(dev_root)
-    base = sys_root / "class" / "input"
-    try:
-        entries = os.listdir(base)
-    except OSError:
-        return []
-    events = sorted((e for e in entries if e.startswith("event")), key=lambda e: int(e[5:] or 0))
-    links = _links(dev_root)
-    word_bits = _kernel_word_bits()
-    out: list[DeviceInfo] = []
-    for event in events:
-        dev = base / event / "device"
-        caps = dev / "capabilities"
-        try:
-            ev = _parse_bitmap(_read_text(caps / "ev"), word_bits)
-            key = _parse_bitmap(_read_text(caps / "key"), word_bits)
-            rel = _parse_bitmap(_read_text(caps / "rel"), word_bits)
-            ok, reason = _classify(ev, key, rel)
-        except ValueError as err:
-            ok, reason = False, f"unreadable capabilities ({err}): not opened"
-        out.append(
-            DeviceInfo(
-                node=str(dev_root / "input" / event),
-                event=event,
-                name=_read_text(dev / "name"),
-                phys=_read_text(dev / "phys"),
-                uniq=_read_text(dev / "uniq"),
-                vendor=_read_text(dev / "id" / "vendor"),
-                product=_read_text(dev / "id" / "product"),
-                bustype=_read_text(dev / "id" / "bustype"),
-                topology=_topology(dev),
-                links=tuple(links.get(event, ())),
-                is_mouse=ok,
-                reason=reason,
-            )
-        )
-    return out
-
-
-def list_mice(sys_root: str | Path = "/sys", dev_root: str | Path = "/dev") -> list[DeviceInfo]:
-    return [d for d in list_input_devices(sys_root, dev_root) if d.is_mouse]
-
-
-# --- mapping ----------------------------------------------------------------------------------
-
-SensorMapping = dict[int, str]
-
-
-def load_mapping(path: str | Path) -> SensorMapping:
-    """Read a sensor mapping TOML (written by ``trimouse identify``)::
-
-        # sensor = identity (uniq, phys, by-path link, or topology of the mouse)
-        [sensors]
-        1 = "usb-0000:00:14.0-1/input0"
-        2 = "M2"
-        3 = "pci-0000:00:14.0-usb-0:3:1.0-event-mouse"
-
-    Sensors 1-3, each at most once, identity strings non-empty and distinct; any other key
-    is an error.
-    """
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise InputError(path, f"not valid TOML ({err})") from None
-    unknown = sorted(set(data) - {"sensors"})
-    if unknown:
-        raise InputError(path, "unknown key (expected only [sensors])", field=unknown[0])
-    table = data.get("sensors")
-    if not isinstance(table, dict) or not table:
-        raise InputError(path, 'missing table [sensors] with 1 = "identity" ...', field="sensors")
-    mapping: SensorMapping = {}
-    for key, value in table.items():
-        if key not in ("1", "2", "3"):
-            raise InputError(path, "sensor must be 1, 2 or 3", field=f"sensors.{key}")
-        if not isinstance(value, str) or not value.strip():
-            raise InputError(path, "identity must be a non-empty string", field=f"sensors.{key}")
-        mapping[int(key)] = value.strip()
-    if len(set(mapping.values())) != len(mapping):
-        raise InputError(path, "the same identity is given to two sensors", field="sensors")
-    return dict(sorted(mapping.items()))
-
-
-def format_mapping(
-    mapping: Mapping[int, str], infos: Mapping[int, DeviceInfo] | None = None
-) -> str:
-    """The TOML text of a mapping (with the device names as comments)."""
-    lines = [
-        "# trimouse sensor mapping: sensor number = identity of its mouse",
-        "# (an identity is matched against uniq, phys, /dev/input/by-path or by-id, topology)",
-        "[sensors]",
-    ]
-    for sensor, identity in sorted(mapping.items()):
-        escaped = identity.replace("\\", "\\\\").replace('"', '\\"')
-        note = ""
-        if infos and sensor in infos:
-            d = infos[sensor]
-            note = f"  # {d.name}, phys {d.phys or '-'}, now {d.node}"
-        lines.append(f'{sensor} = "{escaped}"{note}')
-    return "\n".join(lines) + "\n"
-
-
-def best_identity(info: DeviceInfo, others: Iterable[DeviceInfo]) -> str:
-    """The most stable identity of ``info`` that no other device shares."""
-    others = [o for o in others if o.node != info.node]
-    for candidate in (info.uniq, info.by_path, info.phys, info.topology):
-        if candidate and not any(o.matches(candidate) for o in others):
-            return candidate
-    return info.node
-
-
-def resolve_mapping(
-    mapping: Mapping[int, str] | None,
-    mice: Sequence[DeviceInfo],
-    *,
-    devices: Sequence[str] | None = None,
-) -> tuple[dict[int, DeviceInfo], dict[int, str]]:
-    """Assign mice to sensors: by ``mapping``, else by ``devices`` (in order: sensors 1, 2, 3),
-    else the first three mice in stable-name order. Returns (present, wanted identities).
-
-    Raises :class:`InputError` when an identity matches two mice.
-    """
-    if mapping is None:
-        if devices:
-            if len(devices) > 3:
-                raise InputError(None, f"at most 3 devices, got {len(devices)}", field="--device")
-            mapping = {i + 1: name for i, name in enumerate(devices)}
-        else:
-            ordered = sorted(mice, key=lambda d: d.stable_name)[:3]
-            mapping = {i + 1: best_identity(d, mice) for i, d in enumerate(ordered)}
-    present: dict[int, DeviceInfo] = {}
-    for sensor, identity in mapping.items():
-        hits = [d for d in mice if d.matches(identity)]
-        if len(hits) > 1:
-            raise InputError(
-                None,
-                f"sensor {sensor}: identity {identity!r} matches {len(hits)} mice "
-                f"({', '.join(d.node for d in hits)}); use phys or by-path instead",
-            )
-        if hits:
-            present[sensor] = hits[0]
-    return present, dict(mapping)
-
-
-# --- permission message ----------------------------------------------------------------------
-
-
-def permission_message(node: str) -> str:
-    """One line: the node, its owner group and mode, whether we are in it, the rule to install."""
-    try:
-        st = os.stat(node)
-        mode = stat.S_IMODE(st.st_mode)
-        try:
-            group = grp.getgrgid(st.st_gid).gr_name
-        except KeyError:
-            group = str(st.st_gid)
-        try:
-            owner = pwd.getpwuid(st.st_uid).pw_name
-        except KeyError:
-            owner = str(st.st_uid)
-        member = st.st_gid in os.getgroups() or st.st_gid == os.getegid()
-        not_ = "" if member else "NOT "
-        who = f"owner {owner}:{group} mode {mode:04o}; you are {not_}in group {group}"
-        if member:
-            who += " (log in again if you were added recently)"
-    except OSError:
-        who = "cannot stat it"
-    return (
-        f"permission denied ({who}); install the udev rule: sudo install -m 644 "
-        f"{UDEV_RULE_PATH} /etc/udev/rules.d/ && sudo groupadd -f trimouse && sudo usermod -aG "
-        f"trimouse $USER && sudo udevadm control --reload && sudo udevadm trigger "
-        f"--subsystem-match=input, then log in again"
-    )
-
-
-# --- the per-device event accumulator (shared with the recording's replay) ------------------
-
-
-@dataclass(slots=True)
-class SensorStats:
-    reports: int = 0
-    syn_dropped: int = 0
-    discarded_dx: int = 0  # counts thrown away after SYN_DROPPED or at an unplug
-    discarded_dy: int = 0
-    disconnects: int = 0
-    reconnects: int = 0
-    late: int = 0
-    sum_dx: int = 0
-    sum_dy: int = 0
-
-
-class EventAccumulator:
-    """Turns one device's raw evdev events into reports: one :class:`Report` per SYN_REPORT
-    with REL_X / REL_Y summed (a SYN_REPORT without relative motion gives none); after a
-    SYN_DROPPED everything up to and including the next SYN_REPORT is discarded and one
-    ``SensorStatus(connected=True, dropped=1)`` is emitted. Pure: no I/O.
-    """
-
-    __slots__ = ("sensor", "stats", "_dx", "_dy", "_moved", "_dropping", "_unpack")
-
-    def __init__(
-        self,
-        sensor: int,
-        stats: SensorStats | None = None,
-        event_struct: struct.Struct = EVENT_STRUCT,
-    ) -> None:
-        self.sensor = sensor
-        self.stats = stats if stats is not None else SensorStats()
-        self._dx = 0
-        self._dy = 0
-        self._moved = False
-        self._dropping = False
-        self._unpack = event_struct.iter_unpack
-
-    def feed(self, data: bytes, out: list[SourceItem]) -> None:
-        """Parse ``data`` (whole input_event structs) and append the items to ``out``."""
-        dx, dy, moved, dropping = self._dx, self._dy, self._moved, self._dropping
-        sensor = self.sensor
-        stats = self.stats
-        for sec, usec, typ, code, value in self._unpack(data):
-            if typ == EV_REL:
-                if code == REL_X:
-                    dx += value
-                    moved = True
-                elif code == REL_Y:
-                    dy += value
-                    moved = True
-            elif typ == EV_SYN:
-                if code == SYN_REPORT:
-                    if dropping:
-                        stats.discarded_dx += dx
-                        stats.discarded_dy += dy
-                        dropping = False
-                    elif moved:
-                        out.append(Report(sec + usec * 1e-6, sensor, dx, dy))
-                        stats.reports += 1
-                        stats.sum_dx += dx
-                        stats.sum_dy += dy
-                    dx = dy = 0
-                    moved = False
-                elif code == SYN_DROPPED:
-                    stats.syn_dropped += 1
-                    stats.discarded_dx += dx
-                    stats.discarded_dy += dy
-                    dx = dy = 0
-                    moved = False
-                    dropping = True
-                    out.append(
-                        SensorStatus(
-                            sec + usec * 1e-6,
-                            sensor,
-                            True,
-                            1,
-                            "SYN_DROPPED: kernel buffer overflowed, counts lost",
-                        )
-                    )
-        self._dx, self._dy, self._moved, self._dropping = dx, dy, moved, dropping
-
-    def reset(self) -> None:
-        """Forget a partial report (the device went away mid-report)."""
-        self.stats.discarded_dx += self._dx
-        self.stats.discarded_dy += self._dy
-        self._dx = self._dy = 0
-        self._moved = False
-        self._dropping = False
-
-
-class TimeMerger:
-    """Releases items of several mice in time order (see the module docstring).
-
-    ``push`` items in any order; ``release(watermark_s)`` returns, sorted by (t, sensor,
-    arrival), those at or before the watermark; ``flush()`` the rest.
-    """
-
-    __slots__ = ("_heap", "_seq", "last_t", "stats")
-
-    def __init__(self, stats: Mapping[int, SensorStats] | None = None) -> None:
-        self._heap: list[tuple[float, int, int, SourceItem]] = []
-        self._seq = 0
-        self.last_t = float("-inf")
-        self.stats = stats
-
-    def push(self, items: Iterable[SourceItem]) -> None:
-        heap = self._heap
-        for item in items:
-            self._seq += 1
-            heapq.heappush(heap, (item.t_s, item.sensor, self._seq, item))
-
-    def __len__(self) -> int:
-        return len(self._heap)
-
-    def earliest(self) -> float | None:
-        return self._heap[0][0] if self._heap else None
-
-    def release(self, watermark_s: float) -> list[SourceItem]:
-        heap = self._heap
-        out: list[SourceItem] = []
-        while heap and heap[0][0] <= watermark_s:
-            out.append(self._emit(heapq.heappop(heap)[3]))
-        return out
-
-    def flush(self) -> list[SourceItem]:
-        return self.release(float("inf"))
-
-    def _emit(self, item: SourceItem) -> SourceItem:
-        if item.t_s < self.last_t:  # arrived after a later item had been released
-            if self.stats is not None and item.sensor in self.stats:
-                self.stats[item.sensor].late += 1
-            if isinstance(item, Report):
-                item = Report(self.last_t, item.sensor, item.dx, item.dy)
-            else:
-                item = SensorStatus(
-                    self.last_t, item.sensor, item.connected, item.dropped, item.reason
-                )
-        self.last_t = item.t_s
-        return item
 
 
 # --- the live reader ------------------------------------------------------------------------
@@ -586,60 +143,22 @@ class ReaderTap(Protocol):
 
 
 class _Open:
-    __slots__ = ("sensor", "info", "fd", "acc", "grabbed")
+    __slots__ = ("sensor", "info", "device", "fd", "acc", "grabbed")
 
     def __init__(
-        self, sensor: int, info: DeviceInfo, fd: int, acc: EventAccumulator, grabbed: bool
+        self,
+        sensor: int,
+        info: DeviceInfo,
+        device: InputDevice,
+        acc: EventAccumulator,
+        grabbed: bool,
     ) -> None:
         self.sensor = sensor
         self.info = info
-        self.fd = fd
+        self.device = device
+        self.fd = device.fd  # the hot loop reads it directly (see EvdevReader.__iter__)
         self.acc = acc
         self.grabbed = grabbed
-
-
-def _open_mouse(info: DeviceInfo, grab: bool) -> int:
-    """Open a mouse read-only, verify on the fd it has no keyboard keys, set the monotonic
-    clock, grab it. Raises InputError (permission) or OSError."""
-    try:
-        fd = os.open(info.node, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except PermissionError:
-        raise InputError(info.node, permission_message(info.node)) from None
-    try:
-        buf = bytearray(KEY_BITMAP_BYTES)
-        fcntl.ioctl(fd, eviocgbit(EV_KEY, KEY_BITMAP_BYTES), buf, True)
-        keys = int.from_bytes(buf, "little")
-        if any(keys >> k & 1 for k in KEYBOARD_KEYS):
-            raise InputError(
-                info.node, "has keyboard keys on open (node changed?): closed, not read"
-            )
-        fcntl.ioctl(fd, EVIOCSCLOCKID, struct.pack("@i", CLOCK_MONOTONIC))
-        if grab:
-            try:
-                fcntl.ioctl(fd, EVIOCGRAB, 1)
-            except OSError as err:
-                if err.errno == errno.EBUSY:
-                    raise InputError(
-                        info.node,
-                        "already grabbed by another process (is another trimouse running?)",
-                    ) from None
-                raise
-        return fd
-    except BaseException:
-        os.close(fd)
-        raise
-
-
-def _release_fd(fd: int, grabbed: bool) -> None:
-    if grabbed:
-        try:
-            fcntl.ioctl(fd, EVIOCGRAB, 0)
-        except OSError:
-            pass  # the device is gone; closing releases the grab anyway
-    try:
-        os.close(fd)
-    except OSError:
-        pass
 
 
 class EvdevReader(SourceBase):
@@ -755,13 +274,13 @@ class EvdevReader(SourceBase):
     def _attach(
         self, sensor: int, info: DeviceInfo, now: float, watermark: float, initial: bool
     ) -> None:
-        fd = _open_mouse(info, self.grab)
+        device = open_mouse(info, self.grab)
         self._accs[sensor].reset()
-        dev = _Open(sensor, info, fd, self._accs[sensor], self.grab)
+        dev = _Open(sensor, info, device, self._accs[sensor], self.grab)
         self._open[sensor] = dev
         self.attached[sensor] = info
         assert self._sel is not None
-        self._sel.register(fd, selectors.EVENT_READ, dev)
+        self._sel.register(dev.fd, selectors.EVENT_READ, dev)
         if self.tap is not None and not initial:
             self.tap.device_attached(sensor, info, now, watermark, initial)
         if not initial:
@@ -786,7 +305,7 @@ class EvdevReader(SourceBase):
             self._sel.unregister(dev.fd)
         except (KeyError, ValueError):
             pass
-        _release_fd(dev.fd, dev.grabbed)
+        release(dev.device, dev.grabbed)
         self._open.pop(dev.sensor, None)
         self.attached.pop(dev.sensor, None)
         dev.acc.reset()
@@ -826,7 +345,7 @@ class EvdevReader(SourceBase):
         self._stop = True
         errors: list[BaseException] = []
         for dev in list(self._open.values()):
-            _release_fd(dev.fd, dev.grabbed)
+            release(dev.device, dev.grabbed)
         self._open.clear()
         self.attached.clear()
         if self._sel is not None:
@@ -880,6 +399,10 @@ class EvdevReader(SourceBase):
                         except BlockingIOError:
                             pass
                         continue
+                    # One os.read of the fd python-evdev opened, not InputDevice.read(): the
+                    # recorder stores these bytes as they are, while read() makes an object
+                    # per event that the recorder must pack again (1.5-2 us more per report:
+                    # benchmarks/reader_cost.py --read-paths) and takes 64 events per call.
                     try:
                         data = read(dev.fd, READ_BYTES)
                     except BlockingIOError:
@@ -914,40 +437,6 @@ class EvdevReader(SourceBase):
             yield from merger.flush()
         finally:
             self.close()
-
-
-def open_device_fds(pid: int | str = "self") -> list[str]:
-    """The targets of a process's open fds (``/proc/PID/fd``): for checks that no keyboard
-    node is open."""
-    folder = f"/proc/{pid}/fd"
-    out = []
-    for entry in os.listdir(folder):
-        try:
-            out.append(os.readlink(f"{folder}/{entry}"))
-        except OSError:
-            continue
-    return out
-
-
-def can_grab_all(mice: Sequence[DeviceInfo] | None = None) -> dict[str, str]:
-    """Try to grab every mouse (then release it): ``{node: "ok" | error name}``. A mouse
-    still grabbed by another process gives ``EBUSY``."""
-    result: dict[str, str] = {}
-    for info in mice if mice is not None else list_mice():
-        try:
-            fd = os.open(info.node, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-        except OSError as err:
-            result[info.node] = errno.errorcode.get(err.errno or 0, str(err))
-            continue
-        try:
-            fcntl.ioctl(fd, EVIOCGRAB, 1)
-            fcntl.ioctl(fd, EVIOCGRAB, 0)
-            result[info.node] = "ok"
-        except OSError as err:
-            result[info.node] = errno.errorcode.get(err.errno or 0, str(err))
-        finally:
-            os.close(fd)
-    return result
 
 
 if __name__ == "__main__":  # pragma: no cover - a quick look: python -m devices.evdev_reader

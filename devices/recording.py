@@ -30,8 +30,9 @@ loses at most the last 0.1 s (the page cache survives the process); a background
 (killed) reads back up to its last complete record (:attr:`RecordingReader.truncated`).
 
 Replay (:class:`RecordingSource`) feeds the raw events through the same
-:class:`~devices.evdev_reader.EventAccumulator` and :class:`~devices.evdev_reader.TimeMerger`
-as the live reader, with the recorded watermarks, so it yields the same reports.
+:class:`~devices.evdev_accumulator.EventAccumulator` and
+:class:`~devices.evdev_accumulator.TimeMerger` as the live reader, with the recorded
+watermarks, so it yields the same reports.
 Reading streams record by record (constant memory).
 """
 
@@ -47,7 +48,7 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -55,10 +56,9 @@ from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from devices.evdev_reader import (
+from devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
     EVENT_STRUCT,
-    DeviceInfo,
     EventAccumulator,
     SensorStats,
     TimeMerger,
@@ -66,6 +66,9 @@ from devices.evdev_reader import (
 from devices.source import SourceBase
 from estimator.errors import InputError
 from estimator.records import Report, SensorStatus, SourceItem
+
+if TYPE_CHECKING:  # replaying a recording needs no python-evdev (it installs on Linux only)
+    from devices.evdev_discovery import DeviceInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "trimouse"

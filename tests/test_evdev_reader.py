@@ -3,31 +3,42 @@
 The parts that need a kernel (open, EVIOCSCLOCKID, EVIOCGRAB, unplug) run in the QEMU rig
 (tests/test_hil.py); here: SYN_REPORT accumulation and SYN_DROPPED on event streams in the
 kernel's own binary layout, discovery and classification over a sysfs tree made of real
-files, the mapping file, time ordering across mice, the permission message.
+files, the mapping file, time ordering across mice, the permission message, and our codes,
+event layout and ioctl number against python-evdev and the kernel's headers.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import os
-import struct
+import time
 from pathlib import Path
 
 import pytest
+from evdev import ecodes
+from evdev.eventio import EventIO
 
+from devices import evdev_accumulator
+from devices.evdev_device import EVIOCSCLOCKID, classify_capabilities, open_mouse
 from devices.evdev_reader import (
+    CLOCK_MONOTONIC,
     EV_KEY,
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
+    KEYBOARD_KEYS,
     REL_X,
     REL_Y,
     SYN_DROPPED,
     SYN_REPORT,
+    DeviceInfo,
     EventAccumulator,
     TimeMerger,
     format_mapping,
     list_input_devices,
     load_mapping,
+    open_device_fds,
     permission_message,
     resolve_mapping,
 )
@@ -297,6 +308,71 @@ def test_permission_message_names_node_group_mode_membership_and_rule(tmp_path: 
     assert 'ENV{ID_INPUT_KEYBOARD}!="1"' in rule.read_text()
 
 
-def test_event_layout_is_the_kernels():
-    # struct input_event on 64-bit Linux: timeval + u16 + u16 + s32
-    assert EVENT_STRUCT.size == struct.calcsize("@llHHi")
+# --- our codes, layout and ioctl against python-evdev and the kernel -----------------------
+
+
+def test_the_codes_the_accumulator_filters_on_are_python_evdevs():
+    for name in ("EV_SYN", "EV_REL", "SYN_REPORT", "SYN_DROPPED", "REL_X", "REL_Y"):
+        assert getattr(evdev_accumulator, name) == getattr(ecodes, name), name
+    assert EV_KEY == ecodes.EV_KEY
+    assert CLOCK_MONOTONIC == time.CLOCK_MONOTONIC == 1  # linux/time.h
+
+
+def test_keyboard_keys_are_the_digits_letters_enter_and_space_of_the_kernel():
+    # linux/input-event-codes.h: KEY_1..KEY_0 2-11, KEY_Q..KEY_P 16-25, KEY_ENTER 28,
+    # KEY_A..KEY_L 30-38, KEY_Z..KEY_M 44-50, KEY_SPACE 57
+    rows = [*range(2, 12), *range(16, 26), 28, *range(30, 39), *range(44, 51), 57]
+    assert KEYBOARD_KEYS == frozenset(rows)
+
+
+def test_eviocsclockid_is_iow_e_0xa0_int():
+    # linux/ioctl.h (asm-generic): dir << 30 | size << 16 | type << 8 | nr, _IOC_WRITE = 1
+    iow = 1 << 30 | ctypes.sizeof(ctypes.c_int) << 16 | ord("E") << 8 | 0xA0
+    assert EVIOCSCLOCKID == iow == 0x400445A0
+
+
+def test_python_evdev_reads_our_event_layout_back_event_for_event():
+    # GIVEN a stream packed with our layout, written to a pipe
+    stream = report(10.000125, 3, -2) + ev(10.5, EV_KEY, 0x110, 1) + report(4096.25, -7, 1 << 20)
+    read_fd, write_fd = os.pipe()
+    try:
+        os.write(write_fd, stream)
+
+        class PipeEvents(EventIO):  # python-evdev's reader (InputDevice.read) on any fd
+            def __init__(self, fd: int) -> None:
+                self.fd = fd
+
+        # WHEN python-evdev's C reader (struct input_event of the kernel headers) reads it
+        events = list(PipeEvents(read_fd).read())
+    finally:
+        os.close(read_fd)
+        os.close(write_fd)
+    # THEN every field is what we packed, and the accumulator reads the same counts
+    theirs = [(e.sec, e.usec, e.type, e.code, e.value) for e in events]
+    assert theirs == list(EVENT_STRUCT.iter_unpack(stream))
+    assert len(theirs) == len(stream) // EVENT_STRUCT.size == 7
+    assert feed(EventAccumulator(1), stream) == [
+        Report(10.000125, 1, 3, -2),
+        Report(4096.25, 1, -7, 1 << 20),
+    ]
+
+
+def test_capabilities_on_the_fd_are_judged_by_the_sysfs_rule():
+    mouse = {ecodes.EV_SYN: [0], ecodes.EV_KEY: [0x110, 0x111], ecodes.EV_REL: [0, 1, 8]}
+    assert classify_capabilities(mouse) == (True, "")
+    keyboard_with_axes = {**mouse, ecodes.EV_KEY: [0x110, ecodes.KEY_A]}
+    ok, reason = classify_capabilities(keyboard_with_axes)
+    assert not ok and "keyboard keys" in reason
+    knob = {ecodes.EV_SYN: [0], ecodes.EV_REL: [ecodes.REL_WHEEL]}
+    assert classify_capabilities(knob)[0] is False
+
+
+def test_a_node_that_is_not_an_input_device_is_refused_and_left_closed(tmp_path: Path):
+    node = tmp_path / "event9"
+    node.write_bytes(b"")
+    info = DeviceInfo(str(node), "event9", "x", "", "", "", "", "", "", is_mouse=True)
+    with pytest.raises(OSError) as refused:
+        open_mouse(info, grab=True)
+    assert refused.value.errno == errno.ENOTTY  # python-evdev's first ioctl on a plain file
+    del refused  # its traceback holds the half-made device
+    assert str(node) not in open_device_fds()
