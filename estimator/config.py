@@ -104,6 +104,19 @@ class EstimatorConfig:
         "Largest angular acceleration of the robot: omega's process noise, as "
         "max_accel_mm_s2.",
     )
+    max_sensor_speed_mm_s: float = _setting(
+        10000.0,
+        "mm/s",
+        "Largest speed of a sensor over the floor that counts can mean: a sensor whose "
+        "counts in a frame, times its resolutions, move it farther than this over the "
+        "frame's interval read what no robot carrying it can do (an ADNS-3080 tracks up to "
+        "about 1 m/s and reads at random beyond, a fault the gate judges; a corrupt file "
+        "or a glitching link gives thousands of m/s). It is left out of that frame as an "
+        "unplugged sensor is, the frame is coasted when fewer than two sensors are left, "
+        "and both are counted and reported (gate decision implausible). It bounds the turn "
+        "rate too: spinning on the spot, max_sensor_speed_mm_s / Ra (167 rad/s at Ra = "
+        "60 mm).",
+    )
     res_walk_per_sqrt_m: float = _setting(
         1.0e-5,
         "1/sqrt(m)",
@@ -219,6 +232,10 @@ class EstimatorConfig:
         if not self.scale_ripple_length_mm > 0.0:
             raise ValueError(
                 f"scale_ripple_length_mm must be positive, got {self.scale_ripple_length_mm}"
+            )
+        if not self.max_sensor_speed_mm_s > 0.0:
+            raise ValueError(
+                f"max_sensor_speed_mm_s must be positive, got {self.max_sensor_speed_mm_s}"
             )
         if self.pd_check_every_frames < 1:
             raise ValueError("pd_check_every_frames must be at least 1")

@@ -32,7 +32,8 @@ that they decide it:
   never the motion prior, so a calibration error that looks like a motion (in a straight
   run, scales of the sensors' axes that read as a turn) is not traded for one.
 
-One frame, in this order:
+One frame, in this order (after the plausibility screen, :mod:`estimator.plausibility`,
+has taken a sensor whose counts no robot can make as absent for the frame):
 
 1. **Process** (:meth:`EkfOdometry._process_noise`, :meth:`EkfOdometry._integrate_counts`):
    the ripple decays along each sensor's travel s, :math:`h \leftarrow e^{-s/L} h`,
@@ -158,6 +159,7 @@ from estimator.kinematics import Geometry
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
 from estimator.params import RobotParams
+from estimator.plausibility import PlausibilityScreen
 from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
 from estimator.state import S
 from estimator.step_batch import StepBatch
@@ -345,6 +347,7 @@ class EkfOdometry:
         self.params = params
         self.self_calibration = self_calibration
         self.gate_kind = gate
+        self.screen = PlausibilityScreen(params)
         self._model = _Model(params)
         self._noise = CountNoise(cfg, self._model.k0)
         self.ripple = cfg.scale_ripple_rms > 0.0
@@ -524,7 +527,14 @@ class EkfOdometry:
         return out
 
     def update(self, frame: Frame) -> StepResult:
-        """Advance by one frame: process, gate, update, pose (see the module docstring)."""
+        """Advance by one frame: process, gate, update, pose (see the module docstring);
+        a sensor with implausible counts left out (:mod:`estimator.plausibility`)."""
+        screened = self.screen.frame(frame)
+        if screened is None:
+            return self._update(frame)
+        return self.screen.mark(self._update(screened.frame), screened.bad)
+
+    def _update(self, frame: Frame) -> StepResult:
         dt = frame.t_end_s - frame.t_start_s
         self.t_s = frame.t_end_s
         counts = frame.counts
@@ -562,7 +572,10 @@ class EkfOdometry:
     def update_batch(self, frames: FrameBatch) -> StepBatch:
         """Frames in a row, on the compiled batch path (estimator.ekf_batch): row j is what
         :meth:`update` gives for frame j."""
-        return _update_batch(self, frames)
+        frames, bad = self.screen.batch(frames)
+        out = _update_batch(self, frames)
+        self.screen.mark_batch(out, bad)
+        return out
 
     def update_measurement(
         self, z: np.ndarray, h: np.ndarray, H: np.ndarray, R: np.ndarray

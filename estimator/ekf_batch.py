@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
     """``frames`` through ``ekf`` (module docstring)."""
     if _bk is None or not ekf._fast:
-        return run_frame_by_frame(ekf.update, frames)
+        return run_frame_by_frame(ekf._update, frames)
     n = len(frames)
     out = StepBatch.empty(n, ekf._gate.name if ekf._gate is not None else None)
     cf, g_buf, ks_buf = _constants(ekf)
@@ -62,7 +62,7 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
             break
         frame = frames.frame(j)
         if event == _bk.EV_PYTHON:
-            step = ekf.update(frame)
+            step = ekf._update(frame)
         elif event == _bk.EV_FALLBACK:
             ekf._merged = False
             step = ekf._step(frame, counts[j].copy(), frame.t_end_s - frame.t_start_s, True)

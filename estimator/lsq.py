@@ -20,7 +20,9 @@ all still gets its exact weight (its mean magnitude decays to zero). The gate's
 covariance takes the same mean magnitudes as the counts' prediction, with the frame's own
 counts in the quantisation term's bound, where the test is per frame.
 The parity gate (the same object as the EKF's, with :math:`\Sigma = R`) leaves a sensor
-out (4 counts, 3 unknowns) or coasts: the previous frame's displacement is repeated.
+out (4 counts, 3 unknowns) or coasts: the previous frame's displacement is repeated. A
+sensor whose counts no robot can make is absent for the frame
+(:mod:`estimator.plausibility`); with none left the pose holds.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from estimator.kinematics import Geometry, twist_jacobian
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.noise import FLOOR_COUNT2, CountNoise
 from estimator.params import RobotParams
+from estimator.plausibility import PlausibilityScreen
 from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
 from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_frame_by_frame
 
@@ -55,6 +58,7 @@ class LeastSquaresOdometry:
     ) -> None:
         g = Geometry.from_params(params)
         self._g = g
+        self.screen = PlausibilityScreen(params)
         self._hv = twist_jacobian(g)
         self._noise = CountNoise(params.estimator, g.counts_per_mm)
         self._gate: ParityGate | DistanceGate | None
@@ -116,8 +120,14 @@ class LeastSquaresOdometry:
     def update_batch(self, frames: FrameBatch) -> StepBatch:
         """Frames in a row on the compiled path (estimator._lsq_kernel.run_frames): row j
         is what :meth:`update` gives for frame j."""
+        frames, bad = self.screen.batch(frames)
+        out = self._update_batch(frames)
+        self.screen.mark_batch(out, bad)
+        return out
+
+    def _update_batch(self, frames: FrameBatch) -> StepBatch:
         if self._kernel_args is None:
-            return run_frame_by_frame(self.update, frames)
+            return run_frame_by_frame(self._update, frames)
         n = len(frames)
         out = StepBatch.empty(n, self._gate.name if self._gate is not None else None)
         out.accept_detail = ACCEPT_PLAIN
@@ -142,7 +152,7 @@ class LeastSquaresOdometry:
             if event == _lk.EV_DONE:
                 self.t_s = float(t_end[-1])
                 break
-            out.set_row(j, self.update(frames.frame(j)))
+            out.set_row(j, self._update(frames.frame(j)))
             j += 1
         return out
 
@@ -172,6 +182,13 @@ class LeastSquaresOdometry:
         return StepResult(self._sample(frame.t_end_s), rec)
 
     def update(self, frame: Frame) -> StepResult:
+        """One frame; a sensor with implausible counts left out (estimator.plausibility)."""
+        screened = self.screen.frame(frame)
+        if screened is None:
+            return self._update(frame)
+        return self.screen.mark(self._update(screened.frame), screened.bad)
+
+    def _update(self, frame: Frame) -> StepResult:
         z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)
         dt = frame.t_end_s - frame.t_start_s
         self.t_s = frame.t_end_s

@@ -11,12 +11,15 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 
 from estimator.params import RobotParams
 from estimator.records import Frame, PoseSample
+
+if TYPE_CHECKING:
+    from estimator.plausibility import PlausibilityScreen
 
 
 class Method(enum.Enum):
@@ -36,6 +39,7 @@ class Decision(enum.Enum):
     ISOLATE = "isolate"  # one sensor left out, update with the other two
     COAST = "coast"  # no consistent subset: no measurement update
     IDLE = "idle"  # nothing moved: no test needed
+    IMPLAUSIBLE = "implausible"  # a sensor's counts beyond the robot's limits (plausibility)
 
 
 _NO_DETAIL: Mapping[str, object] = MappingProxyType({})
@@ -81,7 +85,10 @@ class StepResult(NamedTuple):
 
 
 class FrameEstimator(Protocol):
-    """Anything that turns frames into poses, one frame per call."""
+    """Anything that turns frames into poses, one frame per call; ``screen`` counts the
+    sensors its plausibility screen left out."""
+
+    screen: PlausibilityScreen
 
     def update(self, frame: Frame) -> StepResult: ...
 

@@ -122,6 +122,9 @@ Cases the thesis leaves open, and what this module does:
   is the failed sensor, rebuilt from the other two (``ISOLATE``, ``detail["absent"]``),
   provided their own distance holds; two absent is unresolved. Without the gate its counts
   are zero.
+- Counts no robot can make (a sensor beyond ``max_sensor_speed_mm_s``): the sensor is
+  absent for the frame, as above, and the record says ``IMPLAUSIBLE``
+  (:mod:`estimator.plausibility`).
 - A frame with no counts at all and every sensor present is ``IDLE``: the increment is
   exactly zero (the algorithm would give zero up to the rounding of
   :math:`\tan^{-1}(\tan\delta) - \delta`), and costs almost nothing.
@@ -150,6 +153,7 @@ import numpy as np
 
 from estimator.methods import Decision, Gate, GateRecord, StepResult
 from estimator.params import NOMINAL_ANGLE_RAD, RobotParams, ThesisView, to_thesis_view
+from estimator.plausibility import PlausibilityScreen
 from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
 from estimator.step_batch import StepBatch
 from estimator.thesis_batch import update_batch as _update_batch
@@ -277,6 +281,7 @@ class ThesisOdometry:
         self.resolution_axes = resolution_axes
         self.unresolved = unresolved
         self.view = to_thesis_view(params)
+        self.screen = PlausibilityScreen(params)
 
         ra = [s.radius_mm for s in self.view.sensors]
         delta = [s.delta_rad for s in self.view.sensors]
@@ -329,7 +334,14 @@ class ThesisOdometry:
 
     # ------------------------------------------------------------------ one frame
     def update(self, frame: Frame) -> StepResult:
-        """Run one iteration on ``frame`` and return the pose after it (and the gate record)."""
+        """Run one iteration on ``frame`` and return the pose after it (and the gate record);
+        a sensor with implausible counts left out (:mod:`estimator.plausibility`)."""
+        screened = self.screen.frame(frame)
+        if screened is None:
+            return self._update(frame)
+        return self.screen.mark(self._update(screened.frame), screened.bad)
+
+    def _update(self, frame: Frame) -> StepResult:
         inc = self.increment(frame.counts, frame.present)
         # Eq. 18 with the previous heading, mapped: R(phi_{t-1}) with phi = -varphi.
         c = math.cos(self._varphi_rad)
@@ -358,7 +370,10 @@ class ThesisOdometry:
     def update_batch(self, frames: FrameBatch) -> StepBatch:
         """Frames in a row on the compiled path (estimator.thesis_batch): row j is what
         :meth:`update` gives for frame j."""
-        return _update_batch(self, frames, GATE_NAME)
+        frames, bad = self.screen.batch(frames)
+        out = _update_batch(self, frames, GATE_NAME)
+        self.screen.mark_batch(out, bad)
+        return out
 
     def increment(self, counts: np.ndarray, present: np.ndarray | None = None) -> ThesisIncrement:
         """Eqs. 11-25 (and Appendix I when gated) on one frame's raw counts (3, 2)."""

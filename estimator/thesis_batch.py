@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 def update_batch(odo: ThesisOdometry, frames: FrameBatch, gate_name: str) -> StepBatch:
     """``frames`` through ``odo`` (module docstring)."""
     if _tk is None:
-        return run_frame_by_frame(odo.update, frames)
+        return run_frame_by_frame(odo._update, frames)
     n = len(frames)
     gated = odo.gate is Gate.DISTANCE
     out = StepBatch.empty(n, gate_name if gated else None, has_cov=False)
@@ -58,7 +58,7 @@ def update_batch(odo: ThesisOdometry, frames: FrameBatch, gate_name: str) -> Ste
         odo._x_mm, odo._y_mm, odo._varphi_rad, odo._t_s = (float(v) for v in pose)
         if event == _tk.EV_DONE:
             break
-        out.set_row(j, odo.update(frames.frame(j)))
+        out.set_row(j, odo._update(frames.frame(j)))
         rec = out.records.get(j)
         if gated and rec is not None:
             changes[j] = rec.detail.get("distance_change_mm", (math.nan,) * N_SENSORS)

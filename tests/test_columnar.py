@@ -20,7 +20,7 @@ from devices.tum import tum_line
 from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method, default_gate
 from estimator.records import FrameBatch, Report, SensorStatus
-from trimouse.pipeline import replay_steps, replay_to_files, stream_steps
+from trimouse.pipeline import ReplaySummary, replay_steps, replay_to_files, stream_steps
 from trimouse.sidecars import COVARIANCE_HEADER
 
 MIXED = (125.0, 500.0, 1000.0)
@@ -188,6 +188,50 @@ def test_the_columnar_replay_gives_the_streaming_steps_to_the_last_bit(method, g
     if gate is not Gate.NONE:  # and the drive did exercise the gate's other decisions
         decisions = {s.gate.decision for s in ref}
         assert {Decision.ACCEPT, Decision.IDLE} < decisions, decisions
+
+
+def _with_implausible_counts(items: list) -> list:
+    """Sensor 1 at ~2500x its speed over 6.0-6.2 s, every sensor over 9.5-9.7 s (counts
+    held to what a 16-bit report can carry)."""
+
+    def hostile(it) -> bool:  # noqa: ANN001
+        return isinstance(it, Report) and (
+            (it.sensor == 1 and 6.0 <= it.t_s < 6.2) or 9.5 <= it.t_s < 9.7
+        )
+
+    def wild(count: int) -> int:
+        return int(np.clip(count * 2500, -32767, 32767))
+
+    return [Report(it.t_s, it.sensor, wild(it.dx), wild(it.dy)) if hostile(it) else it
+            for it in items]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("method", "gate"),
+    [
+        (Method.EKF, Gate.PARITY),
+        (Method.EKF, Gate.NONE),
+        (Method.THESIS, Gate.DISTANCE),
+        (Method.LSQ, Gate.PARITY),
+    ],
+)
+def test_implausible_counts_are_screened_alike_on_both_paths(method, gate):
+    # GIVEN the faulty drive with counts no robot makes, on one sensor and then on all
+    items, params = _faulty_drive(7)
+    items = _with_implausible_counts(items)
+    # WHEN it is replayed on both paths
+    ref_summary, got_summary = ReplaySummary(), ReplaySummary()
+    ref = list(stream_steps(ListSource(items), params, method, gate, summary=ref_summary))
+    got = list(replay_steps(ListSource(items), params, method, gate, summary=got_summary))
+    # THEN every step is the same, and so is what the screen counted
+    _same_steps(got, ref)
+    for name in ("decisions", "implausible_frames", "implausible_by_sensor", "implausible_coasted"):
+        assert getattr(got_summary, name) == getattr(ref_summary, name), name
+    assert ref_summary.implausible_frames > 40 and ref_summary.implausible_coasted > 15
+    if gate is not Gate.NONE:
+        decisions = [s.gate.decision for s in ref]
+        assert decisions.count(Decision.IMPLAUSIBLE) == ref_summary.implausible_frames
+    assert all(np.isfinite(s.pose[1:4]).all() for s in ref)
 
 
 def test_replay_files_are_those_of_the_streaming_path(tmp_path: Path) -> None:

@@ -90,9 +90,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     job = _Job(params, method, gate, not args.no_self_calibration)
     summaries = map_in_processes(job, plan, workers=args.jobs, desc="replay", unit="log")
+    limit = params.estimator.max_sensor_speed_mm_s
     for (log, *_), summary in zip(plan, summaries, strict=True):
         prefix = f"{log}: " if len(plan) > 1 else ""
         print(prefix + _describe(summary), file=sys.stderr)
+        for line in implausible_lines(summary, limit):
+            print(f"trimouse replay: {prefix}{line}", file=sys.stderr)
     return 0
 
 
@@ -156,3 +159,25 @@ def _describe(summary: ReplaySummary) -> str:
     return (
         f"{summary.frames} frames ({summary.moving_frames} moving), {end}; gate: {decisions or '-'}"
     )
+
+
+def implausible_lines(summary: ReplaySummary, limit_mm_s: float) -> list[str]:
+    """What the plausibility screen left out, when it did (none: no line); and when it
+    left out most of the moving frames, that the log as a whole is not plausible."""
+    if not summary.implausible_frames:
+        return []
+    per_sensor = ", ".join(
+        f"sensor {i + 1}: {n}" for i, n in enumerate(summary.implausible_by_sensor) if n
+    )
+    lines = [
+        f"{summary.implausible_frames} frames had implausible counts ({per_sensor}; a sensor "
+        f"faster than max_sensor_speed_mm_s = {limit_mm_s:g} mm/s is left out of its frame), "
+        f"{summary.implausible_coasted} coasted with no plausible sensor"
+    ]
+    if 2 * summary.implausible_frames > summary.moving_frames:
+        lines.append(
+            f"the log is implausible as a whole: {summary.implausible_frames} of its "
+            f"{summary.moving_frames} moving frames are beyond the robot's limits (are the "
+            "parameters' resolutions and the log's time base this robot's?)"
+        )
+    return lines

@@ -22,7 +22,14 @@ from devices.framer import Framer
 from devices.source import ReportSource, open_reports
 from devices.source_columns import frame_batches
 from estimator.atomic import atomic_write
-from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from estimator.methods import (
+    Decision,
+    FrameEstimator,
+    Gate,
+    Method,
+    StepResult,
+    make_estimator,
+)
 from estimator.params import RobotParams
 from estimator.records import FrameBatch, PoseSample
 from estimator.step_batch import DECISION_CODE, DECISIONS, StepBatch, run_batch
@@ -52,6 +59,10 @@ class ReplaySummary:
     final_pose: PoseSample | None = None
     report_intervals_s: tuple[float, ...] = ()
     dropped: list[int] = field(default_factory=lambda: [0, 0, 0])
+    # the plausibility screen: frames with a sensor left out, per sensor, and coasted
+    implausible_frames: int = 0
+    implausible_by_sensor: list[int] = field(default_factory=lambda: [0, 0, 0])
+    implausible_coasted: int = 0
 
 
 def stream_steps(
@@ -90,6 +101,8 @@ def stream_steps(
     if summary is not None:
         summary.report_intervals_s = framer.report_intervals_s
         summary.dropped = list(framer.dropped)
+        if estimator is not None:
+            _summarise_screen(summary, estimator)
 
 
 def replay_batches(
@@ -126,6 +139,15 @@ def replay_batches(
     if summary is not None:
         summary.report_intervals_s = framer.report_intervals_s
         summary.dropped = list(framer.dropped)
+        if estimator is not None:
+            _summarise_screen(summary, estimator)
+
+
+def _summarise_screen(summary: ReplaySummary, estimator: FrameEstimator) -> None:
+    screen = estimator.screen
+    summary.implausible_frames = screen.frames
+    summary.implausible_by_sensor = screen.by_sensor.tolist()
+    summary.implausible_coasted = screen.coasted
 
 
 def _summarise(summary: ReplaySummary, frames: FrameBatch, steps: StepBatch) -> None:
