@@ -19,8 +19,8 @@ from devices.source import ListSource
 from estimator.methods import Decision, Gate, Method, default_gate
 from estimator.params import RobotParams, nominal
 from estimator.params_toml import load_params, save_params
-from estimator.plausibility import _screen_rows, screen_rows
-from estimator.records import Report
+from estimator.plausibility import PlausibilityScreen, _screen_rows, screen_rows
+from estimator.records import Frame, Report
 from trimouse.pipeline import ReplaySummary, replay_steps, stream_steps
 
 HOSTILE_S = (2.0, 2.3)  # 0.3 s of the straight drive's cruise at 400 mm/s
@@ -84,6 +84,27 @@ def test_the_screen_takes_a_sensor_at_the_limit_and_leaves_one_beyond_it():
         # WHEN screened THEN the limit itself passes, a hair beyond it does not
         assert screen(counts, np.full(3, 0.01), mm, 1000.0, bad) == 2
         assert bad.tolist() == [[False, False, False], [True, False, True], [True, True, False]]
+
+
+def test_a_frame_left_with_one_sensor_is_coasted():
+    # GIVEN 400 CPI mice and 8 ms frames (10 m/s: 80 mm, 1260 counts a frame)
+    screen = PlausibilityScreen(nominal(60.0, 400.0))
+    wild = [[3000.0, 0.0], [5.0, -3.0], [2.0, 4.0]]
+    frame = Frame(0.0, 0.008, np.array(wild), np.ones(3, dtype=bool))
+    # WHEN sensor 1 is beyond the limit THEN the frame goes on without it
+    kept = screen.frame(frame)
+    assert kept.bad.tolist() == [True, False, False]
+    assert kept.frame.present.tolist() == [False, True, True]
+    assert kept.frame.counts.tolist() == [[0.0, 0.0], [5.0, -3.0], [2.0, 4.0]]
+    # WHEN sensor 2 is unplugged besides THEN sensor 3 alone is not used: the frame coasts
+    silent = np.array([wild[0], [0.0, 0.0], wild[2]])  # an unplugged sensor reads zero
+    unplugged = Frame(0.0, 0.008, silent, np.array([True, False, True]))
+    coasted = screen.frame(unplugged)
+    assert coasted.bad.tolist() == [True, False, False]
+    assert not coasted.frame.present.any() and not coasted.frame.counts.any()
+    assert (screen.frames, screen.by_sensor.tolist(), screen.coasted) == (2, [2, 0, 0], 1)
+    # and a plausible frame is used as it is
+    assert screen.frame(Frame(0.0, 0.008, np.array(wild[1:] + wild[1:2]), np.ones(3, bool))) is None
 
 
 def test_max_sensor_speed_is_a_parameter_read_from_the_toml(tmp_path):

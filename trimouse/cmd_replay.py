@@ -172,7 +172,7 @@ def implausible_lines(summary: ReplaySummary, limit_mm_s: float) -> list[str]:
     lines = [
         f"{summary.implausible_frames} frames had implausible counts ({per_sensor}; a sensor "
         f"faster than max_sensor_speed_mm_s = {limit_mm_s:g} mm/s is left out of its frame), "
-        f"{summary.implausible_coasted} coasted with no plausible sensor"
+        f"{summary.implausible_coasted} coasted (fewer than two plausible sensors left)"
     ]
     if 2 * summary.implausible_frames > summary.moving_frames:
         lines.append(
