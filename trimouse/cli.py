@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from estimator.errors import InputError
+from trimouse import __version__
 
 # Order is the order of `trimouse --help`.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -51,6 +52,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The whole parser, or with the one subcommand ``only``: a command imports its own
     module and nothing of the others (their imports cost a replay half a second)."""
     parser = _Parser(prog="trimouse", description="Dead reckoning from three optical mice.")
+    parser.add_argument("--version", action="version", version=f"trimouse {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     modules = [m for m in COMMAND_MODULES if only is None or command_name(m) == only]
@@ -71,7 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = argv[0] if argv else None
     names = {command_name(m) for m in COMMAND_MODULES}
-    parser = build_parser(first if first in names else None)
+    # --version needs no command module: a name that matches none imports none
+    parser = build_parser(first if first in names or first == "--version" else None)
     args = parser.parse_args(argv)
     try:
         return int(args._run(args))
