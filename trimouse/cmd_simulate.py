@@ -3,7 +3,9 @@
 Writes, each atomically, into DIR:
 
 - ``reports.csv``: the mice's reports (INTERFACES.md section 1; unplug events as comments),
-- ``truth.tum``: the true trajectory (TUM, metres) on the reports' clock,
+- ``truth.tum``: the true trajectory (TUM, metres) on the reports' clock, by default at the
+  estimator's frame times (``--truth-rate``), so that evo matches every estimated pose to
+  a true one of the same time,
 - ``params.toml``: the true parameters the run was made with,
 - ``params_nominal.toml``: the nominal parameters they were drawn from,
 - ``simulation.json``: scenario, seed, per-sensor true travel and fault intervals (an
@@ -57,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="cruise speed (default 400)")
     world.add_argument("--turn-deg-s", type=float, default=None, metavar="DEG/S",
                        help="turn rate (default 90)")
+    world.add_argument("--truth-rate", type=float, default=None, metavar="HZ",
+                       help="rate of truth.tum (default: one pose per estimator frame, "
+                            "1 / frame_period_s of the nominal parameters)")
     mice = parser.add_argument_group("mice")
     mice.add_argument("--rate", type=float, default=None, metavar="HZ",
                       help="poll rate of all mice (default 1000)")
@@ -131,6 +136,22 @@ def _res_step(text: str, option: str) -> ResolutionStep:
     return ResolutionStep(_sensor(parts[0], option), t, frac)
 
 
+def _truth_rate(args: argparse.Namespace, config: SimConfig) -> float:
+    """The truth's rate in Hz: ``--truth-rate`` or the frame rate, checked to be a whole
+    number of the simulator's fine steps per truth pose (else the poses would fall off
+    the frame times)."""
+    rate = args.truth_rate
+    if rate is None:
+        rate = 1.0 / config.nominal.estimator.frame_period_s
+    elif not (rate > 0.0 and math.isfinite(rate)):
+        raise _bad("--truth-rate", f"must be positive, got {rate}")
+    steps = 1.0 / (rate * config.fine_step_s)
+    if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-6 * steps:
+        raise _bad("--truth-rate", f"1 / {rate:g} Hz is not a whole number of the simulator's "
+                                   f"{config.fine_step_s * 1e3:g} ms steps")
+    return rate
+
+
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     """The :class:`SimConfig` the flags describe (flag > default)."""
     config = SimConfig.for_surface(args.surface, robot_seed=args.robot_seed)
@@ -145,7 +166,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
             if not (value > 0.0 and math.isfinite(value)):
                 raise _bad(option, f"must be positive, got {value}")
             motion = replace(motion, **{key: value})
-    config = replace(config, motion=motion)
+    config = replace(config, motion=motion, truth_rate_hz=_truth_rate(args, config))
     if args.rate is not None and args.rates is not None:
         raise _bad("--rates", "give --rate or --rates, not both")
     if args.rate is not None or args.rates is not None:
