@@ -47,6 +47,15 @@ _TW, _CAL, _RIP, _RHO = S.twist.start, S.calib.start, S.ripple.start, S.residual
 
 
 @njit(cache=_CACHE)
+def twist_row(j, x, p, o_twist, o_twist_cov):  # noqa: ANN001, ANN202
+    """Row ``j``'s body twist x[S.twist] and its covariance, as :func:`pose_row` the pose."""
+    for a in range(3):
+        o_twist[j, a] = x[_TW + a]
+        for b in range(3):
+            o_twist_cov[j, a, b] = p[_TW + a, _TW + b]
+
+
+@njit(cache=_CACHE)
 def _twist_negligible(x, dt, self_cal, rip_on, k0, psi0, signs, jp, limit):  # noqa: ANN001, ANN202
     """EkfOdometry._twist_negligible: every predicted count of the frame below ``limit``."""
     k = np.empty((3, 2))
@@ -142,7 +151,9 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
     o_nis,
     o_health,
     o_calib,
-    o_has_calib,  # noqa: ANN001
+    o_has_calib,
+    o_twist,
+    o_twist_cov,  # noqa: ANN001
 ):
     """Frames ``j0`` to ``n - 1``; returns (the frame it stopped at, EV_*)."""
     nx = x.shape[0]
@@ -178,6 +189,7 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
                         p[r, r] = _PHASE_UNKNOWN
             if idle:
                 pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
+                twist_row(j, x, p, o_twist, o_twist_cov)
                 o_stat[j] = 0.0
                 o_thr[j] = 0.0
                 o_dec[j] = cf[CF_IDLE]
@@ -233,6 +245,7 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
             st[ST_HEALTH_FAIL] += 1.0
         st[ST_UPDATES] += 1.0
         pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
+        twist_row(j, x, p, o_twist, o_twist_cov)
         o_stat[j] = out[O_STAT] if gate_kind == 1 else 0.0
         o_thr[j] = cf[CF_THR3] if gate_kind == 1 else 0.0
         o_dec[j] = cf[CF_ACCEPT]

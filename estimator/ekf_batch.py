@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from estimator.methods import Decision, GateRecord
-from estimator.records import N_SENSORS, FrameBatch
+from estimator.methods import Decision, GateRecord, StepResult
+from estimator.records import N_SENSORS, Frame, FrameBatch
+from estimator.state import S
 from estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:
@@ -30,10 +31,11 @@ if TYPE_CHECKING:
 
 def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
     """``frames`` through ``ekf`` (module docstring)."""
-    if _bk is None or not ekf._fast:
-        return run_frame_by_frame(ekf.update, frames)
     n = len(frames)
+    if _bk is None or not ekf._fast:
+        return _frame_by_frame(ekf, frames)
     out = StepBatch.empty(n, ekf._gate.name if ekf._gate is not None else None)
+    out.twist, out.twist_cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     cf, g_buf, ks_buf = _constants(ekf)
     counts = np.ascontiguousarray(frames.counts, dtype=float)
     present = np.ascontiguousarray(frames.present, dtype=bool)
@@ -55,7 +57,7 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
             *ekf._k_args, filtered, ekf._slow_ratios, ekf._twist_change2,
             ekf._zhat_buf, ekf._r_buf, ekf._ratios_buf, ekf._out_buf, ekf._default_intervals,
             out.t_s, out.pose, out.cov, out.statistic, out.threshold, out.decision, out.nis,
-            out.health_ok, out.calibration, out.has_calibration,
+            out.health_ok, out.calibration, out.has_calibration, out.twist, out.twist_cov,
         )  # fmt: skip
         _unpack(ekf, st, prev, updates)
         if event == _bk.EV_DONE:
@@ -71,10 +73,33 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
             ekf._step_candidate(ekf.t_s)
             step = ekf._accepted_result(frame, steps)
         out.set_row(j, step)
+        _twist_row(out, j, ekf)
         if step.gate is not None and _plain(step.gate):
             del out.records[j]  # the columns say it all
         j += 1
     return out
+
+
+def _frame_by_frame(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
+    """The rows from :meth:`EkfOdometry.update`, one Frame object each, with the twist."""
+    n = len(frames)
+    twist, twist_cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    rows = iter(range(n))
+
+    def update(frame: Frame) -> StepResult:
+        step = ekf.update(frame)
+        j = next(rows)
+        twist[j], twist_cov[j] = ekf.x[S.twist], ekf.P[S.twist, S.twist]
+        return step
+
+    out = run_frame_by_frame(update, frames)
+    out.twist, out.twist_cov = twist, twist_cov
+    return out
+
+
+def _twist_row(out: StepBatch, j: int, ekf: EkfOdometry) -> None:
+    out.twist[j] = ekf.x[S.twist]  # type: ignore[index]
+    out.twist_cov[j] = ekf.P[S.twist, S.twist]  # type: ignore[index]
 
 
 def _constants(ekf: EkfOdometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

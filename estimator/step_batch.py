@@ -33,7 +33,9 @@ class StepBatch:
     gate columns (when ``gate`` names one): ``statistic``, ``threshold``, ``decision``
     (codes into :data:`DECISIONS`), ``sensor`` (0 for none); ``nis`` (NaN where none);
     ``health_ok``; ``calibration`` (N, 9) where ``has_calibration``; ``records``: row ->
-    the full GateRecord where it holds details beyond these columns."""
+    the full GateRecord where it holds details beyond these columns; ``twist`` (N, 3) the
+    body twist v_x mm/s, v_y mm/s, omega rad/s after each frame and ``twist_cov`` (N, 3, 3)
+    its covariance, None where the method estimates no twist (the EKF does)."""
 
     t_s: np.ndarray
     pose: np.ndarray
@@ -50,6 +52,8 @@ class StepBatch:
     records: dict[int, GateRecord] = field(default_factory=dict)
     distance_change_mm: np.ndarray | None = None  # (N, 3): the distance gate's detail
     accept_detail: str = ACCEPT_NIS  # an accepted row's detail: its NIS (the EKF's) or none
+    twist: np.ndarray | None = None
+    twist_cov: np.ndarray | None = None
 
     @classmethod
     def empty(cls, n: int, gate: str | None, has_cov: bool = True) -> StepBatch:

@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "trimouse.cmd_record",
     "trimouse.cmd_replay",
     "trimouse.cmd_convert",
+    "trimouse.cmd_export",
     "trimouse.cmd_calibrate",
     "trimouse.cmd_simulate",
     "trimouse.cmd_params",
