@@ -22,6 +22,10 @@ File layout (profile ``trimouse``, format version 1)
   ``missing`` (not present at the start), ``stats`` (at the end: per sensor reports, drops,
   discarded counts, disconnects); ``t_s``, ``sensor``, ``connected``, ``reason``,
   ``watermark_s``.
+- The estimate, when the recording is made by ``trimouse live``: ``/trimouse/pose``
+  (``foxglove.PoseInFrame``), ``/tf`` (``foxglove.FrameTransform``), ``/trimouse/counts`` and
+  ``/trimouse/gate``, JSON with JSON Schemas (:mod:`devices.recording_estimate`); replay
+  ignores them and estimates anew from the raw events.
 
 Crash safety: the chunk in progress is closed and flushed to the OS at least every
 ``flush_interval_s`` (0.1 s) and whenever it passes ``chunk_size`` (32 KiB), so a ``kill -9``
@@ -55,6 +59,7 @@ from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from devices import recording_estimate
 from devices.evdev_reader import (
     CLOCK_MONOTONIC,
     EVENT_STRUCT,
@@ -65,7 +70,8 @@ from devices.evdev_reader import (
 )
 from devices.source import SourceBase
 from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem
+from estimator.methods import StepResult
+from estimator.records import Frame, Report, SensorStatus, SourceItem
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "trimouse"
@@ -142,6 +148,10 @@ class RecordingWriter:
         self.messages = 0
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
+        self._estimate_channels: dict[str, int] = {}
+        self._closed = False
+        # the reader's thread writes the raw events, the estimator's the estimate
+        self._lock = threading.Lock()
 
     def _create(self) -> None:
         """Create the file (at :meth:`start`, once the devices are open)."""
@@ -172,17 +182,24 @@ class RecordingWriter:
 
     # -- the tap interface ------------------------------------------------------------------
     def start(
-        self, mapping: Mapping[int, str], clock_id: int = CLOCK_MONOTONIC, reorder_s: float = 0.002
+        self,
+        mapping: Mapping[int, str],
+        clock_id: int = CLOCK_MONOTONIC,
+        reorder_s: float = 0.002,
+        *,
+        clock_name: str | None = None,
     ) -> None:
+        """Create the file and its channels; ``clock_name`` names a clock that is no
+        clock_id's (the simulated robot's)."""
         self._create()
         w = self._writer
+        if clock_name is None:
+            clock_name = "CLOCK_MONOTONIC" if clock_id == CLOCK_MONOTONIC else f"clockid {clock_id}"
         w.add_metadata(
             "trimouse.recording",
             {
                 "format_version": FORMAT_VERSION,
-                "clock": "CLOCK_MONOTONIC"
-                if clock_id == CLOCK_MONOTONIC
-                else f"clockid {clock_id}",
+                "clock": clock_name,
                 "clock_id": str(clock_id),
                 "reorder_s": repr(reorder_s),
                 "mapping": json.dumps({str(k): v for k, v in sorted(mapping.items())}),
@@ -206,7 +223,23 @@ class RecordingWriter:
                     "header": "<d watermark_s",
                 },
             )
+        for topic, name in recording_estimate.TOPIC_SCHEMAS.items():
+            schema_id = w.register_schema(
+                name, "jsonschema", json.dumps(recording_estimate.SCHEMAS[name]).encode()
+            )
+            self._estimate_channels[topic] = w.register_channel(topic, "json", schema_id)
         self.flush()
+
+    def estimate(self, frame: Frame, step: StepResult) -> None:
+        """Record one frame's estimate (its pose, transform, counts and gate)."""
+        t_ns, messages = recording_estimate.estimate_messages(frame, step)
+        with self._lock:
+            if self._writer is None or self._closed:
+                return  # not started, or finished by the reader's thread
+            for topic, data in messages.items():
+                self._writer.add_message(self._estimate_channels[topic], t_ns, data, t_ns)
+            self._dirty = True
+            self.messages += len(messages)
 
     def device_attached(
         self, sensor: int, info: DeviceInfo, t_s: float, watermark_s: float, initial: bool
@@ -228,11 +261,14 @@ class RecordingWriter:
         """Record one read of one mouse (raw ``input_event`` bytes) with its loop watermark."""
         if not _NATIVE_IS_RECORDED:
             data = b"".join(RECORDED_EVENT.pack(*e) for e in EVENT_STRUCT.iter_unpack(data))
-        self._writer.add_message(
-            self._channels[sensor], read_ns, WATERMARK.pack(watermark_s) + data, read_ns
-        )
-        self._dirty = True
-        self.messages += 1
+        with self._lock:
+            if self._closed:
+                return  # a read that raced the end
+            self._writer.add_message(
+                self._channels[sensor], read_ns, WATERMARK.pack(watermark_s) + data, read_ns
+            )
+            self._dirty = True
+            self.messages += 1
 
     def status(
         self, item: SensorStatus, watermark_s: float, kind: str, info: DeviceInfo | None
@@ -270,7 +306,9 @@ class RecordingWriter:
                     time.monotonic(),
                     {"kind": "stats", "t_s": time.monotonic(), "sensor": 0, "stats": summary},
                 )
-            self._writer.finish()
+            with self._lock:
+                self._writer.finish()
+                self._closed = True
             self._file.flush()
             os.fsync(self._file.fileno())
         finally:
@@ -284,14 +322,20 @@ class RecordingWriter:
     # -- internals --------------------------------------------------------------------------
     def _json(self, t_s: float, body: dict[str, Any]) -> None:
         t_ns = max(0, int(t_s * 1e9))
-        self._writer.add_message(self._status_channel, t_ns, json.dumps(body).encode(), t_ns)
-        self._dirty = True
-        self.messages += 1
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.add_message(self._status_channel, t_ns, json.dumps(body).encode(), t_ns)
+            self._dirty = True
+            self.messages += 1
 
     def flush(self) -> None:
-        self._writer.flush()
-        self._last_flush = time.monotonic()
-        self._dirty = False
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.flush()
+            self._last_flush = time.monotonic()
+            self._dirty = False
 
     def __enter__(self) -> RecordingWriter:
         return self

@@ -8,7 +8,12 @@ line (reports/s per mouse, drops, isolations, CPU) goes to stderr.
 Which mice: ``--mapping FILE`` (from ``trimouse identify``), else the ``device`` keys of the
 parameters' sensors, else ``--device NAME`` per sensor in order, else the first three mice
 by stable name. With no mouse at all (and no ``--device``/``--mapping`` asked for), it runs
-the built-in simulated robot in real time instead, and says so.
+the built-in simulated robot in real time instead, and says so; its mice are recorded
+through the same recorder, as raw evdev events.
+
+A recording (``--record``) also carries each frame's estimate: the pose as Foxglove's
+``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``, the counts and the gate, JSON
+with schemas (devices/recording_estimate.py).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method, StepResult, default_gate
 from estimator.params import nominal
 from estimator.params_toml import load_params
-from trimouse.live import LivePipeline, PacedSource
+from trimouse.live import LivePipeline, PacedSource, SimulatedMice
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
@@ -36,7 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--params", metavar="P.toml", help="robot parameters (default: nominal 60 mm, 400 CPI)"
     )
     parser.add_argument(
-        "--record", metavar="FILE", help="native recording (MCAP) of every raw event"
+        "--record",
+        metavar="FILE",
+        help="native recording (MCAP) of every raw event, and the estimate for Foxglove",
     )
     parser.add_argument(
         "--out", metavar="TRAJ.tum", help="TUM trajectory, written when the run ends"
@@ -141,11 +148,11 @@ class _Plotter:
                 self.fig.savefig(handle, format="png", dpi=90)
 
 
-def _simulated_source(scenario: str):
+def _simulated_source(scenario: str, tap: object | None):
     from devices.simulator import SimConfig, simulate
 
     result = simulate(scenario, SimConfig.for_surface("flat"), seed=1)
-    return PacedSource(result.reports), result.true_params
+    return SimulatedMice(PacedSource(result.reports), tap), result.true_params
 
 
 def run(args: argparse.Namespace) -> int:
@@ -168,24 +175,17 @@ def run(args: argparse.Namespace) -> int:
             "(umbmark-ccw, flat floor) in real time instead",
             file=sys.stderr,
         )
-    writer = None
-    if simulate_scenario is not None:
-        source, sim_params = _simulated_source(simulate_scenario)
-        params = params or sim_params
-        if args.record:
-            print(
-                "trimouse live: --record ignored for the simulated robot "
-                "(use `trimouse simulate` for its reports)",
-                file=sys.stderr,
-            )
-    else:
-        from devices.recording import RecordingWriter
+    from devices.recording import RecordingWriter
 
+    writer = RecordingWriter(args.record) if args.record else None
+    if simulate_scenario is not None:
+        source, sim_params = _simulated_source(simulate_scenario, writer)
+        params = params or sim_params
+    else:
         params = params or nominal(60.0, 400.0)
         mapping = load_mapping(args.mapping) if args.mapping else None
         if mapping is None and all(s.device for s in params.sensors):
             mapping = {i + 1: s.device for i, s in enumerate(params.sensors)}
-        writer = RecordingWriter(args.record) if args.record else None
         source = EvdevReader(
             mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
         )
@@ -200,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
         pose_rate_hz=args.pose_rate,
         status_out=sys.stderr,
         on_step=_Plotter(args.plot) if args.plot else None,
+        recorder=writer,
     )
     # before the mice are opened: from then on the kernel queues their reports, and none
     # should wait for the estimator's first-call costs (imports, numba kernels)

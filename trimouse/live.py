@@ -4,7 +4,8 @@ Threads and why:
 - the reader thread only moves items from the source into a queue (the source's own loop
   must stay lean: under load a slow reader overflows the kernel's per-client buffer);
 - the recorder, when there is one, is fed by the source itself (raw events, before any
-  processing), so nothing is lost even if the estimator falls behind;
+  processing), so nothing is lost even if the estimator falls behind; the main thread adds
+  each frame's estimate to it;
 - the main thread frames, estimates and writes outputs; it flushes frames on a timer so a
   standing robot (silent mice) still gets frames and poses.
 
@@ -21,12 +22,22 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
+from devices.evdev_reader import (
+    EV_REL,
+    EV_SYN,
+    EVENT_STRUCT,
+    REL_X,
+    REL_Y,
+    SYN_REPORT,
+    EventAccumulator,
+    SensorStats,
+)
 from devices.source import ReportSource, SourceBase
 from devices.tum import tum_line
 from estimator.atomic import atomic_write
@@ -96,6 +107,84 @@ class PacedSource(SourceBase):
         self._stop.set()
 
 
+class SimulatedMice(SourceBase):
+    """The simulated robot's mice as the evdev reader gives real ones: each report of a
+    :class:`PacedSource` becomes its mouse's ``input_event`` records (REL_X, REL_Y,
+    SYN_REPORT, stamped to the microsecond), read back by the reader's own
+    :class:`EventAccumulator`, and handed to the recorder ``tap`` as raw events, as the
+    reader does. So the simulated robot records through the same recorder, and its
+    recording replays to the very reports the live estimate used."""
+
+    provides_watermarks = True
+
+    def __init__(self, paced: PacedSource, tap: object | None = None) -> None:
+        self.paced = paced
+        self.tap = tap
+        self.stats = {sensor: SensorStats() for sensor in range(1, N_SENSORS + 1)}
+        self._accumulators = {
+            sensor: EventAccumulator(sensor, stats) for sensor, stats in self.stats.items()
+        }
+
+    def clock(self) -> float:
+        return self.paced.clock()
+
+    def __iter__(self):
+        tap = self.tap
+        if tap is not None:
+            mapping = {s: f"simulated mouse {s}" for s in self.stats}
+            tap.start(mapping, reorder_s=0.0, clock_name="simulated")  # type: ignore[attr-defined]
+        out: list[SourceItem] = []
+        try:
+            for item in self.paced:
+                if isinstance(item, Report):
+                    data = _input_events(item)
+                    self._accumulators[item.sensor].feed(data, out)
+                    if tap is not None:
+                        t_s = out[-1].t_s
+                        tap.events(item.sensor, data, round(t_s * 1e9), t_s)  # type: ignore[attr-defined]
+                        tap.tick(time.monotonic())  # type: ignore[attr-defined]
+                    yield from out
+                    out.clear()
+                    continue
+                # the other items on the reports' microsecond clock, so time stays ordered
+                if isinstance(item, Watermark):
+                    item = Watermark(_microseconds(item.t_s, math.floor))
+                elif isinstance(item, SensorStatus):
+                    item = replace(item, t_s=_microseconds(item.t_s, round))
+                    if tap is not None:
+                        kind = "reattached" if item.connected else "detached"
+                        tap.status(item, item.t_s, kind, None)  # type: ignore[attr-defined]
+                yield item
+        finally:
+            if tap is not None:
+                tap.finish(self.stats)  # type: ignore[attr-defined]
+
+    def stop(self) -> None:
+        self.paced.stop()
+
+    def close(self) -> None:
+        self.paced.close()
+        if self.tap is not None:  # the file whole, whether or not the reader got to its end
+            self.tap.finish(self.stats)  # type: ignore[attr-defined]
+
+
+def _microseconds(t_s: float, to_integer: Callable[[float], int]) -> float:
+    """``t_s`` on the microsecond grid, as EventAccumulator computes an event's time."""
+    sec, usec = divmod(to_integer(t_s * 1e6), 1_000_000)
+    return sec + usec * 1e-6
+
+
+def _input_events(report: Report) -> bytes:
+    """A report as the kernel gives it: REL_X, REL_Y, SYN_REPORT at its time (in us)."""
+    sec, usec = divmod(round(report.t_s * 1e6), 1_000_000)
+    pack = EVENT_STRUCT.pack
+    return (
+        pack(sec, usec, EV_REL, REL_X, report.dx)
+        + pack(sec, usec, EV_REL, REL_Y, report.dy)
+        + pack(sec, usec, EV_SYN, SYN_REPORT, 0)
+    )
+
+
 @dataclass
 class LiveStatus:
     """What the status line shows; also the run's summary."""
@@ -144,7 +233,10 @@ class LivePipeline:
         status_out: IO[str] | None = None,
         status_interval_s: float = 1.0,
         on_step: Callable[[StepResult], None] | None = None,
+        recorder: object | None = None,
     ) -> None:
+        """``recorder``: takes each frame's estimate (``estimate(frame, step)``, a
+        :class:`devices.recording.RecordingWriter`)."""
         self.source = source
         self.params = params
         self.method, self.gate, self.self_calibration = method, gate, self_calibration
@@ -153,6 +245,7 @@ class LivePipeline:
         self.status_out = status_out
         self.status_interval_s = status_interval_s
         self.on_step = on_step
+        self.recorder = recorder
         self.status = LiveStatus()
         self._queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -244,6 +337,8 @@ class LivePipeline:
                         )
                     step = estimator.update(frame)
                     self._account(step)
+                    if self.recorder is not None:
+                        self.recorder.estimate(frame, step)  # type: ignore[attr-defined]
                     if tum is not None:
                         tum.write(tum_line(step.pose))
                     if self.pose_out is not None and step.pose.t_s >= next_pose:
