@@ -48,6 +48,7 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -149,9 +150,10 @@ class RecordingWriter:
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
         self._estimate_channels: dict[str, int] = {}
-        self._closed = False
-        # the reader's thread writes the raw events, the estimator's the estimate
-        self._lock = threading.Lock()
+        # The estimate comes from the estimator's thread, the raw events from the reader's:
+        # the estimate waits here (a deque: thread-safe appends) for the reader's thread to
+        # write it at its next tick, so only that thread writes and its reads take no lock.
+        self._pending: deque[tuple[int, dict[str, bytes]]] = deque()
 
     def _create(self) -> None:
         """Create the file (at :meth:`start`, once the devices are open)."""
@@ -231,15 +233,19 @@ class RecordingWriter:
         self.flush()
 
     def estimate(self, frame: Frame, step: StepResult) -> None:
-        """Record one frame's estimate (its pose, transform, counts and gate)."""
-        t_ns, messages = recording_estimate.estimate_messages(frame, step)
-        with self._lock:
-            if self._writer is None or self._closed:
-                return  # not started, or finished by the reader's thread
+        """Record one frame's estimate (its pose, transform, counts and gate): encoded here,
+        written by the reader's thread at its next :meth:`tick`."""
+        if not self._finished:
+            self._pending.append(recording_estimate.estimate_messages(frame, step))
+
+    def _write_estimates(self) -> None:
+        pending, add, channels = self._pending, self._writer.add_message, self._estimate_channels
+        while pending:
+            t_ns, messages = pending.popleft()
             for topic, data in messages.items():
-                self._writer.add_message(self._estimate_channels[topic], t_ns, data, t_ns)
+                add(channels[topic], t_ns, data, t_ns)
+                self.messages += 1
             self._dirty = True
-            self.messages += len(messages)
 
     def device_attached(
         self, sensor: int, info: DeviceInfo, t_s: float, watermark_s: float, initial: bool
@@ -261,14 +267,11 @@ class RecordingWriter:
         """Record one read of one mouse (raw ``input_event`` bytes) with its loop watermark."""
         if not _NATIVE_IS_RECORDED:
             data = b"".join(RECORDED_EVENT.pack(*e) for e in EVENT_STRUCT.iter_unpack(data))
-        with self._lock:
-            if self._closed:
-                return  # a read that raced the end
-            self._writer.add_message(
-                self._channels[sensor], read_ns, WATERMARK.pack(watermark_s) + data, read_ns
-            )
-            self._dirty = True
-            self.messages += 1
+        self._writer.add_message(
+            self._channels[sensor], read_ns, WATERMARK.pack(watermark_s) + data, read_ns
+        )
+        self._dirty = True
+        self.messages += 1
 
     def status(
         self, item: SensorStatus, watermark_s: float, kind: str, info: DeviceInfo | None
@@ -288,6 +291,8 @@ class RecordingWriter:
         self.flush()  # a gap is worth a flush of its own
 
     def tick(self, now_s: float) -> None:
+        if self._pending:
+            self._write_estimates()
         if self._dirty and now_s - self._last_flush >= self.flush_interval_s:
             self.flush()
 
@@ -298,6 +303,7 @@ class RecordingWriter:
         if self._writer is None:
             return  # never started: no file
         try:
+            self._write_estimates()
             if stats:
                 summary = {
                     str(s): {k: getattr(v, k) for k in v.__slots__} for s, v in stats.items()
@@ -306,9 +312,7 @@ class RecordingWriter:
                     time.monotonic(),
                     {"kind": "stats", "t_s": time.monotonic(), "sensor": 0, "stats": summary},
                 )
-            with self._lock:
-                self._writer.finish()
-                self._closed = True
+            self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
         finally:
@@ -322,20 +326,14 @@ class RecordingWriter:
     # -- internals --------------------------------------------------------------------------
     def _json(self, t_s: float, body: dict[str, Any]) -> None:
         t_ns = max(0, int(t_s * 1e9))
-        with self._lock:
-            if self._closed:
-                return
-            self._writer.add_message(self._status_channel, t_ns, json.dumps(body).encode(), t_ns)
-            self._dirty = True
-            self.messages += 1
+        self._writer.add_message(self._status_channel, t_ns, json.dumps(body).encode(), t_ns)
+        self._dirty = True
+        self.messages += 1
 
     def flush(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            self._writer.flush()
-            self._last_flush = time.monotonic()
-            self._dirty = False
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+        self._dirty = False
 
     def __enter__(self) -> RecordingWriter:
         return self

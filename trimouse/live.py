@@ -149,6 +149,8 @@ class SimulatedMice(SourceBase):
                 # the other items on the reports' microsecond clock, so time stays ordered
                 if isinstance(item, Watermark):
                     item = Watermark(_microseconds(item.t_s, math.floor))
+                    if tap is not None:  # the reader's loop round while the mice are silent
+                        tap.tick(time.monotonic())  # type: ignore[attr-defined]
                 elif isinstance(item, SensorStatus):
                     item = replace(item, t_s=_microseconds(item.t_s, round))
                     if tap is not None:
