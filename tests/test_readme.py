@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import importlib
 import re
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
 from conftest import run_trimouse
 
+from devices.tum import read_tum
 from trimouse.cli import COMMAND_MODULES, build_parser, command_name
 from trimouse.cmd_params import settings_markdown
 
@@ -69,3 +73,25 @@ def test_the_main_job_runs(tmp_path):
         assert 0.0 <= error_mm < 1000.0  # a 16 m square on a flat floor, true parameters
     png = tmp_path / "demo" / "paths.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_python_api_example_runs_and_gives_the_replays_poses(tmp_path):
+    start = README.index("<!-- python-api:start -->\n```python\n") + len(
+        "<!-- python-api:start -->\n```python\n"
+    )
+    example = README[start : README.index("```\n<!-- python-api:end -->")]
+    assert 5 <= len(example.splitlines()) <= 12
+    run = tmp_path / "run"
+    assert run_trimouse("simulate", "arc", "--out", run).returncode == 0
+    result = run_trimouse("replay", run / "reports.csv", "--params", run / "params.toml",
+                          "--out", run / "ekf.tum")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    result = subprocess.run([sys.executable, "-c", example], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=300)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    n, t, x_mm, y_mm, phi, sd_x_mm, sd_y_mm, sd_phi = result.stdout.split()
+    tum = read_tum(run / "ekf.tum")
+    assert int(n) == len(tum)
+    assert (float(t), float(x_mm), float(y_mm)) == pytest.approx(tuple(tum[-1, :3]), abs=1e-6)
+    assert float(phi) == pytest.approx(tum[-1, 3], abs=1e-9)
+    assert 0 < float(sd_x_mm) < 100 and 0 < float(sd_y_mm) < 100 and 0 < float(sd_phi) < 0.1
