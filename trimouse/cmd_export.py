@@ -16,6 +16,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method, default_gate
 from estimator.params_toml import load_params
 from trimouse.pipeline import ReplaySummary, replay_batches
+from trimouse.progress import LogTimeBar
 
 NAME = "export"
 HELP = "replay a reports CSV or a recording into a ROS 2 bag (rosbag2, MCAP storage)"
@@ -55,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     source = open_reports(args.log)
     summary = ReplaySummary()
-    with BagWriter(args.bag, odom_frame=args.odom_frame, base_frame=args.base_frame) as bag:
+    with (
+        BagWriter(args.bag, odom_frame=args.odom_frame, base_frame=args.base_frame) as bag,
+        LogTimeBar("export", args.log) as progress,
+    ):
         batches = replay_batches(source, params, method, gate,
                                  self_calibration=not args.no_self_calibration, summary=summary)
         for frames, steps in batches:
@@ -63,5 +67,7 @@ def run(args: argparse.Namespace) -> int:
                 bag.write(frames, steps)
             except ValueError as err:  # a time that cannot be a ROS stamp
                 raise InputError(args.log, str(err), field="t") from None
+            if len(steps):
+                progress.advance(float(steps.t_s[-1]))
     print(f"{args.bag}: {summary.frames} frames, {bag.messages} messages", file=sys.stderr)
     return 0

@@ -11,12 +11,15 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from estimator.methods import Gate, Method, default_gate
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
 from trimouse.pipeline import ReplaySummary, replay_to_files
+from trimouse.progress import LogTimeBar
+from trimouse.trajectory_plot import plot_format, plot_paths
 from trimouse.work_pool import map_in_processes
 
 NAME = "replay"
@@ -63,6 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="CSV per pose: t and the upper triangle of cov(x_mm, y_mm, phi_rad)",
     )
+    out.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="the path (m) and the heading (deg) over time, PNG or SVG by the extension",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -84,12 +92,21 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         print("trimouse replay: --jobs must be at least 1", file=sys.stderr)
         return 2
+    if args.plot is not None and plot_format(args.plot) is None:
+        print(f"trimouse replay: --plot: {args.plot}: not .png or .svg", file=sys.stderr)
+        return 2
     plan = _plan(args)
     if isinstance(plan, str):
         print(f"trimouse replay: {plan}", file=sys.stderr)
         return 2
     job = _Job(params, method, gate, not args.no_self_calibration)
-    summaries = map_in_processes(job, plan, workers=args.jobs, desc="replay", unit="log")
+    if len(plan) == 1:  # one log: a bar over its seconds
+        with LogTimeBar("replay", plan[0][0]) as bar:
+            summaries = [job(plan[0], on_chunk=bar.advance)]
+    else:
+        summaries = map_in_processes(job, plan, workers=args.jobs, desc="replay", unit="log")
+    if args.plot is not None:
+        plot_paths(args.plot, [(Path(log).stem, out) for log, out, *_ in plan])
     for (log, *_), summary in zip(plan, summaries, strict=True):
         prefix = f"{log}: " if len(plan) > 1 else ""
         print(prefix + _describe(summary), file=sys.stderr)
@@ -131,7 +148,9 @@ class _Job:
     def __init__(self, params: RobotParams, method: Method, gate: Gate, calibrate: bool) -> None:
         self.params, self.method, self.gate, self.calibrate = params, method, gate, calibrate
 
-    def __call__(self, files: Files) -> ReplaySummary:
+    def __call__(
+        self, files: Files, on_chunk: Callable[[float], None] | None = None
+    ) -> ReplaySummary:
         log, out, gate_log, covariance = files
         return replay_to_files(
             log,
@@ -142,6 +161,7 @@ class _Job:
             self_calibration=self.calibrate,
             gate_log=gate_log,
             covariance_out=covariance,
+            on_chunk=on_chunk,
         )
 
 

@@ -28,6 +28,7 @@ from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
 from trimouse.pipeline import replay_steps
+from trimouse.progress import bar
 
 NAME = "tune-gate"
 HELP = "sweep the parity gate's false-alarm probability over a log and score each setting"
@@ -132,7 +133,11 @@ def run(args: argparse.Namespace) -> int:
     probabilities = _probabilities(args.pfa)
     truth_path = Path(args.truth) if args.truth else log.parent / "truth.tum"
     truth = read_tum(truth_path) if truth_path.exists() else None
-    rows = [score(log, params, Method(args.method), p, truth) for p in probabilities]
+    rows = []
+    with bar("tune-gate", total=len(probabilities), unit="setting") as progress:
+        for p in probabilities:
+            rows.append(score(log, params, Method(args.method), p, truth))
+            progress.update()
     has_faults = any(r["fault_frames"] for r in rows) or any(r["clean_frames"] for r in rows)
     header = f"{'pfa':>8} {'alarm rate':>10} {'isolated 1/2/3':>16} {'coast':>6}"
     if has_faults:

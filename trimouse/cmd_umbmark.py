@@ -23,6 +23,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method
 from estimator.params_toml import load_params
 from estimator.se2 import between
+from trimouse.progress import bar
 
 NAME = "umbmark"
 HELP = "UMBmark: return errors, centres of gravity and E_max from cw/ccw square runs"
@@ -73,9 +74,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         gate = Gate(args.gate)
     runs = []
+    progress = bar("umbmark", total=len(args.runs), unit="run")
     for k, run_arg in enumerate(args.runs, 1):
         reports, truth_path = _locate(run_arg)
-        print(f"trimouse umbmark: run {k}/{len(args.runs)}: {reports}", file=sys.stderr)
+        progress.write(f"trimouse umbmark: run {k}/{len(args.runs)}: {reports}", file=sys.stderr)
         try:
             est = _end_pose(reports, params, method, gate)
         except ModuleNotFoundError as err:
@@ -88,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             end_true = np.zeros(3)
             turn = est[2]
+        progress.update()
         direction = "cw" if turn < 0 else "ccw"
         name = Path(run_arg).name or str(run_arg)
         runs.append(
@@ -99,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
                 end_truth=tuple(float(v) for v in end_true),  # type: ignore[arg-type]
             )
         )
+    progress.close()
     try:
         result = umbmark(runs)
     except ValueError as err:

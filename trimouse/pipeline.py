@@ -11,7 +11,7 @@ frames and the same steps (tests/test_columnar.py).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -170,8 +170,10 @@ def replay_to_files(
     self_calibration: bool = True,
     gate_log: str | Path | None = None,
     covariance_out: str | Path | None = None,
+    on_chunk: Callable[[float], None] | None = None,
 ) -> ReplaySummary:
-    """Replay ``log`` and write the TUM trajectory (and sidecars), each whole or not at all."""
+    """Replay ``log`` and write the TUM trajectory (and sidecars), each whole or not at all;
+    ``on_chunk`` is told each chunk's last frame time (a progress bar)."""
     summary = ReplaySummary()
     with contextlib.ExitStack() as stack:
         tum = stack.enter_context(atomic_write(out_tum))
@@ -193,4 +195,6 @@ def replay_to_files(
                 write_gate_rows(gates, steps)
             if covs is not None:
                 write_covariance_rows(covs, steps.t_s, steps.cov)
+            if on_chunk is not None and len(steps):
+                on_chunk(float(steps.t_s[-1]))
     return summary
