@@ -232,9 +232,10 @@ class RecordingWriter:
             self._estimate_channels[topic] = w.register_channel(topic, "json", schema_id)
         self.flush()
 
-    def estimate(self, frame: Frame, step: StepResult) -> None:
+    def estimate(self, frame: Frame, step: StepResult, twist: object = None) -> None:
         """Record one frame's estimate (its pose, transform, counts and gate): encoded here,
-        written by the reader's thread at its next :meth:`tick`."""
+        written by the reader's thread at its next :meth:`tick`. (``twist``: the live
+        pipeline's recorder signature; the recording leaves it to the bag.)"""
         if not self._finished:
             self._pending.append(recording_estimate.estimate_messages(frame, step))
 

@@ -3,7 +3,8 @@ read with the ``mcap`` library: every channel decodes with what it declares (the
 channels validate against their JSON Schemas, Foxglove's well-known ones for the pose;
 the raw evdev channels by their declared event layout); the pose channels hold the live
 estimate; the recording replays to that estimate; the shipped Foxglove layout plots
-fields the recording has."""
+fields the recording has. The ROS 2 bag the same live run wrote (``--bag``), read with
+rosbags, is message for message the one ``trimouse export`` makes of its recording."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 from conftest import run_trimouse
 from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
 
 from devices.tum import read_tum
 
@@ -34,6 +36,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     result = run_trimouse(
         "live", "--simulate", "straight", "--params", run / "params.toml", "--duration", "2",
         "--pose-rate", "0", "--record", run / "live.mcap", "--out", run / "live.tum",
+        "--bag", run / "live_bag",
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "ignored" not in result.stderr
@@ -168,3 +171,28 @@ def test_the_shipped_layout_plots_fields_the_recording_has(contents: tuple) -> N
                 value = value[int(index)]
         if fields:
             assert isinstance(value, (int, float)), path
+
+
+def test_the_live_bag_is_the_export_of_its_recording(recorded: Path) -> None:
+    result = run_trimouse("export", recorded / "export_bag", "--from", recorded / "live.mcap",
+                          "--params", recorded / "params.toml")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+
+    def raw_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
+        out: dict[str, list[tuple[int, bytes]]] = {}
+        with AnyReader([bag]) as reader:
+            for connection, t_ns, raw in reader.messages():
+                out.setdefault(connection.topic, []).append((t_ns, bytes(raw)))
+        return out
+
+    live, exported = raw_messages(recorded / "live_bag"), raw_messages(recorded / "export_bag")
+    frames = len(read_tum(recorded / "live.tum"))
+    assert set(live) == set(exported) == {"/odom", "/tf", "/trimouse/counts", "/diagnostics"}
+    for topic, messages in live.items():
+        assert len(messages) == frames, topic
+        assert messages == exported[topic][:frames], topic  # byte for byte
+    with AnyReader([recorded / "live_bag"]) as reader:
+        odom = next(c for c in reader.connections if c.topic == "/odom")
+        _, _, raw = next(iter(reader.messages(connections=[odom])))
+        twist = reader.deserialize(raw, odom.msgtype).twist
+    assert twist.covariance[0] > 0  # the filter's twist, with its covariance

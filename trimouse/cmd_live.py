@@ -19,6 +19,7 @@ with schemas (devices/recording_estimate.py).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -47,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--out", metavar="TRAJ.tum", help="TUM trajectory, written when the run ends"
+    )
+    parser.add_argument(
+        "--bag",
+        metavar="BAG",
+        help="ROS 2 bag (rosbag2, MCAP storage) of the estimate, as trimouse export writes; "
+        "it appears when the run ends",
     )
     parser.add_argument(
         "--plot",
@@ -190,6 +197,11 @@ def run(args: argparse.Namespace) -> int:
             mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
         )
 
+    bag = None
+    if args.bag:
+        from trimouse.ros_bag import BagWriter
+
+        bag = BagWriter(args.bag)  # refused now, before a mouse is opened, if it exists
     pipeline = LivePipeline(
         source,
         params,
@@ -200,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
         pose_rate_hz=args.pose_rate,
         status_out=sys.stderr,
         on_step=_Plotter(args.plot) if args.plot else None,
-        recorder=writer,
+        recorders=[r for r in (writer, bag) if r is not None],
     )
     # before the mice are opened: from then on the kernel queues their reports, and none
     # should wait for the estimator's first-call costs (imports, numba kernels)
@@ -209,7 +221,10 @@ def run(args: argparse.Namespace) -> int:
         source.open()
     old = _stop_on_signals(pipeline)
     try:
-        with source:
+        with contextlib.ExitStack() as stack:
+            if bag is not None:
+                stack.enter_context(bag)
+            stack.enter_context(source)
             status = pipeline.run(out_tum=args.out, duration_s=args.duration)
     finally:
         for sig, handler in old.items():

@@ -21,7 +21,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
@@ -41,9 +41,11 @@ from devices.evdev_reader import (
 from devices.source import ReportSource, SourceBase
 from devices.tum import tum_line
 from estimator.atomic import atomic_write
+from estimator.ekf import EkfOdometry
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
+from estimator.state import S
 from trimouse.pipeline import make_framer
 
 _END = object()
@@ -170,6 +172,14 @@ class SimulatedMice(SourceBase):
             self.tap.finish(self.stats)  # type: ignore[attr-defined]
 
 
+def _twist(estimator: object) -> tuple[np.ndarray, np.ndarray] | None:
+    """The EKF's body twist (v_x mm/s, v_y mm/s, omega rad/s) and its covariance; None for
+    a method without one."""
+    if not isinstance(estimator, EkfOdometry):
+        return None
+    return estimator.x[S.twist].copy(), estimator.P[S.twist, S.twist].copy()
+
+
 def _microseconds(t_s: float, to_integer: Callable[[float], int]) -> float:
     """``t_s`` on the microsecond grid, as EventAccumulator computes an event's time."""
     sec, usec = divmod(to_integer(t_s * 1e6), 1_000_000)
@@ -235,10 +245,12 @@ class LivePipeline:
         status_out: IO[str] | None = None,
         status_interval_s: float = 1.0,
         on_step: Callable[[StepResult], None] | None = None,
-        recorder: object | None = None,
+        recorders: Sequence[object] = (),
     ) -> None:
-        """``recorder``: takes each frame's estimate (``estimate(frame, step)``, a
-        :class:`devices.recording.RecordingWriter`)."""
+        """``recorders`` take each frame's estimate, ``estimate(frame, step, twist)`` with
+        ``twist`` the EKF's (twist, its covariance) or None: the recording
+        (:class:`devices.recording.RecordingWriter`), a ROS 2 bag
+        (:class:`trimouse.ros_bag.BagWriter`)."""
         self.source = source
         self.params = params
         self.method, self.gate, self.self_calibration = method, gate, self_calibration
@@ -247,7 +259,7 @@ class LivePipeline:
         self.status_out = status_out
         self.status_interval_s = status_interval_s
         self.on_step = on_step
-        self.recorder = recorder
+        self.recorders = tuple(recorders)
         self.status = LiveStatus()
         self._queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -339,8 +351,10 @@ class LivePipeline:
                         )
                     step = estimator.update(frame)
                     self._account(step)
-                    if self.recorder is not None:
-                        self.recorder.estimate(frame, step)  # type: ignore[attr-defined]
+                    if self.recorders:
+                        twist = _twist(estimator)
+                        for recorder in self.recorders:
+                            recorder.estimate(frame, step, twist)  # type: ignore[attr-defined]
                     if tum is not None:
                         tum.write(tum_line(step.pose))
                     if self.pose_out is not None and step.pose.t_s >= next_pose:

@@ -24,6 +24,7 @@ import shutil
 import tempfile
 from pathlib import Path
 from types import TracebackType
+from typing import NamedTuple
 
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -31,8 +32,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from estimator.errors import InputError
-from estimator.methods import Decision
-from estimator.records import N_SENSORS, FrameBatch
+from estimator.methods import Decision, StepResult
+from estimator.records import N_SENSORS, Frame, FrameBatch
 from estimator.step_batch import DECISIONS, NO_SENSOR, StepBatch
 
 COUNTS_MSGTYPE = "trimouse_msgs/msg/MouseCounts"
@@ -125,46 +126,56 @@ class BagWriter:
             shutil.rmtree(self._scratch, ignore_errors=True)
 
     def write(self, frames: FrameBatch, steps: StepBatch) -> None:
-        """One message per topic for each of the chunk's frames."""
+        """One message per topic for each of the chunk's frames (a replay's batch)."""
+        for j in range(len(steps)):
+            self.write_row(_batch_row(frames, steps, j))
+
+    def write_frame(
+        self, frame: Frame, step: StepResult, twist: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> None:
+        """One frame's messages (the live pipeline's); ``twist`` the filter's twist
+        (mm/s, rad/s) and its covariance, when it has one."""
+        self.write_row(_step_row(frame, step, twist))
+
+    estimate = write_frame  # the live pipeline's recorder interface
+
+    def write_row(self, row: FrameRow) -> None:
         assert self._writer is not None
         types = self.store.types
         serialize, write = self.store.serialize_cdr, self._writer.write
-        for j in range(len(steps)):
-            t_ns = stamp_ns(float(steps.t_s[j]))
-            stamp = types["builtin_interfaces/msg/Time"](
-                sec=t_ns // _NS_PER_S, nanosec=t_ns % _NS_PER_S
-            )
-            odom_header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=self.odom_frame)
-            base_header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=self.base_frame)
-            odom = self._odometry(odom_header, steps, j)
-            write(self._odom, t_ns, serialize(odom, self._odom.msgtype))
-            transform = types["geometry_msgs/msg/TransformStamped"](
-                header=odom_header,
-                child_frame_id=self.base_frame,
-                transform=types["geometry_msgs/msg/Transform"](
-                    translation=types["geometry_msgs/msg/Vector3"](
-                        x=odom.pose.pose.position.x, y=odom.pose.pose.position.y, z=0.0
-                    ),
-                    rotation=odom.pose.pose.orientation,
+        t_ns = stamp_ns(row.t_s)
+        stamp = types["builtin_interfaces/msg/Time"](sec=t_ns // _NS_PER_S,
+                                                     nanosec=t_ns % _NS_PER_S)  # fmt: skip
+        odom_header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=self.odom_frame)
+        base_header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=self.base_frame)
+        odom = self._odometry(odom_header, row)
+        write(self._odom, t_ns, serialize(odom, self._odom.msgtype))
+        transform = types["geometry_msgs/msg/TransformStamped"](
+            header=odom_header,
+            child_frame_id=self.base_frame,
+            transform=types["geometry_msgs/msg/Transform"](
+                translation=types["geometry_msgs/msg/Vector3"](
+                    x=odom.pose.pose.position.x, y=odom.pose.pose.position.y, z=0.0
                 ),
-            )
-            tf = types["tf2_msgs/msg/TFMessage"](transforms=[transform])
-            write(self._tf, t_ns, serialize(tf, self._tf.msgtype))
-            write(self._counts, t_ns, serialize(self._mouse_counts(base_header, frames, j),
-                                                COUNTS_MSGTYPE))  # fmt: skip
-            if steps.gate is not None:
-                diag = self._diagnostics(base_header, steps, j)
-                write(self._diag, t_ns, serialize(diag, self._diag.msgtype))
-                self.messages += 1
-            self.messages += 3
+                rotation=odom.pose.pose.orientation,
+            ),
+        )
+        tf = types["tf2_msgs/msg/TFMessage"](transforms=[transform])
+        write(self._tf, t_ns, serialize(tf, self._tf.msgtype))
+        write(self._counts, t_ns, serialize(self._mouse_counts(base_header, row), COUNTS_MSGTYPE))
+        self.messages += 3
+        if row.gate is not None:
+            diag = self._diagnostics(base_header, row)
+            write(self._diag, t_ns, serialize(diag, self._diag.msgtype))
+            self.messages += 1
 
-    def _odometry(self, header: object, steps: StepBatch, j: int) -> object:
+    def _odometry(self, header: object, row: FrameRow) -> object:
         types = self.store.types
-        x_mm, y_mm, phi = steps.pose[j]
+        x_mm, y_mm, phi = row.pose
         vector3 = types["geometry_msgs/msg/Vector3"]
-        if steps.twist is not None:
-            vx, vy, omega = steps.twist[j]
-            twist_cov = planar_covariance(steps.twist_cov[j], _M_PER_MM)  # type: ignore[index]
+        if row.twist is not None:
+            vx, vy, omega = row.twist
+            twist_cov = planar_covariance(row.twist_cov, _M_PER_MM)  # type: ignore[arg-type]
         else:
             vx = vy = omega = 0.0
             twist_cov = planar_covariance(np.full((3, 3), np.nan), _M_PER_MM)
@@ -180,7 +191,7 @@ class BagWriter:
                         x=0.0, y=0.0, z=math.sin(0.5 * phi), w=math.cos(0.5 * phi)
                     ),
                 ),
-                covariance=planar_covariance(steps.cov[j], _M_PER_MM),
+                covariance=planar_covariance(row.cov, _M_PER_MM),
             ),
             twist=types["geometry_msgs/msg/TwistWithCovariance"](
                 twist=types["geometry_msgs/msg/Twist"](
@@ -191,36 +202,85 @@ class BagWriter:
             ),
         )
 
-    def _mouse_counts(self, header: object, frames: FrameBatch, j: int) -> object:
-        counts = frames.counts[j].reshape(N_SENSORS, 2)
+    def _mouse_counts(self, header: object, row: FrameRow) -> object:
+        counts = np.asarray(row.counts, dtype=np.float64).reshape(N_SENSORS, 2)
         return self.store.types[COUNTS_MSGTYPE](
             header=header,
-            period=float(frames.t_end_s[j] - frames.t_start_s[j]),
-            dx=np.ascontiguousarray(counts[:, 0], dtype=np.float64),
-            dy=np.ascontiguousarray(counts[:, 1], dtype=np.float64),
-            present=np.asarray(frames.present[j], dtype=np.bool_),
-            reports=np.asarray(frames.n_reports[j], dtype=np.uint32),
+            period=row.period_s,
+            dx=np.ascontiguousarray(counts[:, 0]),
+            dy=np.ascontiguousarray(counts[:, 1]),
+            present=np.asarray(row.present, dtype=np.bool_),
+            reports=np.asarray(row.n_reports, dtype=np.uint32),
         )
 
-    def _diagnostics(self, header: object, steps: StepBatch, j: int) -> object:
+    def _diagnostics(self, header: object, row: FrameRow) -> object:
         types = self.store.types
         status_type = types["diagnostic_msgs/msg/DiagnosticStatus"]
-        decision = DECISIONS[steps.decision[j]]
-        sensor = int(steps.sensor[j])
+        decision, sensor = row.decision, row.sensor
         level = {Decision.ISOLATE: status_type.WARN, Decision.COAST: status_type.ERROR}.get(
-            decision, status_type.OK
+            decision, status_type.OK  # type: ignore[arg-type]
         )
-        message = decision.value + (f": sensor {sensor} left out" if sensor != NO_SENSOR else "")
+        message = decision.value + (f": sensor {sensor} left out" if sensor else "")  # type: ignore[union-attr]
         key_value = types["diagnostic_msgs/msg/KeyValue"]
         values = [
-            key_value(key="gate", value=str(steps.gate)),
-            key_value(key="decision", value=decision.value),
-            key_value(key="statistic", value=repr(float(steps.statistic[j]))),
-            key_value(key="threshold", value=repr(float(steps.threshold[j]))),
-            key_value(key="sensor", value=str(sensor) if sensor != NO_SENSOR else ""),
+            key_value(key="gate", value=str(row.gate)),
+            key_value(key="decision", value=decision.value),  # type: ignore[union-attr]
+            key_value(key="statistic", value=repr(row.statistic)),
+            key_value(key="threshold", value=repr(row.threshold)),
+            key_value(key="sensor", value=str(sensor) if sensor else ""),
         ]
         status = status_type(
             level=level, name=DIAGNOSTIC_NAME, message=message, hardware_id="trimouse",
             values=values,
         )  # fmt: skip
         return types["diagnostic_msgs/msg/DiagnosticArray"](header=header, status=[status])
+
+
+class FrameRow(NamedTuple):
+    """What one frame's messages say: the pose (x mm, y mm, phi rad) and its covariance
+    (NaN: none), the twist and its covariance (None: none), the frame's counts, and the
+    gate's decision (``gate`` None: no gate)."""
+
+    t_s: float
+    pose: np.ndarray
+    cov: np.ndarray
+    twist: np.ndarray | None
+    twist_cov: np.ndarray | None
+    counts: np.ndarray
+    present: np.ndarray
+    n_reports: np.ndarray
+    period_s: float
+    gate: str | None
+    decision: Decision | None
+    statistic: float
+    threshold: float
+    sensor: int | None
+
+
+def _batch_row(frames: FrameBatch, steps: StepBatch, j: int) -> FrameRow:
+    has_twist = steps.twist is not None and steps.twist_cov is not None
+    return FrameRow(
+        float(steps.t_s[j]), steps.pose[j], steps.cov[j],
+        steps.twist[j] if has_twist else None,  # type: ignore[index]
+        steps.twist_cov[j] if has_twist else None,  # type: ignore[index]
+        frames.counts[j], frames.present[j], frames.n_reports[j],
+        float(frames.t_end_s[j] - frames.t_start_s[j]),
+        steps.gate, DECISIONS[steps.decision[j]] if steps.gate is not None else None,
+        float(steps.statistic[j]), float(steps.threshold[j]),
+        int(steps.sensor[j]) if steps.sensor[j] != NO_SENSOR else None,
+    )  # fmt: skip
+
+
+def _step_row(
+    frame: Frame, step: StepResult, twist: tuple[np.ndarray, np.ndarray] | None
+) -> FrameRow:
+    pose, gate = step.pose, step.gate
+    cov = pose.covariance if pose.covariance is not None else np.full((3, 3), np.nan)
+    return FrameRow(
+        pose.t_s, np.array([pose.x_mm, pose.y_mm, pose.phi_rad]), np.asarray(cov),
+        twist[0] if twist else None, twist[1] if twist else None,
+        frame.counts, frame.present, frame.n_reports, frame.t_end_s - frame.t_start_s,
+        gate.gate if gate else None, gate.decision if gate else None,
+        float(gate.statistic) if gate else math.nan, float(gate.threshold) if gate else math.nan,
+        gate.sensor if gate else None,
+    )  # fmt: skip
