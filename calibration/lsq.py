@@ -523,8 +523,11 @@ def calibrate_lsq(
     runs_data: Sequence[RunData] | None = None,
     start: RobotParams | None = None,
     tr_solver: str = "exact",
+    run_framed: Callable[[], None] | None = None,
 ) -> LsqResult:
-    """Calibrate from the manifest's runs (see the module docstring for the formulation)."""
+    """Calibrate from the manifest's runs (see the module docstring for the formulation).
+    ``progress`` is told each stage in words, ``run_framed`` called as each run is framed
+    (a progress bar)."""
     say = progress or (lambda _msg: None)
     base = start or manifest.params
     period = frame_period_s or max(base.estimator.frame_period_s, DEFAULT_FRAME_S)
@@ -533,6 +536,8 @@ def calibrate_lsq(
         for k, run in enumerate(manifest.runs, 1):
             say(f"framing run {k}/{len(manifest.runs)}: {run.name}")
             data.append(frame_run(run, period))
+            if run_framed is not None:
+                run_framed()
     else:
         data = [replace(d) for d in runs_data]
     data = [d for d in data if len(d.counts) > 0]

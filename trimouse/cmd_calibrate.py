@@ -15,9 +15,12 @@ import math
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from estimator.atomic import atomic_write
 from estimator.params import RobotParams, to_thesis_view
 from estimator.params_toml import save_params
+from trimouse.progress import bar
 
 NAME = "calibrate"
 HELP = "calibrate the sensors' geometry and resolutions from runs with known truth"
@@ -35,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _progress(msg: str) -> None:
-    print(f"trimouse calibrate: {msg}", file=sys.stderr, flush=True)
+    # through tqdm, so a progress bar on the terminal stays below the lines
+    tqdm.write(f"trimouse calibrate: {msg}", file=sys.stderr)
 
 
 def _pct(std: float | None, value: float) -> str:
@@ -128,9 +132,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         from calibration.lsq import calibrate_lsq
 
-        result = calibrate_lsq(
-            manifest, loss=args.loss, frame_period_s=args.frame_period_s, progress=_progress
-        )
+        with bar("calibrate: framing", total=len(manifest.runs), unit="run") as framing:
+            result = calibrate_lsq(
+                manifest, loss=args.loss, frame_period_s=args.frame_period_s,
+                progress=_progress, run_framed=framing.update,
+            )  # fmt: skip
         params = result.params
         warnings = result.warnings
         summary = (
