@@ -167,3 +167,15 @@ def test_a_bad_log_leaves_no_bag(run: Path, tmp_path: Path) -> None:
     assert result.stderr.startswith(f"trimouse export: {log}:{cut + 1}: dy:")
     assert len(result.stderr.splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
+
+
+def test_times_before_zero_are_refused_as_ros_stamps(run: Path, tmp_path: Path) -> None:
+    log = tmp_path / "negative.csv"
+    rows = [f"{-2.0 + 0.001 * k:.6f},{1 + k % 3},3,-2" for k in range(300)]
+    log.write_text("t,sensor,dx,dy\n" + "\n".join(rows) + "\n")
+    result = run_trimouse("export", tmp_path / "bag", "--from", log,
+                          "--params", run / "params.toml")  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"trimouse export: {log}: t: time -")
+    assert "cannot be a ROS stamp" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["negative.csv"]
