@@ -237,7 +237,9 @@ class RecordingWriter:
         written by the reader's thread at its next :meth:`tick`. (``twist``: the live
         pipeline's recorder signature; the recording leaves it to the bag.)"""
         if not self._finished:
-            self._pending.append(recording_estimate.estimate_messages(frame, step))
+            messages = recording_estimate.estimate_messages(frame, step)
+            if messages is not None:
+                self._pending.append(messages)
 
     def _write_estimates(self) -> None:
         pending, add, channels = self._pending, self._writer.add_message, self._estimate_channels

@@ -108,47 +108,55 @@ def log_time_ns(t_s: float) -> int:
     return max(0, round(t_s * _NS_PER_S))
 
 
-def _time(t_ns: int) -> dict[str, int]:
-    return {"sec": t_ns // _NS_PER_S, "nsec": t_ns % _NS_PER_S}
+# The messages as templates of the JSON json.dumps would write (a frame's four in ~15 us,
+# against ~100 us through dicts: the live loop pays it every frame)
+_STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
+_POSE = (_STAMP + '"frame_id": "' + ODOM_FRAME + '", "pose": {"position": '
+         '{"x": %r, "y": %r, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": %r, "w": %r}}}')
+_TF = (_STAMP + '"parent_frame_id": "' + ODOM_FRAME + '", "child_frame_id": "' + BASE_FRAME
+       + '", "translation": {"x": %r, "y": %r, "z": 0.0}, '
+       '"rotation": {"x": 0.0, "y": 0.0, "z": %r, "w": %r}}')
+_COUNTS = (_STAMP + '"period_s": %r, "dx": [%r, %r, %r], "dy": [%r, %r, %r], '
+           '"present": [%s, %s, %s], "reports": [%d, %d, %d]}')
+_GATE = (_STAMP + '"gate": %s, "decision": %s, "statistic": %s, "threshold": %s, '
+         '"sensor": %s, "covariance": %s}')
+_UPPER = np.triu_indices(3)
 
 
-def _finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None
+def _json_number(value: float) -> str:
+    value = float(value)  # a numpy scalar's repr is not JSON
+    return repr(value) if math.isfinite(value) else "null"
 
 
-def estimate_messages(frame: Frame, step: StepResult) -> tuple[int, dict[str, bytes]]:
-    """The frame's log time (ns) and its message per topic, JSON-encoded."""
+def estimate_messages(frame: Frame, step: StepResult) -> tuple[int, dict[str, bytes]] | None:
+    """The frame's log time (ns) and its message per topic, JSON-encoded; None for a pose
+    that is not finite (a filter gone wrong: the raw events are recorded all the same)."""
     pose = step.pose
     t_ns = log_time_ns(pose.t_s)
-    stamp = _time(t_ns)
-    half = 0.5 * pose.phi_rad
-    position = {"x": pose.x_mm / 1e3, "y": pose.y_mm / 1e3, "z": 0.0}
-    rotation = {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)}
-    counts = np.asarray(frame.counts, dtype=float).reshape(3, 2)
-    gate = step.gate
-    cov = pose.covariance
-    bodies: dict[str, Any] = {
-        POSE_TOPIC: {"timestamp": stamp, "frame_id": ODOM_FRAME,
-                     "pose": {"position": position, "orientation": rotation}},
-        TF_TOPIC: {"timestamp": stamp, "parent_frame_id": ODOM_FRAME,
-                   "child_frame_id": BASE_FRAME, "translation": position, "rotation": rotation},
-        COUNTS_TOPIC: {
-            "timestamp": stamp,
-            "period_s": frame.t_end_s - frame.t_start_s,
-            "dx": counts[:, 0].tolist(),
-            "dy": counts[:, 1].tolist(),
-            "present": [bool(p) for p in frame.present],
-            "reports": [int(n) for n in frame.n_reports],
-        },
-        GATE_TOPIC: {
-            "timestamp": stamp,
-            "gate": gate.gate if gate else None,
-            "decision": gate.decision.value if gate else None,
-            "statistic": _finite(gate.statistic) if gate else None,
-            "threshold": _finite(gate.threshold) if gate else None,
-            "sensor": gate.sensor if gate else None,
-            "covariance": None if cov is None
-            else np.asarray(cov)[np.triu_indices(3)].tolist(),
-        },
+    sec, nsec = divmod(t_ns, _NS_PER_S)
+    x_m, y_m = float(pose.x_mm) / 1e3, float(pose.y_mm) / 1e3
+    half = 0.5 * float(pose.phi_rad)
+    if not math.isfinite(x_m + y_m + half):
+        return None
+    place = (sec, nsec, x_m, y_m, math.sin(half), math.cos(half))
+    dx1, dy1, dx2, dy2, dx3, dy3 = np.asarray(frame.counts, dtype=float).ravel().tolist()
+    present = ["true" if p else "false" for p in np.asarray(frame.present).tolist()]
+    gate, cov = step.gate, pose.covariance
+    if gate is not None:
+        gate_fields = (json.dumps(gate.gate), json.dumps(gate.decision.value),
+                       _json_number(gate.statistic), _json_number(gate.threshold),
+                       "null" if gate.sensor is None else str(int(gate.sensor)))
+    else:
+        gate_fields = ("null",) * 5
+    upper = None if cov is None else np.asarray(cov, dtype=float)[_UPPER]
+    finite = upper is not None and bool(np.all(np.isfinite(upper)))
+    covariance = json.dumps(upper.tolist()) if finite else "null"  # type: ignore[union-attr]
+    messages = {
+        POSE_TOPIC: _POSE % place,
+        TF_TOPIC: _TF % place,
+        COUNTS_TOPIC: _COUNTS % (sec, nsec, float(frame.t_end_s - frame.t_start_s),
+                                 dx1, dx2, dx3, dy1, dy2, dy3, *present,
+                                 *np.asarray(frame.n_reports).tolist()),
+        GATE_TOPIC: _GATE % (sec, nsec, *gate_fields, covariance),
     }  # fmt: skip
-    return t_ns, {topic: json.dumps(body).encode() for topic, body in bodies.items()}
+    return t_ns, {topic: text.encode() for topic, text in messages.items()}
