@@ -22,6 +22,10 @@ File layout (profile ``trimouse``, format version 1)
   ``missing`` (not present at the start), ``stats`` (at the end: per sensor reports, drops,
   discarded counts, disconnects); ``t_s``, ``sensor``, ``connected``, ``reason``,
   ``watermark_s``.
+- The estimate, when the recording is made by ``trimouse live``: ``/trimouse/pose``
+  (``foxglove.PoseInFrame``), ``/tf`` (``foxglove.FrameTransform``), ``/trimouse/counts`` and
+  ``/trimouse/gate``, JSON with JSON Schemas (:mod:`devices.recording_estimate`); replay
+  ignores them and estimates anew from the raw events.
 
 Crash safety: the chunk in progress is closed and flushed to the OS at least every
 ``flush_interval_s`` (0.1 s) and whenever it passes ``chunk_size`` (32 KiB), so a ``kill -9``
@@ -45,6 +49,7 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +61,7 @@ from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from devices import recording_estimate
 from devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
     EVENT_STRUCT,
@@ -65,7 +71,8 @@ from devices.evdev_accumulator import (
 )
 from devices.source import SourceBase
 from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem
+from estimator.methods import StepResult
+from estimator.records import Frame, Report, SensorStatus, SourceItem
 
 if TYPE_CHECKING:  # replaying a recording needs no python-evdev (it installs on Linux only)
     from devices.evdev_discovery import DeviceInfo
@@ -145,6 +152,11 @@ class RecordingWriter:
         self.messages = 0
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
+        self._estimate_channels: dict[str, int] = {}
+        # The estimate comes from the estimator's thread, the raw events from the reader's:
+        # the estimate waits here (a deque: thread-safe appends) for the reader's thread to
+        # write it at its next tick, so only that thread writes and its reads take no lock.
+        self._pending: deque[tuple[int, dict[str, bytes]]] = deque()
 
     def _create(self) -> None:
         """Create the file (at :meth:`start`, once the devices are open)."""
@@ -175,17 +187,24 @@ class RecordingWriter:
 
     # -- the tap interface ------------------------------------------------------------------
     def start(
-        self, mapping: Mapping[int, str], clock_id: int = CLOCK_MONOTONIC, reorder_s: float = 0.002
+        self,
+        mapping: Mapping[int, str],
+        clock_id: int = CLOCK_MONOTONIC,
+        reorder_s: float = 0.002,
+        *,
+        clock_name: str | None = None,
     ) -> None:
+        """Create the file and its channels; ``clock_name`` names a clock that is no
+        clock_id's (the simulated robot's)."""
         self._create()
         w = self._writer
+        if clock_name is None:
+            clock_name = "CLOCK_MONOTONIC" if clock_id == CLOCK_MONOTONIC else f"clockid {clock_id}"
         w.add_metadata(
             "trimouse.recording",
             {
                 "format_version": FORMAT_VERSION,
-                "clock": "CLOCK_MONOTONIC"
-                if clock_id == CLOCK_MONOTONIC
-                else f"clockid {clock_id}",
+                "clock": clock_name,
                 "clock_id": str(clock_id),
                 "reorder_s": repr(reorder_s),
                 "mapping": json.dumps({str(k): v for k, v in sorted(mapping.items())}),
@@ -209,7 +228,30 @@ class RecordingWriter:
                     "header": "<d watermark_s",
                 },
             )
+        for topic, name in recording_estimate.TOPIC_SCHEMAS.items():
+            schema_id = w.register_schema(
+                name, "jsonschema", json.dumps(recording_estimate.SCHEMAS[name]).encode()
+            )
+            self._estimate_channels[topic] = w.register_channel(topic, "json", schema_id)
         self.flush()
+
+    def estimate(self, frame: Frame, step: StepResult, twist: object = None) -> None:
+        """Record one frame's estimate (its pose, transform, counts and gate): encoded here,
+        written by the reader's thread at its next :meth:`tick`. (``twist``: the live
+        pipeline's recorder signature; the recording leaves it to the bag.)"""
+        if not self._finished:
+            messages = recording_estimate.estimate_messages(frame, step)
+            if messages is not None:
+                self._pending.append(messages)
+
+    def _write_estimates(self) -> None:
+        pending, add, channels = self._pending, self._writer.add_message, self._estimate_channels
+        while pending:
+            t_ns, messages = pending.popleft()
+            for topic, data in messages.items():
+                add(channels[topic], t_ns, data, t_ns)
+                self.messages += 1
+            self._dirty = True
 
     def device_attached(
         self, sensor: int, info: DeviceInfo, t_s: float, watermark_s: float, initial: bool
@@ -255,6 +297,8 @@ class RecordingWriter:
         self.flush()  # a gap is worth a flush of its own
 
     def tick(self, now_s: float) -> None:
+        if self._pending:
+            self._write_estimates()
         if self._dirty and now_s - self._last_flush >= self.flush_interval_s:
             self.flush()
 
@@ -265,6 +309,7 @@ class RecordingWriter:
         if self._writer is None:
             return  # never started: no file
         try:
+            self._write_estimates()
             if stats:
                 summary = {
                     str(s): {k: getattr(v, k) for k in v.__slots__} for s, v in stats.items()

@@ -8,12 +8,18 @@ line (reports/s per mouse, drops, isolations, CPU) goes to stderr.
 Which mice: ``--mapping FILE`` (from ``trimouse identify``), else the ``device`` keys of the
 parameters' sensors, else ``--device NAME`` per sensor in order, else the first three mice
 by stable name. With no mouse at all (and no ``--device``/``--mapping`` asked for), it runs
-the built-in simulated robot in real time instead, and says so.
+the built-in simulated robot in real time instead, and says so; its mice are recorded
+through the same recorder, as raw evdev events.
+
+A recording (``--record``) also carries each frame's estimate: the pose as Foxglove's
+``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``, the counts and the gate, JSON
+with schemas (devices/recording_estimate.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import signal
 import sys
@@ -25,7 +31,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method, StepResult, default_gate
 from estimator.params import nominal
 from estimator.params_toml import load_params
-from trimouse.live import LivePipeline, PacedSource
+from trimouse.live import LivePipeline, PacedSource, SimulatedMice
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
@@ -36,10 +42,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--params", metavar="P.toml", help="robot parameters (default: nominal 60 mm, 400 CPI)"
     )
     parser.add_argument(
-        "--record", metavar="FILE", help="native recording (MCAP) of every raw event"
+        "--record",
+        metavar="FILE",
+        help="native recording (MCAP) of every raw event, and the estimate for Foxglove",
     )
     parser.add_argument(
         "--out", metavar="TRAJ.tum", help="TUM trajectory, written when the run ends"
+    )
+    parser.add_argument(
+        "--bag",
+        metavar="BAG",
+        help="ROS 2 bag (rosbag2, MCAP storage) of the estimate, as trimouse export writes; "
+        "it appears when the run ends",
     )
     parser.add_argument(
         "--plot",
@@ -141,11 +155,11 @@ class _Plotter:
                 self.fig.savefig(handle, format="png", dpi=90)
 
 
-def _simulated_source(scenario: str):
+def _simulated_source(scenario: str, tap: object | None):
     from devices.simulator import SimConfig, simulate
 
     result = simulate(scenario, SimConfig.for_surface("flat"), seed=1)
-    return PacedSource(result.reports), result.true_params
+    return SimulatedMice(PacedSource(result.reports), tap), result.true_params
 
 
 def run(args: argparse.Namespace) -> int:
@@ -168,28 +182,26 @@ def run(args: argparse.Namespace) -> int:
             "(umbmark-ccw, flat floor) in real time instead",
             file=sys.stderr,
         )
-    writer = None
-    if simulate_scenario is not None:
-        source, sim_params = _simulated_source(simulate_scenario)
-        params = params or sim_params
-        if args.record:
-            print(
-                "trimouse live: --record ignored for the simulated robot "
-                "(use `trimouse simulate` for its reports)",
-                file=sys.stderr,
-            )
-    else:
-        from devices.recording import RecordingWriter
+    from devices.recording import RecordingWriter
 
+    writer = RecordingWriter(args.record) if args.record else None
+    if simulate_scenario is not None:
+        source, sim_params = _simulated_source(simulate_scenario, writer)
+        params = params or sim_params
+    else:
         params = params or nominal(60.0, 400.0)
         mapping = load_mapping(args.mapping) if args.mapping else None
         if mapping is None and all(s.device for s in params.sensors):
             mapping = {i + 1: s.device for i, s in enumerate(params.sensors)}
-        writer = RecordingWriter(args.record) if args.record else None
         source = EvdevReader(
             mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
         )
 
+    bag = None
+    if args.bag:
+        from trimouse.ros_bag import BagWriter
+
+        bag = BagWriter(args.bag)  # refused now, before a mouse is opened, if it exists
     pipeline = LivePipeline(
         source,
         params,
@@ -200,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
         pose_rate_hz=args.pose_rate,
         status_out=sys.stderr,
         on_step=_Plotter(args.plot) if args.plot else None,
+        recorders=[r for r in (writer, bag) if r is not None],
     )
     # before the mice are opened: from then on the kernel queues their reports, and none
     # should wait for the estimator's first-call costs (imports, numba kernels)
@@ -208,7 +221,10 @@ def run(args: argparse.Namespace) -> int:
         source.open()
     old = _stop_on_signals(pipeline)
     try:
-        with source:
+        with contextlib.ExitStack() as stack:
+            if bag is not None:
+                stack.enter_context(bag)
+            stack.enter_context(source)
             status = pipeline.run(out_tum=args.out, duration_s=args.duration)
     finally:
         for sig, handler in old.items():
