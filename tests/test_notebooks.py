@@ -1,4 +1,6 @@
-"""The notebooks run, for real, in a Jupyter kernel on a simulated run."""
+"""The notebooks run, for real, in a Jupyter kernel: each on its own simulation with the
+kernel's default backend, and each on a recording it is pointed at with
+``MPLBACKEND=Agg`` in the environment; either way they draw their figures inline."""
 
 from __future__ import annotations
 
@@ -9,28 +11,50 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-from devices.reports_csv import write_reports_csv
-from devices.simulator import SimConfig, simulate
-from devices.tum import write_tum
-from estimator.params_toml import save_params
+from devices.simulator import FaultConfig, SimConfig, simulate
+from trimouse.cmd_simulate import write_result
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+NAMES = [p.stem for p in NOTEBOOKS]
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("run")
-    sim = simulate("arc", SimConfig.for_surface("flat"), seed=5)
-    write_reports_csv(out / "reports.csv", sim.reports)
-    write_tum(out / "truth.tum", sim.truth)
-    save_params(out / "params.toml", sim.true_params)
+def write_run(out: Path, scenario: str, config: SimConfig, seed: int) -> Path:
+    """A run folder as ``trimouse simulate SCENARIO --out DIR`` writes it."""
+    write_result(out, simulate(scenario, config, seed))
     return out
 
 
-def execute(path: Path, env: dict[str, str]) -> nbformat.NotebookNode:
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory) -> dict[str, dict[str, str]]:
+    """Per notebook, the environment that points it at recorded input instead of its own
+    simulation."""
+    root = tmp_path_factory.mktemp("recordings")
+    short_run = write_run(root / "arc", "arc", SimConfig.for_surface("flat"), 5)
+    bursts = FaultConfig(burst_rate_hz=1.0, burst_mean_s=0.05)
+    faulty_run = write_run(root / "faulty-arc", "arc",
+                           SimConfig.for_surface("flat", faults=bursts), 6)
+    squares = root / "umbmark" / "flat"
+    config = SimConfig.for_surface("flat", fine_step_s=5e-4, robot_seed=3)
+    for direction in ("cw", "ccw"):
+        write_run(squares / f"{direction}1", f"umbmark-{direction}", config, 1)
+    return {
+        "analyse_run": {"TRIMOUSE_RUN": str(short_run)},
+        "autocorrection": {"TRIMOUSE_RUN": str(short_run)},
+        "gate": {"TRIMOUSE_RUN": str(faulty_run)},
+        "umbmark": {"TRIMOUSE_UMBMARK": str(squares.parent)},
+    }
+
+
+def execute(path: Path, env: dict[str, str | None]) -> nbformat.NotebookNode:
+    """Run the notebook top to bottom; ``env`` sets (or, with None, removes) variables of
+    the kernel's environment."""
     notebook = nbformat.read(path, as_version=4)
     saved = dict(os.environ)
-    os.environ.update(env)
+    for key, value in env.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
     try:
         NotebookClient(notebook, timeout=600, kernel_name="python3").execute()
     finally:
@@ -49,23 +73,69 @@ def outputs(notebook: nbformat.NotebookNode, kind: str) -> list:
     ]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_executes_without_errors(path, short_run):
-    notebook = execute(path, {"TRIMOUSE_RUN": str(short_run)})
+def text_of(notebook: nbformat.NotebookNode) -> str:
+    return "".join(o.get("text", "") for o in outputs(notebook, "stream"))
+
+
+def images(notebook: nbformat.NotebookNode) -> list:
+    return [o for o in outputs(notebook, "display_data") if "image/png" in o.get("data", {})]
+
+
+@pytest.fixture(scope="module")
+def on_recordings(recordings) -> dict[str, nbformat.NotebookNode]:
+    """Every notebook run once on its recording under MPLBACKEND=Agg (shared by the tests
+    that read its output)."""
+    return {
+        path.stem: execute(path, {"MPLBACKEND": "Agg", **recordings.get(path.stem, {})})
+        for path in NOTEBOOKS
+    }
+
+
+def test_every_notebook_can_be_pointed_at_a_recording(recordings):
+    # a notebook without a recorded input to test would not be tested on one
+    assert sorted(recordings) == NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_runs_on_its_own_simulation(name):
+    unset = {key: None for key in ("MPLBACKEND", "TRIMOUSE_RUN", "TRIMOUSE_UMBMARK")}
+    notebook = execute(NOTEBOOKS[NAMES.index(name)], unset)
     assert not outputs(notebook, "error")
-    texts = "".join(o.get("text", "") for o in outputs(notebook, "stream"))
-    assert str(short_run) in texts  # it read the run it was given, not a default
-    images = [o for o in outputs(notebook, "display_data") if "image/png" in o.get("data", {})]
-    assert images, "the notebook drew no figure"
+    assert images(notebook), "the notebook drew no figure"
+    if "assert " in "".join(c.source for c in notebook.cells if c.cell_type == "code"):
+        assert "checks passed" in text_of(notebook)
 
 
-def test_analysis_notebook_reports_each_method_against_truth(short_run):
-    notebook = execute(
-        NOTEBOOKS[[p.stem for p in NOTEBOOKS].index("analyse_run")],
-        {"TRIMOUSE_RUN": str(short_run)},
-    )
-    texts = "".join(o.get("text", "") for o in outputs(notebook, "stream"))
+@pytest.mark.parametrize("name", NAMES)
+def test_notebook_runs_on_a_recording_under_agg(name, on_recordings, recordings):
+    notebook = on_recordings[name]
+    assert not outputs(notebook, "error")
+    for path in recordings[name].values():
+        assert path in text_of(notebook)  # it read the recording it was given, not a default
+    assert images(notebook), "MPLBACKEND=Agg kept the notebook's figures from showing"
+
+
+def test_analysis_notebook_reports_each_method_against_truth(on_recordings):
+    texts = text_of(on_recordings["analyse_run"])
     table = [line for line in texts.splitlines() if line.startswith("thesis ")]
     assert table, texts
     ate = float(table[0].split()[1])
     assert 0.0 < ate < 200.0  # a short arc on a flat floor with the true parameters
+
+
+def test_umbmark_notebook_scores_both_methods_on_the_recorded_floor(on_recordings):
+    rows = [line.split() for line in text_of(on_recordings["umbmark"]).splitlines()
+            if line.startswith("flat ")]
+    assert [row[1] for row in rows] == ["thesis", "ekf"]
+    for row in rows:
+        squares, r_cw, r_ccw, e_max = int(row[2]), float(row[3]), float(row[4]), float(row[5])
+        assert squares == 2
+        assert e_max == max(r_cw, r_ccw) and 0.0 < e_max < 1000.0
+
+
+def test_gate_notebook_scores_the_labelled_recording(on_recordings):
+    texts = text_of(on_recordings["gate"])
+    parity = [line for line in texts.splitlines() if line.startswith("parity gate (EKF):")]
+    assert parity, texts
+    detection = float(parity[0].split("detection ")[1].split(",")[0])
+    assert detection > 0.5  # the recording's bursts, from its simulation.json, are found
