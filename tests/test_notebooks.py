@@ -11,6 +11,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
+from calibration.simulated import TRUTH_FILE, write_calibration_set
 from devices.simulator import FaultConfig, SimConfig, simulate
 from trimouse.cmd_simulate import write_result
 
@@ -37,10 +38,15 @@ def recordings(tmp_path_factory) -> dict[str, dict[str, str]]:
     config = SimConfig.for_surface("flat", fine_step_s=5e-4, robot_seed=3)
     for direction in ("cw", "ccw"):
         write_run(squares / f"{direction}1", f"umbmark-{direction}", config, 1)
+    # a calibration session as a user would bring it: its manifest, no truth beside it
+    session = write_calibration_set(root / "calibration", seed=3, surface="flat").out_dir
+    (session / TRUTH_FILE).unlink()
     return {
         "analyse_run": {"TRIMOUSE_RUN": str(short_run)},
+        "calibration": {"TRIMOUSE_CALIBRATION": str(session)},
         "autocorrection": {"TRIMOUSE_RUN": str(short_run)},
         "gate": {"TRIMOUSE_RUN": str(faulty_run)},
+        "self_calibration": {"TRIMOUSE_RUN": str(short_run)},
         "umbmark": {"TRIMOUSE_UMBMARK": str(squares.parent)},
     }
 
@@ -98,7 +104,8 @@ def test_every_notebook_can_be_pointed_at_a_recording(recordings):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_runs_on_its_own_simulation(name):
-    unset = {key: None for key in ("MPLBACKEND", "TRIMOUSE_RUN", "TRIMOUSE_UMBMARK")}
+    unset = {key: None for key in ("MPLBACKEND", "TRIMOUSE_RUN", "TRIMOUSE_UMBMARK",
+                                   "TRIMOUSE_CALIBRATION")}
     notebook = execute(NOTEBOOKS[NAMES.index(name)], unset)
     assert not outputs(notebook, "error")
     assert images(notebook), "the notebook drew no figure"
@@ -139,3 +146,13 @@ def test_gate_notebook_scores_the_labelled_recording(on_recordings):
     assert parity, texts
     detection = float(parity[0].split("detection ")[1].split(",")[0])
     assert detection > 0.5  # the recording's bursts, from its simulation.json, are found
+
+
+def test_calibration_notebook_tabulates_both_calibrators_without_truth(on_recordings):
+    rows = [line.split() for line in text_of(on_recordings["calibration"]).splitlines()
+            if line.startswith(("Ra", "delta", "rx", "ry"))]
+    assert len(rows) == 12  # Table II: four parameters of three sensors
+    for row in rows:
+        assert row[2] == "-"  # no truth beside the session: none shown
+        closed_form, least_squares = float(row[3]), float(row[7])
+        assert closed_form == pytest.approx(least_squares, rel=0.5, abs=0.01)
