@@ -6,10 +6,13 @@
     t,sensor,dx,dy[,extra columns ignored]
 
 Read as a stream (constant memory). Every bad row is refused with ``file:line: field:
-reason``: a missing column, a non-integer count, a sensor outside 1-3, a time that goes
-backwards or leaps ahead by more than a day (a wrong clock: the replay would frame every
-8 ms of the leap), NaN or infinite time, a count beyond +-32767. A header with no rows is valid;
-an empty file (no header) is not.
+reason``: a missing column, a row with more or fewer fields than the header, a count that
+is not an integer in ASCII decimal digits (``1_0`` and other scripts' digits are refused,
+though Python's ``int`` takes them), a sensor outside 1-3, a time that is not an ASCII
+decimal number, that is NaN or infinite, beyond +-1e10 s (a Unix time until the year
+2286; far beyond it a float cannot tell 0.1 ms apart), that goes backwards or leaps ahead
+by more than a day (a wrong clock: the replay would frame every 8 ms of the leap), a count
+beyond +-32767. A header with no rows is valid; an empty file (no header) is not.
 
 Extension (compatible: other readers see comments): a sensor's availability changes are
 kept as structured comments, read back as :class:`estimator.records.SensorStatus`::
@@ -20,6 +23,7 @@ kept as structured comments, read back as :class:`estimator.records.SensorStatus
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -30,19 +34,47 @@ from estimator.records import Report, SensorStatus, SourceItem
 
 REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
 MAX_COUNT = 32767
+MAX_TIME_S = 1e10  # |t|: a Unix time until 2286; a float there still resolves 2 us
+_INTEGER = re.compile(r"[+-]?[0-9]+", re.ASCII)
+# Python's float syntax without its underscores, its words and other scripts' digits
+_DECIMAL = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?", re.ASCII)
+_NOT_FINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.ASCII | re.IGNORECASE)
+_QUOTED = 80  # characters of a bad field quoted in a message
+
+
+def _quoted(text: str) -> str:
+    shown = repr(text)
+    return shown if len(shown) <= _QUOTED else shown[: _QUOTED - 3] + "..."
 
 
 def _parse_int(text: str, path: Path, line: int, field: str) -> int:
     stripped = text.strip()
-    try:
-        value = int(stripped)
-    except ValueError:
+    if not _INTEGER.fullmatch(stripped):
         raise InputError(
-            path, f"not an integer count: {stripped!r}", line=line, field=field
-        ) from None
+            path, f"not an integer count: {_quoted(stripped)}", line=line, field=field
+        )
+    value = int(stripped)
     if abs(value) > MAX_COUNT:
         raise InputError(path, f"count {value} beyond +-{MAX_COUNT}", line=line, field=field)
     return value
+
+
+def parse_time(text: str, path: Path, line: int) -> float:
+    """A report's or status's time: an ASCII decimal number within +-:data:`MAX_TIME_S`."""
+    stripped = text.strip()
+    if _NOT_FINITE.fullmatch(stripped):
+        raise InputError(path, f"time must be finite, got {stripped}", line=line, field="t")
+    if not _DECIMAL.fullmatch(stripped):
+        raise InputError(path, f"not a number: {_quoted(stripped)}", line=line, field="t")
+    t = float(stripped)
+    if not abs(t) <= MAX_TIME_S:
+        raise InputError(
+            path,
+            f"time {stripped} beyond +-{MAX_TIME_S:g} s (not a clock's reading)",
+            line=line,
+            field="t",
+        )
+    return t
 
 
 STATUS_PREFIX = "# status "
@@ -71,17 +103,20 @@ def _refuse_leap(t: float, last_t: float, path: Path, line_number: int) -> None:
 
 def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
     fields = dict(part.split("=", 1) for part in line[len(STATUS_PREFIX) :].split() if "=" in part)
-    try:
-        t = float(fields["t"])
-        sensor = int(fields["sensor"])
-        connected = fields["connected"] == "1"
-        dropped = int(fields.get("dropped", "0"))
-    except (KeyError, ValueError):
+    t_text = fields.get("t", "")
+    dropped_text = fields.get("dropped", "0")
+    if (
+        not _DECIMAL.fullmatch(t_text)
+        or not abs(float(t_text)) <= MAX_TIME_S
+        or fields.get("sensor") not in ("1", "2", "3")
+        or "connected" not in fields
+        or not _INTEGER.fullmatch(dropped_text)
+    ):
         raise InputError(
-            path, f"bad status comment {line!r}", line=line_number, field="status"
-        ) from None
-    if sensor not in (1, 2, 3) or not math.isfinite(t):
-        raise InputError(path, f"bad status comment {line!r}", line=line_number, field="status")
+            path, f"bad status comment {_quoted(line)}", line=line_number, field="status"
+        )
+    t, sensor, dropped = float(t_text), int(fields["sensor"]), int(dropped_text)
+    connected = fields["connected"] == "1"
     reason = fields.get("reason", "-")
     return SensorStatus(t, sensor, connected, dropped, "" if reason == "-" else reason)
 
@@ -95,7 +130,8 @@ class RowParser:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.columns: dict[str, int] | None = None
-        self.width = 0
+        self.width = 0  # the fields a row needs to hold every required column
+        self.fields = 0  # the header's fields: every row has as many
         self.last_t = -math.inf
 
     def finish(self) -> None:
@@ -145,6 +181,7 @@ class RowParser:
             )
         self.columns = {name: names.index(name) for name in REQUIRED_COLUMNS}
         self.width = max(self.columns.values()) + 1
+        self.fields = len(names)
 
     def _report(self, cells: list[str], line_number: int) -> Report:
         path, columns = self.path, self.columns
@@ -158,17 +195,14 @@ class RowParser:
                 line=line_number,
                 field=lacking[0],
             )
-        t_text = cells[columns["t"]].strip()
-        try:
-            t = float(t_text)
-        except ValueError:
+        if len(cells) != self.fields:
             raise InputError(
-                path, f"not a number: {t_text!r}", line=line_number, field="t"
-            ) from None
-        if not math.isfinite(t):
-            raise InputError(
-                path, f"time must be finite, got {t_text}", line=line_number, field="t"
+                path,
+                f"row has {len(cells)} fields, the header {self.fields}",
+                line=line_number,
+                field="row",
             )
+        t = parse_time(cells[columns["t"]], path, line_number)
         if t < self.last_t:
             raise InputError(
                 path,

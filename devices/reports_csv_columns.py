@@ -4,8 +4,8 @@ object per row): the replay's batch path (devices.columnar_framer).
 The rules are the streaming reader's (devices.reports_csv.RowParser), to the message: a
 chunk of whole lines goes to polars with the types fixed (float times, integer counts,
 the sensor as text, no quoting), and is then validated with numpy on whole columns (times
-finite, non-decreasing, no leap over a day; sensors "1", "2" or "3"; counts within
-+-32767). A chunk that polars cannot take whole, or that fails a check, goes line by
+finite, within +-1e10 s, non-decreasing, no leap over a day; sensors "1", "2" or "3";
+counts within +-32767; as many fields in each row as in the header). A chunk that polars cannot take whole, or that fails a check, goes line by
 line to the streaming rules from its first line on: they refuse its first bad row with
 the same ``file:line: field: reason`` as the streaming reader, or, where polars was only
 stricter (spaces around a number, a digit of another script), take it as that reader
@@ -29,7 +29,14 @@ import numpy as np
 import polars as pl
 
 from devices.columnar_framer import ItemColumns
-from devices.reports_csv import MAX_COUNT, MAX_LEAP_S, STATUS_PREFIX, ReportsCsvSource, RowParser
+from devices.reports_csv import (
+    MAX_COUNT,
+    MAX_LEAP_S,
+    MAX_TIME_S,
+    STATUS_PREFIX,
+    ReportsCsvSource,
+    RowParser,
+)
 from estimator.errors import InputError
 
 CHUNK_BYTES = 2 << 20  # ~80,000 rows: the read's speed is flat from 1 MiB on (measured up to 4)
@@ -173,6 +180,11 @@ class _Reader:
             steps = np.diff(t, prepend=last if last != -math.inf else t[0])
         ok = (
             np.isfinite(t).all()
+            and np.abs(t).max() <= MAX_TIME_S
+            # as many fields in every row as in the header (polars takes fewer when the
+            # missing ones are columns it does not read; a comment's comma sends the
+            # block to the rows' rules, which tell)
+            and block.count(b",") == len(t) * (self.rows.fields - 1)
             and steps.min() >= 0.0
             and steps.max() <= MAX_LEAP_S
             and sensor.min() >= 1

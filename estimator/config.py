@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 
-def _setting(default: object, unit: str, doc: str) -> object:
-    return field(default=default, metadata={"unit": unit, "doc": doc})
+def _setting(default: object, unit: str, doc: str, bounds: tuple[float, float]) -> object:
+    """A setting with its unit, what it does, and its physical range [low, high] (closed)."""
+    return field(default=default, metadata={"unit": unit, "doc": doc, "range": bounds})
 
 
 @dataclass(frozen=True)
@@ -24,12 +25,14 @@ class EstimatorConfig:
         "Length of one estimation frame. At least the slowest mouse's report interval "
         "(8 ms for 125 Hz mice, the xHCI default), so every frame holds a report of each "
         "moving mouse.",
+        (1e-4, 1.0),
     )
     report_interval_s: float = _setting(
         0.0,
         "s",
         "Report interval of the mice when known (e.g. 0.001 for 1 kHz mice); 0 measures "
         "it per mouse online from the smallest typical gap between reports.",
+        (0.0, 1.0),
     )
     # --- measurement noise (estimator.noise) -------------------------------------------
     quantisation_count_rms: float = _setting(
@@ -42,6 +45,7 @@ class EstimatorConfig:
         "1/18 on average: sqrt(2/18) = 0.33 (0.41 where mice report less often than "
         "frames). On an axis moving less than a count per frame the variance falls to "
         "about the expected count |z| (a count appears in a fraction |z| of the frames).",
+        (0.0, 10.0),
     )
     distance_noise_mm_per_sqrt_m: float = _setting(
         0.5,
@@ -51,6 +55,7 @@ class EstimatorConfig:
         "of a metre (on both of its axes: the radial axis of a spinning sensor still "
         "reads the floor it passes over). A floor property, set by calibrating on the "
         "floor; 0.5 is the simulated flat floor (5 on carpet).",
+        (0.0, 100.0),
     )
     report_jitter_s: float = _setting(
         0.0001,
@@ -60,6 +65,7 @@ class EstimatorConfig:
         "the kernel stamps the poll). It moves count rate x error across each frame edge: "
         "a noise whose rms is proportional to the speed, jitter / T * |z| per edge, that "
         "does not add up over frames.",
+        (0.0, 0.1),
     )
     scale_ripple_rms: float = _setting(
         0.002,
@@ -70,12 +76,14 @@ class EstimatorConfig:
         "sensor's own travelled distance, this stationary rms) through the parity "
         "relations. A floor property: 0.002 is the simulated flat floor (0.2 % over "
         "0.5 m; carpet 0.03); 0 turns the ripple states off.",
+        (0.0, 0.5),
     )
     scale_ripple_length_mm: float = _setting(
         500.0,
         "mm",
         "Correlation length of the floor-height ripple, in each sensor's own travelled "
         "distance.",
+        (1.0, 1e6),
     )
     poll_interpolation_gain: float = _setting(
         0.091,
@@ -87,6 +95,7 @@ class EstimatorConfig:
         "of the frame's predicted counts from the previous frame: rms 1/sqrt(120) = 0.091 "
         "of that (w uniform). It matters for mice that poll as slowly as the frames "
         "(125 Hz mice, 8 ms frames); per edge, it does not add up over frames.",
+        (0.0, 1.0),
     )
     # --- process model (estimator.ekf) --------------------------------------------------
     max_accel_mm_s2: float = _setting(
@@ -97,12 +106,14 @@ class EstimatorConfig:
         "(max_accel_mm_s2 * T)^2 per frame: the prior never holds the estimate back from "
         "a real manoeuvre, so the six counts decide each frame's motion; it serves the "
         "gate's isolation and coasting.",
+        (1.0, 1e6),
     )
     max_angular_accel_rad_s2: float = _setting(
         40.0,
         "rad/s^2",
         "Largest angular acceleration of the robot: omega's process noise, as "
         "max_accel_mm_s2.",
+        (0.01, 1e5),
     )
     res_walk_per_sqrt_m: float = _setting(
         1.0e-5,
@@ -110,12 +121,14 @@ class EstimatorConfig:
         "Random walk of each log resolution state (relative change of counts per mm) per "
         "square root of metre driven; projected onto the observable subspace (the global "
         "scale never receives process noise).",
+        (0.0, 1.0),
     )
     misalign_walk_rad_per_sqrt_m: float = _setting(
         1.0e-5,
         "rad/sqrt(m)",
         "Random walk of each misalignment state per square root of metre driven; "
         "projected so that the common orientation of the three sensors stays at its prior.",
+        (0.0, 1.0),
     )
     res_prior_std: float = _setting(
         1.0e-4,
@@ -126,16 +139,17 @@ class EstimatorConfig:
         "leaves its state to the prior and the held global scale, and a loose prior lets "
         "it absorb the others' errors (a ratio error between sensors reads as a turn: UMBmark's "
         "E_max doubles at 0.05 %); larger changes are met as steps (below).",
+        (0.0, 1.0),
     )
     misalign_prior_std_rad: float = _setting(
         1.0e-4, "rad", "Prior standard deviation of each sensor's misalignment state."
-    )
+    , (0.0, 1.0))
     twist_prior_std_mm_s: float = _setting(
         5.0, "mm/s", "Prior standard deviation of v_x and v_y at the start (robot at rest)."
-    )
+    , (0.0, 1e5))
     omega_prior_std_rad_s: float = _setting(
         0.02, "rad/s", "Prior standard deviation of omega at the start."
-    )
+    , (0.0, 1e3))
     # --- calibration steps (a floor change, a knocked sensor) ------------------------------
     calib_step_window_s: float = _setting(
         0.5,
@@ -144,18 +158,21 @@ class EstimatorConfig:
         "counts predicted for it from the other two sensors (a direct least-squares "
         "similarity: scale and rotation), in five chunks; a step is read when one sensor "
         "explains the whole deviation, consistently over the window.",
+        (0.01, 600.0),
     )
     calib_step_max_rel: float = _setting(
         0.3,
         "1",
         "Largest relative resolution change (and misalignment, in rad) read as a "
         "calibration step; beyond it (a lift-off reads as -100 %) the isolation stands.",
+        (0.0, 1.0),
     )
     calib_step_scatter: float = _setting(
         0.03,
         "1",
         "Largest scatter (motion-weighted rms) of the per-chunk similarity estimates about "
         "the window's for a step to be declared (random readings scatter).",
+        (0.0, 1.0),
     )
     calib_step_res_std: float = _setting(
         0.01,
@@ -163,16 +180,18 @@ class EstimatorConfig:
         "Standard deviation of the stepped sensor's log resolution states after a "
         "declared step re-initialises them at the direct estimate (their correlations "
         "reset): what lets the filter refine it in seconds.",
+        (0.0, 1.0),
     )
     calib_step_misalign_std_rad: float = _setting(
         0.005, "rad", "As calib_step_res_std, for the stepped sensor's misalignment."
-    )
+    , (0.0, 1.0))
     # --- the gate (estimator.gate) ------------------------------------------------------
     gate_false_alarm_prob: float = _setting(
         1.0e-3,
         "1/frame",
         "False-alarm probability per fault-free frame of the parity test: its threshold is "
         "the chi-squared quantile with 3 degrees of freedom (2 sensors present: 1).",
+        (1e-12, 0.5),
     )
     gate_isolation_prob: float = _setting(
         1.0e-3,
@@ -181,6 +200,7 @@ class EstimatorConfig:
         "test (innovation with the motion prior, chi-squared, 4 degrees of freedom); the "
         "best leave-one-out hypothesis must also beat the second by 2 ln(1/p). Without a "
         "prior (lsq) the 1-relation parity test at this probability decides.",
+        (1e-12, 0.5),
     )
     gate_memory_frames: float = _setting(
         4.0,
@@ -188,6 +208,7 @@ class EstimatorConfig:
         "Time constant of the filtered leave-one-out parity ratios (PX4-style): ties of the "
         "parity-only isolation and the calibration-step detector; detection itself is "
         "never delayed.",
+        (1.0, 1e4),
     )
     # --- standing still -----------------------------------------------------------------
     standstill_frames: int = _setting(
@@ -196,32 +217,53 @@ class EstimatorConfig:
         "All-zero frames in a row after which, when the twist estimate predicts less than "
         "standstill_counts per sensor axis, the robot is taken as standing: twist held at "
         "zero, pose and covariance unchanged, each further zero frame nearly free.",
+        (1, 100000),
     )
     standstill_counts: float = _setting(
         0.05,
         "count",
         "Largest predicted count per axis and frame for the standstill fast path.",
+        (0.0, 100.0),
     )
     pd_check_every_frames: int = _setting(
         10,
         "frames",
         "Cholesky positive-definiteness check of P every this many updates (NaN and "
         "diagonal checks run every update).",
+        (1, 100000),
     )
 
     def __post_init__(self) -> None:
-        for name in ("gate_false_alarm_prob", "gate_isolation_prob"):
-            value = getattr(self, name)
-            if not 0.0 < value < 1.0:
-                raise ValueError(f"{name} must be in (0, 1), got {value}")
-        if self.frame_period_s <= 0.0:
-            raise ValueError(f"frame_period_s must be positive, got {self.frame_period_s}")
-        if not self.scale_ripple_length_mm > 0.0:
-            raise ValueError(
-                f"scale_ripple_length_mm must be positive, got {self.scale_ripple_length_mm}"
-            )
-        if self.pd_check_every_frames < 1:
-            raise ValueError("pd_check_every_frames must be at least 1")
+        for f in fields(self):
+            reason = setting_error(f.name, getattr(self, f.name))
+            if reason is not None:
+                raise ValueError(f"{f.name}: {reason}")
+
+
+def setting_range(name: str) -> tuple[float, float]:
+    """The physical range [low, high] of setting ``name``."""
+    return _FIELDS[name].metadata["range"]
+
+
+def format_range(name: str) -> str:
+    """The range of setting ``name`` as its messages and the README state it."""
+    low, high = setting_range(name)
+    unit = _FIELDS[name].metadata["unit"]
+    return f"{low:g}..{high:g}" + ("" if unit in ("", "1") else f" {unit}")
+
+
+def setting_error(name: str, value: object) -> str | None:
+    """Why ``value`` is no value of setting ``name`` (None if it is): the type (an integer
+    setting takes whole numbers only), finiteness and the physical range."""
+    default = _FIELDS[name].default
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"expected a number, got {value!r}"
+    if isinstance(default, int) and not isinstance(value, int):
+        return f"expected a whole number, got {value!r}"
+    low, high = setting_range(name)
+    if not (low <= value <= high):  # NaN fails too
+        return f"{value!r} is outside its range {format_range(name)}"
+    return None
 
 
 def describe_settings() -> list[tuple[str, object, str, str]]:
@@ -230,3 +272,6 @@ def describe_settings() -> list[tuple[str, object, str, str]]:
         (f.name, f.default, f.metadata.get("unit", ""), f.metadata.get("doc", ""))
         for f in fields(EstimatorConfig)
     ]
+
+
+_FIELDS = {f.name: f for f in fields(EstimatorConfig)}

@@ -14,8 +14,9 @@ from dataclasses import fields
 from pathlib import Path
 
 from estimator.atomic import atomic_write
-from estimator.config import EstimatorConfig
+from estimator.config import EstimatorConfig, setting_error
 from estimator.errors import InputError, parse_toml, read_text
+from estimator.geometry_check import geometry_problem
 from estimator.params import RobotParams, SensorParams
 from estimator.records import N_SENSORS
 
@@ -24,6 +25,16 @@ _SENSOR_KEYS = frozenset(
     _SENSOR_FLOATS + tuple(f"{k}_std" for k in _SENSOR_FLOATS) + ("flip_y", "device")
 )
 _REQUIRED = frozenset(_SENSOR_FLOATS)
+# Physical ranges [low, high] of each sensor value (and of its *_std, from 0 to high): a
+# robot within 5 m of its reference point, an angle within one turn either way, a
+# resolution from 254,000 CPI to 2.5 CPI.
+SENSOR_RANGES: dict[str, tuple[float, float, str]] = {
+    "x_mm": (-5000.0, 5000.0, "mm"),
+    "y_mm": (-5000.0, 5000.0, "mm"),
+    "orientation_deg": (-360.0, 360.0, "deg"),
+    "res_x_mm": (1e-4, 10.0, "mm/count"),
+    "res_y_mm": (1e-4, 10.0, "mm/count"),
+}
 _ROBOT_KEYS = frozenset({"name"})
 _TOP_KEYS = frozenset({"robot", "sensor", "estimator"})
 
@@ -103,6 +114,16 @@ def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> Senso
                 line=where.sensor_key(index, key),
                 field=f"{name}.{key}",
             )
+    for key, (low, high, unit) in SENSOR_RANGES.items():
+        for checked, bottom in ((key, low), (f"{key}_std", 0.0)):
+            value = values.get(checked)
+            if value is not None and not bottom <= value <= high:
+                raise InputError(
+                    path,
+                    f"{value!r} is outside its range {bottom:g}..{high:g} {unit}",
+                    line=where.sensor_key(index, checked),
+                    field=f"{name}.{checked}",
+                )
     flip_y = table.get("flip_y", True)
     if not isinstance(flip_y, bool):
         raise InputError(
@@ -158,19 +179,17 @@ def _parse_estimator(table: dict, path: Path, where: _Locator) -> EstimatorConfi
         if key not in known:
             raise InputError(path, "unknown key", line=line, field=f"estimator.{key}")
         default = known[key].default
-        if isinstance(default, bool):
+        if isinstance(default, int | float) and not isinstance(default, bool):
+            reason = setting_error(key, value)
+            if reason is not None:
+                raise InputError(path, reason, line=line, field=f"estimator.{key}")
+            values[key] = float(value) if isinstance(default, float) else value
+        elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise InputError(
                     path, "expected true or false", line=line, field=f"estimator.{key}"
                 )
             values[key] = value
-        elif isinstance(default, int | float):
-            number = _finite_float(value, path, line, f"estimator.{key}")
-            if number < 0.0:
-                raise InputError(
-                    path, f"must not be negative, got {number}", line=line, field=f"estimator.{key}"
-                )
-            values[key] = type(default)(number) if isinstance(default, float) else int(number)
         elif isinstance(default, str):
             if not isinstance(value, str):
                 raise InputError(path, "expected a string", line=line, field=f"estimator.{key}")
@@ -227,7 +246,15 @@ def parse_params(text: str, path: str | Path = "<string>") -> RobotParams:
     if not isinstance(estimator_table, dict):
         raise InputError(path, "expected a table", line=where.estimator_line, field="estimator")
     estimator = _parse_estimator(estimator_table, path, where)
-    return RobotParams(sensors=parsed, estimator=estimator, name=name)  # type: ignore[arg-type]
+    params = RobotParams(sensors=parsed, estimator=estimator, name=name)  # type: ignore[arg-type]
+    problem = geometry_problem(params)
+    if problem is not None:
+        sensor, reason = problem
+        lines = where.sensor_lines
+        line = lines[(sensor or 1) - 1] if len(lines) == N_SENSORS else None
+        field = f"sensor[{sensor}]" if sensor is not None else "sensor"
+        raise InputError(path, f"degenerate geometry: {reason}", line=line, field=field)
+    return params
 
 
 def load_params(path: str | Path) -> RobotParams:
@@ -243,11 +270,36 @@ def _toml_value(value: object) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
-        return f'"{escaped}"'
+        return _toml_string(value)
     if isinstance(value, tuple | list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {value!r} to TOML")
+
+
+_LINE_BREAKS = "\x85\u2028\u2029"  # lines to Python's splitlines, not to TOML
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string of ``text``: backslash, quote and every control character
+    escaped, so that any name reads back as it was."""
+    out = []
+    for char in text:
+        if char in ('"', "\\"):
+            out.append("\\" + char)
+        elif ord(char) < 32 or ord(char) == 127 or char in _LINE_BREAKS:
+            out.append(f"\\u{ord(char):04x}")
+        else:
+            out.append(char)
+    return '"' + "".join(out) + '"'
+
+
+def _comment_lines(comment: str) -> list[str]:
+    """``comment`` as TOML comment lines: one per line, control characters (which a TOML
+    comment may not hold) shown as '?'."""
+    return [
+        "# " + "".join("?" if (ord(c) < 32 and c != "\t") or ord(c) == 127 else c for c in line)
+        for line in comment.splitlines()
+    ]
 
 
 def _degrees(angle_rad: float | None) -> float | None:
@@ -258,7 +310,7 @@ def params_to_toml(params: RobotParams, *, comment: str = "") -> str:
     """The TOML text of ``params``; parse_params(params_to_toml(p)) == p (angles via degrees)."""
     lines: list[str] = []
     if comment:
-        lines.extend(f"# {c}" for c in comment.splitlines())
+        lines.extend(_comment_lines(comment))
     lines.append("[robot]")
     lines.append(f"name = {_toml_value(params.name)}")
     for s in params.sensors:

@@ -16,8 +16,10 @@ import sys
 from pathlib import Path
 
 from estimator.atomic import atomic_write
+from estimator.config import format_range
 from estimator.params import RobotParams, to_thesis_view
 from estimator.params_toml import save_params
+from trimouse import options
 
 NAME = "calibrate"
 HELP = "calibrate the sensors' geometry and resolutions from runs with known truth"
@@ -30,8 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="DIR", help="write residuals.png and report.txt")
     parser.add_argument("--loss", choices=("linear", "soft_l1"), default="linear",
                         help="robust loss of the least squares (soft_l1 against outliers)")
-    parser.add_argument("--frame-period-s", type=float, default=None, metavar="S",
-                        help="frame length for the calibration (default 0.1)")
+    parser.add_argument("--frame-period-s", type=options.setting("frame_period_s"),
+                        default=None, metavar="S",
+                        help="frame length for the calibration (default 0.1; "
+                             f"{format_range('frame_period_s')})")
 
 
 def _progress(msg: str) -> None:

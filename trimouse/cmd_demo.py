@@ -20,6 +20,7 @@ from devices.tum import read_tum, write_tum
 from estimator.atomic import atomic_write
 from estimator.methods import Method, default_gate
 from estimator.params_toml import save_params
+from trimouse import options
 from trimouse.pipeline import replay_to_files
 
 NAME = "demo"
@@ -30,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="demo", metavar="DIR", help="output folder (default demo)")
     parser.add_argument("--surface", choices=["flat", "carpet"], default="flat")
     parser.add_argument("--direction", choices=["cw", "ccw"], default="ccw")
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seed", type=options.integer(*options.SEED), default=1)
 
 
 def run(args: argparse.Namespace) -> int:

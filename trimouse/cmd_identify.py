@@ -22,6 +22,7 @@ import threading
 from devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
 from estimator.errors import InputError
 from estimator.records import Report
+from trimouse import options
 from trimouse.output import atomic_write
 
 NAME = "identify"
@@ -39,14 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--counts",
-        type=int,
+        type=options.integer(1, 1_000_000, "counts"),
         default=200,
         metavar="N",
         help="motion (|dx|+|dy| counts) that picks a mouse (default 200)",
     )
     parser.add_argument(
         "--timeout",
-        type=float,
+        type=options.number(0.1, 3600.0, "s"),
         default=60.0,
         metavar="S",
         help="give up after S seconds per sensor (default 60)",

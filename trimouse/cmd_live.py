@@ -14,7 +14,6 @@ the built-in simulated robot in real time instead, and says so.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import time
@@ -25,6 +24,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method, StepResult, default_gate
 from estimator.params import nominal
 from estimator.params_toml import load_params
+from trimouse import options
 from trimouse.live import LivePipeline, PacedSource
 
 NAME = "live"
@@ -62,12 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-self-calibration", action="store_true")
     parser.add_argument(
         "--pose-rate",
-        type=float,
+        type=options.number(0.0, 1000.0, "Hz"),
         default=10.0,
         metavar="HZ",
-        help="JSON Lines poses per second (0: none)",
+        help="JSON Lines poses per second (0: none; at most 1000)",
     )
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after this long")
+    parser.add_argument("--duration", type=options.number(*options.DURATION_S), metavar="S",
+                        help="stop after this long")
     parser.add_argument(
         "--simulate",
         metavar="SCENARIO",
@@ -156,8 +157,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(None, "--method thesis takes --gate distance or none", field="--gate")
     if args.mapping and args.device:
         raise InputError(None, "give either --mapping or --device, not both", field="--device")
-    if args.pose_rate < 0 or not math.isfinite(args.pose_rate):
-        raise InputError(None, "must be >= 0", field="--pose-rate")
 
     simulate_scenario = args.simulate
     asked_for_mice = bool(args.mapping or args.device)

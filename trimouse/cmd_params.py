@@ -9,6 +9,7 @@ import sys
 from estimator.config import describe_settings
 from estimator.params import nominal, to_thesis_view
 from estimator.params_toml import load_params, params_to_toml, save_params
+from trimouse import options
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"
@@ -17,10 +18,13 @@ HELP = "write nominal parameters, or show a parameters file in both views"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="params_command", metavar="ACTION", required=True)
     nom = sub.add_parser("nominal", help="sensors 120 deg apart on one radius, x tangential")
-    nom.add_argument("--radius-mm", type=float, required=True, metavar="MM")
-    nom.add_argument("--cpi", type=float, required=True, metavar="N", help="counts per inch")
+    nom.add_argument("--radius-mm", type=options.number(1.0, 5000.0, "mm"), required=True,
+                     metavar="MM", help="radius of the sensors' circle (1..5000 mm)")
+    nom.add_argument("--cpi", type=options.number(2.54, 254000.0, "CPI"), required=True,
+                     metavar="N", help="counts per inch (2.54..254000)")
     nom.add_argument("--no-flip-y", action="store_true", help="raw y grows away from the user")
-    nom.add_argument("--name", default="nominal")
+    nom.add_argument("--name", type=options.one_line_text(), default="nominal",
+                     help="the robot's name (one line)")
     nom.add_argument("--no-std", action="store_true",
                      help="write no *_std keys (the estimator then takes the values for a "
                           "calibration, known to its res_prior_std)")
@@ -40,12 +44,6 @@ def settings_markdown() -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.params_command == "nominal":
-        if not (args.radius_mm > 0 and math.isfinite(args.radius_mm)):
-            print("trimouse params: --radius-mm must be positive", file=sys.stderr)
-            return 2
-        if not (args.cpi > 0 and math.isfinite(args.cpi)):
-            print("trimouse params: --cpi must be positive", file=sys.stderr)
-            return 2
         params = nominal(args.radius_mm, args.cpi, flip_y=not args.no_flip_y, name=args.name,
                          with_std=not args.no_std)
         comment = f"nominal: radius {args.radius_mm} mm, {args.cpi} CPI (trimouse params nominal)"

@@ -11,7 +11,6 @@ SIGINT (Ctrl-C), SIGTERM, or an error. The recording (MCAP, see
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 from types import FrameType
@@ -20,6 +19,7 @@ from devices.evdev_reader import EvdevReader, load_mapping
 from devices.recording import RecordingWriter
 from estimator.errors import InputError
 from estimator.records import Report, SensorStatus
+from trimouse import options
 
 NAME = "record"
 HELP = "record the mice to a native recording (MCAP), every raw event"
@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="a mouse by stable name, once per sensor in order 1, 2, 3 (without --mapping)",
     )
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--duration", type=options.number(*options.DURATION_S), metavar="S",
+                        help="stop after S seconds")
     parser.add_argument(
         "--allow-missing",
         action="store_true",
@@ -54,8 +55,6 @@ def _stop_on_signals(reader: EvdevReader) -> dict[int, object]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise InputError(None, "must be a positive number of seconds", field="--duration")
     mapping = load_mapping(args.mapping) if args.mapping else None
     if mapping is not None and args.device:
         raise InputError(None, "give either --mapping or --device, not both", field="--device")

@@ -13,9 +13,11 @@ import math
 import sys
 from pathlib import Path
 
+from estimator.config import format_range
 from estimator.methods import Gate, Method, default_gate
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
+from trimouse import options
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.work_pool import map_in_processes
 
@@ -35,7 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="TUM trajectory (m); a directory for several logs",
     )
     parser.add_argument(
-        "--jobs", type=int, metavar="N", help="processes for several logs (default: the cores)"
+        "--jobs",
+        type=options.integer(1, 1024),
+        metavar="N",
+        help="processes for several logs (default: the cores)",
     )
     group = parser.add_argument_group("estimation")
     group.add_argument(
@@ -54,7 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-self-calibration", action="store_true", help="hold the calibration states fixed"
     )
     group.add_argument(
-        "--frame-period-s", type=float, metavar="S", help="overrides the params file"
+        "--frame-period-s",
+        type=options.setting("frame_period_s"),
+        metavar="S",
+        help=f"overrides the params file ({format_range('frame_period_s')})",
     )
     out = parser.add_argument_group("sidecars")
     out.add_argument("--gate-log", metavar="FILE", help="JSON Lines: one gate decision per frame")
@@ -68,9 +76,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     if args.frame_period_s is not None:
-        if not (args.frame_period_s > 0 and math.isfinite(args.frame_period_s)):
-            print("trimouse replay: --frame-period-s must be positive", file=sys.stderr)
-            return 2
         from dataclasses import replace
 
         params = replace(
@@ -80,9 +85,6 @@ def run(args: argparse.Namespace) -> int:
     gate = Gate(args.gate) if args.gate else default_gate(method)
     if method is Method.THESIS and gate is Gate.PARITY:
         print("trimouse replay: --method thesis takes --gate distance or none", file=sys.stderr)
-        return 2
-    if args.jobs is not None and args.jobs < 1:
-        print("trimouse replay: --jobs must be at least 1", file=sys.stderr)
         return 2
     plan = _plan(args)
     if isinstance(plan, str):

@@ -33,10 +33,15 @@ from devices.simulator import (
     simulate,
 )
 from estimator.errors import InputError
+from trimouse import options
 
 NAME = "simulate"
 HELP = "simulate a three-mouse robot run: reports.csv, truth.tum, params.toml"
 CALIBRATION = "calibration"
+SPEED_MM_S = (1.0, 5000.0, "mm/s")
+TURN_DEG_S = (1.0, 3600.0, "deg/s")
+FAULT_RATE_HZ = (0.0, 100.0, "Hz")  # per sensor: a burst every 10 ms at most
+MAX_EVENT_TIME_S = 1e5  # a fault's time, beyond any scenario's length
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,35 +52,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     world = parser.add_argument_group("world")
     world.add_argument("--surface", choices=list(SURFACES), default="flat",
                        help="floor model (default: flat)")
-    world.add_argument("--seed", type=int, default=0, metavar="N", help="run seed (default 0)")
-    world.add_argument("--robot-seed", type=int, default=None, metavar="N",
+    world.add_argument("--seed", type=options.integer(*options.SEED), default=0, metavar="N",
+                       help="run seed (default 0)")
+    world.add_argument("--robot-seed", type=options.integer(*options.SEED), default=None,
+                       metavar="N",
                        help="seed of the true robot (default: the run seed); keep it fixed "
                             "to drive the same robot in several runs")
-    world.add_argument("--params", metavar="P.toml", default=None,
+    world.add_argument("--params", type=options.existing_file, metavar="P.toml", default=None,
                        help="nominal parameters (default: the thesis's, 60 mm, 400 CPI)")
-    world.add_argument("--speed-mm-s", type=float, default=None, metavar="MM/S",
-                       help="cruise speed (default 400)")
-    world.add_argument("--turn-deg-s", type=float, default=None, metavar="DEG/S",
-                       help="turn rate (default 90)")
+    world.add_argument("--speed-mm-s", type=options.number(*SPEED_MM_S), default=None,
+                       metavar="MM/S", help="cruise speed (default 400; 1..5000)")
+    world.add_argument("--turn-deg-s", type=options.number(*TURN_DEG_S), default=None,
+                       metavar="DEG/S", help="turn rate (default 90; 1..3600)")
     mice = parser.add_argument_group("mice")
-    mice.add_argument("--rate", type=float, default=None, metavar="HZ",
-                      help="poll rate of all mice (default 1000)")
-    mice.add_argument("--rates", default=None, metavar="HZ,HZ,HZ",
-                      help="poll rate per mouse, e.g. 125,500,1000")
-    mice.add_argument("--jitter-us", type=float, default=None, metavar="US",
-                      help="poll jitter, 1 sigma (default 50)")
-    mice.add_argument("--latency-us", type=float, default=None, metavar="US",
-                      help="USB latency added to report times (default 0)")
-    mice.add_argument("--count-limit", type=int, default=None, metavar="N",
-                      help="saturation per report (32767 16-bit, 127 8-bit HID)")
+    mice.add_argument("--rate", type=options.number(*options.RATE_HZ), default=None,
+                      metavar="HZ", help="poll rate of all mice (default 1000; 1..20000)")
+    mice.add_argument("--rates", type=options.numbers(*options.RATE_HZ, count=3), default=None,
+                      metavar="HZ,HZ,HZ", help="poll rate per mouse, e.g. 125,500,1000")
+    mice.add_argument("--jitter-us", type=options.number(0.0, 10000.0, "us"), default=None,
+                      metavar="US", help="poll jitter, 1 sigma (default 50; 0..10000)")
+    mice.add_argument("--latency-us", type=options.number(0.0, 1e6, "us"), default=None,
+                      metavar="US", help="USB latency added to report times (default 0)")
+    mice.add_argument("--count-limit", type=options.integer(1, 32767), default=None,
+                      metavar="N", help="saturation per report (32767 16-bit, 127 8-bit HID)")
     faults = parser.add_argument_group("faults")
-    faults.add_argument("--faults", type=float, default=0.0, metavar="HZ",
+    faults.add_argument("--faults", type=options.number(*FAULT_RATE_HZ), default=0.0,
+                        metavar="HZ",
                         help="rate of random-reading bursts per sensor (default 0)")
-    faults.add_argument("--fault-duration-s", type=float, default=0.05, metavar="S",
+    faults.add_argument("--fault-duration-s", type=options.number(0.001, 10.0, "s"),
+                        default=0.05, metavar="S",
                         help="mean duration of a burst (default 0.05)")
-    faults.add_argument("--fault-sensors", default="1,2,3", metavar="LIST",
+    faults.add_argument("--fault-sensors", type=options.sensors, default="1,2,3",
+                        metavar="LIST",
                         help="sensors hit by random bursts and lift-offs (default 1,2,3)")
-    faults.add_argument("--liftoffs", type=float, default=0.0, metavar="HZ",
+    faults.add_argument("--liftoffs", type=options.number(*FAULT_RATE_HZ), default=0.0,
+                        metavar="HZ",
                         help="rate of random lift-offs per sensor (default 0)")
     faults.add_argument("--burst", action="append", default=[], metavar="S:T0:T1",
                         help="random readings of sensor S over [T0, T1) s (repeatable)")
@@ -103,11 +114,11 @@ def _sensor(text: str, option: str) -> int:
 
 def _floats(text: str, option: str) -> list[float]:
     try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise _bad(option, f"{text!r} is not a list of numbers") from None
-    if not all(math.isfinite(v) for v in values):
-        raise _bad(option, f"{text!r} has a non-finite number")
+        values = [options.parse_decimal(v) for v in text.split(",") if v.strip()]
+    except ValueError as err:
+        raise _bad(option, str(err)) from None
+    if any(abs(v) > MAX_EVENT_TIME_S for v in values):
+        raise _bad(option, f"{options.quoted(text)}: beyond {MAX_EVENT_TIME_S:g} s")
     return values
 
 
@@ -138,39 +149,25 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         from estimator.params_toml import load_params
 
         config = replace(config, nominal=load_params(args.params))
+    # the ranges are checked as the arguments are parsed (trimouse.options)
     motion = config.motion
-    for value, key, option in ((args.speed_mm_s, "speed_mm_s", "--speed-mm-s"),
-                               (args.turn_deg_s, "turn_rate_deg_s", "--turn-deg-s")):
+    for value, key in ((args.speed_mm_s, "speed_mm_s"), (args.turn_deg_s, "turn_rate_deg_s")):
         if value is not None:
-            if not (value > 0.0 and math.isfinite(value)):
-                raise _bad(option, f"must be positive, got {value}")
             motion = replace(motion, **{key: value})
     config = replace(config, motion=motion)
     if args.rate is not None and args.rates is not None:
-        raise _bad("--rates", "give --rate or --rates, not both")
+        raise _bad("--rate, --rates", "give --rate or --rates, not both")
     if args.rate is not None or args.rates is not None:
-        rates = [args.rate] * 3 if args.rate is not None else _floats(args.rates, "--rates")
-        if len(rates) != 3 or min(rates) <= 0.0:
-            raise _bad("--rates", "need three positive rates in Hz")
-        config = config.with_rates(rates)
+        config = config.with_rates([args.rate] * 3 if args.rate is not None else args.rates)
     if args.jitter_us is not None:
-        if args.jitter_us < 0.0:
-            raise _bad("--jitter-us", "must be >= 0")
         config = config.with_mice(jitter_s=args.jitter_us * 1e-6)
     if args.latency_us is not None:
-        if args.latency_us < 0.0:
-            raise _bad("--latency-us", "must be >= 0")
         config = config.with_mice(usb_latency_s=args.latency_us * 1e-6)
     if args.count_limit is not None:
-        if args.count_limit < 1:
-            raise _bad("--count-limit", "must be >= 1")
         config = config.with_mice(count_limit=args.count_limit)
-    if args.faults < 0.0 or args.liftoffs < 0.0 or args.fault_duration_s <= 0.0:
-        raise _bad("--faults", "rates must be >= 0 and the duration > 0")
-    sensors = tuple(_sensor(s, "--fault-sensors") for s in args.fault_sensors.split(","))
     faults = FaultConfig(
         burst_rate_hz=args.faults, burst_mean_s=args.fault_duration_s,
-        liftoff_rate_hz=args.liftoffs, sensors=sensors,
+        liftoff_rate_hz=args.liftoffs, sensors=args.fault_sensors,
         bursts=tuple(_interval(t, "--burst") for t in args.burst),
         liftoffs=tuple(_interval(t, "--liftoff") for t in args.liftoff),
         unplugs=tuple(_interval(t, "--unplug") for t in args.unplug),

@@ -24,9 +24,10 @@ import numpy as np
 from devices.source import open_reports
 from devices.tum import read_tum
 from estimator.atomic import atomic_write
-from estimator.errors import InputError
+from estimator.config import setting_range
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
+from trimouse import options
 from trimouse.pipeline import replay_steps
 
 NAME = "tune-gate"
@@ -38,26 +39,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", metavar="LOG", help="reports CSV or recording")
     parser.add_argument("--params", required=True, metavar="P.toml")
     parser.add_argument(
-        "--truth", metavar="TRAJ.tum", help="true trajectory (default: truth.tum beside LOG)"
+        "--truth",
+        type=options.existing_file,
+        metavar="TRAJ.tum",
+        help="true trajectory (default: truth.tum beside LOG)",
     )
+    low, high = setting_range("gate_false_alarm_prob")
     parser.add_argument(
         "--pfa",
+        type=options.numbers(low, high),
         default=",".join(f"{p:g}" for p in DEFAULT_PROBABILITIES),
         metavar="P,P,...",
-        help="false-alarm probabilities per frame to try",
+        help=f"false-alarm probabilities per frame to try ({low:g}..{high:g})",
     )
     parser.add_argument("--method", choices=["ekf", "lsq"], default="ekf")
     parser.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
-
-
-def _probabilities(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise InputError(None, f"not a list of numbers: {text!r}", field="--pfa") from None
-    if not values or any(not (0.0 < v < 1.0) for v in values):
-        raise InputError(None, "each probability must be in (0, 1)", field="--pfa")
-    return sorted(values)
 
 
 def _faulty_mask_fn(log: Path):
@@ -129,7 +125,7 @@ def score(log: Path, params, method: Method, pfa: float, truth: np.ndarray | Non
 def run(args: argparse.Namespace) -> int:
     log = Path(args.log)
     params = load_params(args.params)
-    probabilities = _probabilities(args.pfa)
+    probabilities = sorted(args.pfa)
     truth_path = Path(args.truth) if args.truth else log.parent / "truth.tum"
     truth = read_tum(truth_path) if truth_path.exists() else None
     rows = [score(log, params, Method(args.method), p, truth) for p in probabilities]

@@ -1,0 +1,171 @@
+"""Every command-line value's type and physical range, in one place: argparse ``type=``
+callables that every ``cmd_*.py`` uses, so one flag is checked the same way by every
+subcommand and a bad value is refused while the arguments are parsed, before any work,
+as one line that names the flag as the user typed it, the value and the range (exit 2).
+
+Numbers are ASCII decimal text (``1_0``, digits of other scripts and ``inf``/``nan`` are
+refused); a flag that sets an ``[estimator]`` key takes that key's range
+(:func:`estimator.config.setting_range`), so the file and the flag agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+from estimator.config import format_range, setting_error
+
+# what a user types for a number: sign, digits, one point, an exponent (Python's float
+# syntax without its underscores, "inf" and "nan")
+_DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?", re.ASCII)
+_INTEGER = re.compile(r"[+-]?\d+", re.ASCII)
+MAX_QUOTED = 80  # characters of a bad value quoted in a message
+
+# Ranges shared by several commands (low, high, unit)
+RATE_HZ = (1.0, 20000.0, "Hz")  # a mouse's poll rate: USB's 1 kHz, 8 kHz gaming mice x 2.5
+DURATION_S = (0.001, 1e7, "s")  # up to four months of one run
+SEED = (0, 2**32 - 1, "")
+
+
+def quoted(text: str) -> str:
+    """``text`` as a message quotes it: repr, cut to about :data:`MAX_QUOTED` characters."""
+    shown = repr(text)
+    return shown if len(shown) <= MAX_QUOTED else shown[: MAX_QUOTED - 3] + "..."
+
+
+def _range_text(low: float, high: float, unit: str) -> str:
+    return f"{low:g}..{high:g}" + (f" {unit}" if unit else "")
+
+
+def parse_decimal(text: str) -> float:
+    """A finite number written in ASCII decimal, else ValueError saying so."""
+    stripped = text.strip()
+    if not _DECIMAL.fullmatch(stripped):
+        raise ValueError(f"not a decimal number: {quoted(text)}")
+    value = float(stripped)
+    if not math.isfinite(value):
+        raise ValueError(f"not a finite number: {quoted(text)}")
+    return value
+
+
+def parse_integer(text: str) -> int:
+    """A whole number written in ASCII decimal digits, else ValueError saying so."""
+    stripped = text.strip()
+    if not _INTEGER.fullmatch(stripped):
+        raise ValueError(f"not a whole number in decimal digits: {quoted(text)}")
+    return int(stripped)
+
+
+def number(low: float, high: float, unit: str = "") -> Callable[[str], float]:
+    """A number in [low, high]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = parse_decimal(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{value:g} is outside its range {_range_text(low, high, unit)}"
+            )
+        return value
+
+    parse.__name__ = "number"  # argparse's name for the type in its own messages
+    return parse
+
+
+def integer(low: int, high: int, unit: str = "") -> Callable[[str], int]:
+    """A whole number in [low, high]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = parse_integer(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{value} is outside its range {_range_text(low, high, unit)}"
+            )
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def setting(name: str) -> Callable[[str], float]:
+    """A value of the ``[estimator]`` key ``name``, in that key's range."""
+
+    def parse(text: str) -> float:
+        try:
+            value: float = parse_decimal(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+        reason = setting_error(name, value)
+        if reason is not None:
+            raise argparse.ArgumentTypeError(
+                f"{value:g} is outside its range {format_range(name)} (as {name})"
+            )
+        return value
+
+    parse.__name__ = "setting"
+    return parse
+
+
+def numbers(
+    low: float, high: float, unit: str = "", *, count: int | None = None
+) -> Callable[[str], list[float]]:
+    """A comma-separated list of numbers, each in [low, high]; ``count`` of them if given."""
+    one = number(low, high, unit)
+
+    def parse(text: str) -> list[float]:
+        values = [one(part) for part in text.split(",") if part.strip()]
+        if not values:
+            raise argparse.ArgumentTypeError(f"no numbers in {quoted(text)}")
+        if count is not None and len(values) != count:
+            raise argparse.ArgumentTypeError(
+                f"{len(values)} numbers in {quoted(text)}, {count} needed"
+            )
+        return values
+
+    parse.__name__ = "numbers"
+    return parse
+
+
+def sensors(text: str) -> tuple[int, ...]:
+    """A comma-separated list of sensors, each 1, 2 or 3."""
+    out = []
+    for part in text.split(","):
+        if part.strip() not in ("1", "2", "3"):
+            raise argparse.ArgumentTypeError(f"sensor {quoted(part)} is not 1, 2 or 3")
+        out.append(int(part))
+    return tuple(out)
+
+
+def existing_file(text: str) -> str:
+    """The name of a file that exists (a directory or a missing file is refused)."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"{quoted(text)}: no such file")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{quoted(text)}: a directory, not a file")
+    return text
+
+
+def one_line_text(max_chars: int = 200) -> Callable[[str], str]:
+    """Text without control characters (a newline would end a name's line in the files
+    it is written to), at most ``max_chars`` long."""
+
+    def parse(text: str) -> str:
+        if any(ord(c) < 32 or ord(c) == 127 for c in text):
+            raise argparse.ArgumentTypeError(
+                f"{quoted(text)} holds a control character (newline, tab, ...)"
+            )
+        if len(text) > max_chars:
+            raise argparse.ArgumentTypeError(f"longer than {max_chars} characters")
+        return text
+
+    parse.__name__ = "text"
+    return parse
