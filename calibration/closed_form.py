@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibration import plausibility
 from calibration.manifest import Manifest, Run, iter_reports
 from estimator.errors import InputError
 from estimator.params import (
@@ -102,6 +103,11 @@ def calibrate_closed_form(
 
     ``sums``: optional precomputed :func:`run_sums` by run index (1-based).
     """
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero sum: refused below
+        return _calibrate(manifest, sums)
+
+
+def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> ClosedFormResult:
     nom = manifest.params
     signs = nom.y_signs()
     alpha = [NOMINAL_ANGLE_RAD[i] - math.pi / 2.0 for i in range(N_SENSORS)]
@@ -113,6 +119,9 @@ def calibrate_closed_form(
         if s is None:
             s = run_sums(run)
         s = s * np.stack([np.ones(N_SENSORS), signs], axis=1)  # right-handed sensor frames
+        if not np.any(s):
+            warnings.append(plausibility.refused(run, "no counts: the file holds no motion"))
+            continue
         if run.kind == "translation":
             match = [
                 i
@@ -121,13 +130,17 @@ def calibrate_closed_form(
                 < DIRECTION_MATCH_DEG
             ]
             if not match:
-                warnings.append(f"{run.name}: direction not along a sensor's x axis, unused")
+                warnings.append(
+                    plausibility.refused(run, "direction not along a sensor's x axis")
+                )
                 continue
             experiments[match[0]].append((s, float(run.distance_mm or 0.0)))
         elif run.kind == "rotation":
             rotations.append((s, math.radians(float(run.angle_deg or 0.0))))
         else:
-            warnings.append(f"{run.name}: pose runs are not part of the thesis's method, unused")
+            warnings.append(
+                plausibility.refused(run, "pose runs are not part of the thesis's method")
+            )
     missing = [f"experiment {i + 1}" for i in range(N_SENSORS) if not experiments[i]]
     if missing or not rotations:
         what = ", ".join(missing + ([] if rotations else ["a rotation run"]))
@@ -202,6 +215,23 @@ def calibrate_closed_form(
             for j, (s, n) in enumerate(zip(params.sensors, nom.sensors, strict=True))
         ),
     )
+    problem = next(
+        (
+            f"sensor[{j + 1}]: {name} not finite"
+            for j in range(N_SENSORS)
+            for name, value in zip(("Ra", "delta", "rx", "ry"), thesis[j], strict=True)
+            if not math.isfinite(value)
+        ),
+        None,
+    )
+    if problem is not None:
+        raise InputError(
+            manifest.path,
+            f"the closed form has no solution for these runs ({problem}: a sensor's "
+            "counts sum to zero in an experiment)",
+            field="run",
+        )
+    warnings.extend(plausibility.far_from_start(params, nom))
     return ClosedFormResult(
         params=params,
         values=np.array(values),

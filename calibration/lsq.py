@@ -80,9 +80,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import least_squares
 
+from calibration import plausibility
 from calibration.manifest import Manifest, Run, iter_reports
 from devices.source_columns import frame_batches
 from estimator import kinematics
+from estimator.errors import InputError
 from estimator.params import RobotParams
 from estimator.records import N_SENSORS
 
@@ -147,6 +149,7 @@ class LsqResult:
     cost: float
     nfev: int
     message: str
+    refused: tuple[str, ...] = ()  # one line per run refused, naming it and why
 
 
 def frame_run(run: Run, frame_period_s: float) -> RunData:
@@ -535,7 +538,15 @@ def calibrate_lsq(
             data.append(frame_run(run, period))
     else:
         data = [replace(d) for d in runs_data]
+    refusals = [
+        plausibility.refused(d.run, "no frame in which two sensors saw motion")
+        for d in data
+        if len(d.counts) == 0
+    ]
     data = [d for d in data if len(d.counts) > 0]
+    if not data:
+        raise InputError(manifest.path, "every run refused: no frame with motion", field="run")
+    say(f"using {len(data)} of {len(data) + len(refusals)} runs")
     u0 = _u_from_params(base)
     problem = _Problem(data, base, u0)
     u = np.concatenate([u0, np.zeros(problem.n - N_MAIN)])
@@ -581,7 +592,9 @@ def calibrate_lsq(
         result = _solve(u, problem, robust=robust, tr_solver=tr_solver)
         u = result.x
     jac, fun = _effective(u, result, problem, robust)
-    return _finish(u, result, jac, fun, problem, base, loss)
+    out = _finish(u, result, jac, fun, problem, base, loss)
+    flagged = plausibility.far_from_start(out.params, base)
+    return replace(out, warnings=(*refusals, *out.warnings, *flagged), refused=tuple(refusals))
 
 
 def _solve(u: np.ndarray, problem: _Problem, *, robust: bool, tr_solver: str) -> object:

@@ -5,11 +5,12 @@ The rules are the streaming reader's (devices.reports_csv.RowParser), to the mes
 chunk of whole lines goes to polars with the types fixed (float times, integer counts,
 the sensor as text, no quoting), and is then validated with numpy on whole columns (times
 finite, within +-1e10 s, non-decreasing, no leap over a day; sensors "1", "2" or "3";
-counts within +-32767; as many fields in each row as in the header). A chunk that polars cannot take whole, or that fails a check, goes line by
-line to the streaming rules from its first line on: they refuse its first bad row with
-the same ``file:line: field: reason`` as the streaming reader, or, where polars was only
-stricter (spaces around a number, a digit of another script), take it as that reader
-does. Status comments (``# status ...``) split a chunk and are read by the same rules.
+counts within +-32767; as many fields in each row as in the header). A chunk that polars
+cannot take whole, or that fails a check, goes line by line to the streaming rules from
+its first line on: they refuse its first bad row with the same ``file:line: field:
+reason`` as the streaming reader, or, where polars was only stricter (spaces around a
+number), take it as that reader does. Status comments (``# status ...``) split a chunk
+and are read by the same rules.
 
 Why polars: on the 600 s log of three 1 kHz mice (1.25 M rows, 32 MB), one core, read and
 checked in 0.25 s; numpy's ``loadtxt`` needs 0.56 s for the same file whole, and has no way

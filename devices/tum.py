@@ -20,7 +20,18 @@ from estimator.records import PoseSample
 MM_PER_M = 1000.0
 
 
+class NonFiniteOutput(ValueError):
+    """A pose (or its covariance) that is NaN or infinite reached a writer: refused, so
+    that no file ever holds one (the writer's file is then discarded whole)."""
+
+    def __init__(self, t_s: float, what: str) -> None:
+        self.t_s = t_s
+        super().__init__(f"{what} at t = {t_s!r} s is not finite")
+
+
 def tum_line(sample: PoseSample) -> str:
+    if not all(math.isfinite(v) for v in (sample.t_s, sample.x_mm, sample.y_mm, sample.phi_rad)):
+        raise NonFiniteOutput(sample.t_s, "the pose")
     half = 0.5 * sample.phi_rad
     return (
         f"{sample.t_s:.9f} {sample.x_mm / MM_PER_M:.9f} {sample.y_mm / MM_PER_M:.9f} 0 "
@@ -87,6 +98,9 @@ def tum_rows(t_s: np.ndarray, pose: np.ndarray) -> Iterator[str]:
     table = np.column_stack(
         [t_s, pose[:, 0] / MM_PER_M, pose[:, 1] / MM_PER_M, np.sin(half), np.cos(half)]
     )
+    finite = np.isfinite(table).all(axis=1)
+    if not finite.all():
+        raise NonFiniteOutput(float(t_s[np.argmin(finite)]), "the pose")
     for start in range(0, len(table), _ROWS_PER_FORMAT):
         block = table[start : start + _ROWS_PER_FORMAT]
         yield (_TUM_ROW * len(block)) % tuple(block.ravel().tolist())

@@ -9,6 +9,7 @@ is one call and one record.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Mapping
 from types import MappingProxyType
 from typing import NamedTuple, Protocol
@@ -69,7 +70,17 @@ class GateRecord(NamedTuple):
             "sensor": self.sensor,
         }
         out.update(self.detail)
-        return out
+        return {key: _json_number(value) for key, value in out.items()}
+
+
+def _json_number(value: object) -> object:
+    """NaN and infinities as JSON's null (json.dumps would write NaN, which is no JSON),
+    inside lists too; anything else as it is."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list | tuple):
+        return [_json_number(v) for v in value]
+    return value
 
 
 class StepResult(NamedTuple):

@@ -16,9 +16,9 @@ import sys
 from pathlib import Path
 
 from estimator.atomic import atomic_write
-from estimator.config import format_range
+from estimator.errors import InputError
 from estimator.params import RobotParams, to_thesis_view
-from estimator.params_toml import save_params
+from estimator.params_toml import params_to_toml, parse_params, save_params
 from trimouse import options
 
 NAME = "calibrate"
@@ -32,10 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="DIR", help="write residuals.png and report.txt")
     parser.add_argument("--loss", choices=("linear", "soft_l1"), default="linear",
                         help="robust loss of the least squares (soft_l1 against outliers)")
-    parser.add_argument("--frame-period-s", type=options.setting("frame_period_s"),
+    low, high, _ = options.CALIBRATION_FRAME_S
+    parser.add_argument("--frame-period-s", type=options.number(*options.CALIBRATION_FRAME_S),
                         default=None, metavar="S",
-                        help="frame length for the calibration (default 0.1; "
-                             f"{format_range('frame_period_s')})")
+                        help=f"frame length for the calibration (default 0.1; {low:g}..{high:g} s)")
 
 
 def _progress(msg: str) -> None:
@@ -144,6 +144,13 @@ def run(args: argparse.Namespace) -> int:
     comment = f"calibrated by trimouse calibrate {Path(args.manifest).name}\n{summary}"
     if warnings:
         comment += "\n" + "\n".join(warnings)
+    try:  # what is written must read back: a result outside the physical ranges is none
+        parse_params(params_to_toml(params, comment=comment), args.out)
+    except InputError as err:
+        raise InputError(
+            manifest.path, f"the calibrated parameters are not physical ({err.reason})",
+            field=err.field,
+        ) from None
     save_params(args.out, params, comment=comment)
     text = table(params)
     print(text)

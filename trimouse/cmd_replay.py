@@ -86,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
     if method is Method.THESIS and gate is Gate.PARITY:
         print("trimouse replay: --method thesis takes --gate distance or none", file=sys.stderr)
         return 2
+    if method is Method.THESIS and args.covariance:
+        print("trimouse replay: --covariance: the thesis method has no covariance",
+              file=sys.stderr)  # fmt: skip
+        return 2
     plan = _plan(args)
     if isinstance(plan, str):
         print(f"trimouse replay: {plan}", file=sys.stderr)
@@ -95,7 +99,19 @@ def run(args: argparse.Namespace) -> int:
     for (log, *_), summary in zip(plan, summaries, strict=True):
         prefix = f"{log}: " if len(plan) > 1 else ""
         print(prefix + _describe(summary), file=sys.stderr)
+        if 0 < summary.frames <= FEW_FRAMES and summary.moving_frames:
+            print(
+                f"trimouse replay: warning: {log}: its motion falls in {summary.frames} "
+                f"frame(s) of {params.estimator.frame_period_s:g} s: the path is not "
+                "resolved (a frame period shorter than the log gives one)",
+                file=sys.stderr,
+            )
     return 0
+
+
+# A log whose motion falls in this many frames or fewer (a frame period as long as the
+# log) gives a path of one or two poses: said on stderr, not refused (a short log is valid)
+FEW_FRAMES = 2
 
 
 Files = tuple[str, str, str | None, str | None]  # log, TUM, gate log, covariance

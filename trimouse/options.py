@@ -28,6 +28,10 @@ MAX_QUOTED = 80  # characters of a bad value quoted in a message
 RATE_HZ = (1.0, 20000.0, "Hz")  # a mouse's poll rate: USB's 1 kHz, 8 kHz gaming mice x 2.5
 DURATION_S = (0.001, 1e7, "s")  # up to four months of one run
 SEED = (0, 2**32 - 1, "")
+# The calibrator's frames: it solves every frame's twist inside its least squares, so its
+# cost grows with the frames (16 runs of the simulated set: 8 s and 0.2 GB at 0.1 s frames,
+# 15 s and 0.4 GB at 0.01 s, over 4 minutes and 1 GB at 0.001 s); its default is 0.1 s
+CALIBRATION_FRAME_S = (0.01, 1.0, "s")
 
 
 def quoted(text: str) -> str:

@@ -21,7 +21,9 @@ from devices.columnar_framer import ColumnarFramer
 from devices.framer import Framer
 from devices.source import ReportSource, open_reports
 from devices.source_columns import frame_batches
+from devices.tum import NonFiniteOutput
 from estimator.atomic import atomic_write
+from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
 from estimator.params import RobotParams
 from estimator.records import FrameBatch, PoseSample
@@ -173,6 +175,29 @@ def replay_to_files(
 ) -> ReplaySummary:
     """Replay ``log`` and write the TUM trajectory (and sidecars), each whole or not at all."""
     summary = ReplaySummary()
+    try:
+        _replay_to_files(log, params, out_tum, method, gate, self_calibration, gate_log,
+                         covariance_out, summary)  # fmt: skip
+    except NonFiniteOutput as err:
+        raise InputError(
+            log,
+            f"{err} (with these parameters and counts the {method.value} estimate "
+            "diverged): no output written",
+        ) from None
+    return summary
+
+
+def _replay_to_files(
+    log: str | Path,
+    params: RobotParams,
+    out_tum: str | Path,
+    method: Method,
+    gate: Gate,
+    self_calibration: bool,
+    gate_log: str | Path | None,
+    covariance_out: str | Path | None,
+    summary: ReplaySummary,
+) -> None:
     with contextlib.ExitStack() as stack:
         tum = stack.enter_context(atomic_write(out_tum))
         gates = stack.enter_context(atomic_write(gate_log)) if gate_log else None
@@ -193,4 +218,3 @@ def replay_to_files(
                 write_gate_rows(gates, steps)
             if covs is not None:
                 write_covariance_rows(covs, steps.t_s, steps.cov)
-    return summary

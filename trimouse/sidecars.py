@@ -8,7 +8,7 @@ from typing import TextIO
 
 import numpy as np
 
-from devices.tum import tum_rows
+from devices.tum import NonFiniteOutput, tum_rows
 from estimator.methods import Decision
 from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch
 
@@ -24,8 +24,14 @@ def write_tum_rows(out: TextIO, t_s: np.ndarray, pose: np.ndarray) -> None:
 
 
 def write_covariance_rows(out: TextIO, t_s: np.ndarray, cov: np.ndarray) -> None:
-    """t and the upper triangle of cov(x_mm, y_mm, phi_rad) per row (NaN where unknown)."""
+    """t and the upper triangle of cov(x_mm, y_mm, phi_rad) per row (NaN where unknown:
+    a method without covariance, all six; the command refuses --covariance for those).
+    A row partly NaN, or infinite, is refused (:class:`devices.tum.NonFiniteOutput`)."""
     table = np.column_stack([t_s] + [cov[:, a, b] for a, b in _UPPER])
+    finite = np.isfinite(table[:, 1:])
+    good = finite.all(axis=1) | (np.isnan(table[:, 1:]).all(axis=1) & np.isfinite(table[:, 0]))
+    if not good.all():
+        raise NonFiniteOutput(float(t_s[np.argmin(good)]), "the pose covariance")
     for start in range(0, len(table), _ROWS_PER_FORMAT):
         block = table[start : start + _ROWS_PER_FORMAT]
         out.write((_COVARIANCE_ROW * len(block)) % tuple(block.ravel().tolist()))
@@ -56,7 +62,9 @@ def write_gate_rows(out: TextIO, steps: StepBatch) -> None:
     lines = []
     for j in range(len(t)):
         rec = steps.records.get(j)
-        plain = decision[j] == _IDLE or (healthy[j] and np.all(np.isfinite(nis[j])))
+        plain = np.isfinite(stat[j]) and np.isfinite(thr[j]) and (
+            decision[j] == _IDLE or (healthy[j] and np.all(np.isfinite(nis[j])))
+        )
         if rec is not None or not plain:
             lines.append(json.dumps(steps.record(j).to_json_dict()) + "\n")  # type: ignore[union-attr]
         elif decision[j] == _ACCEPT:
