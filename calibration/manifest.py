@@ -83,6 +83,32 @@ _UNIT_HINTS = {  # keys a user may write in the wrong unit -> the right key
     "end_pose_rad": "end_pose",
 }
 _TOP_KEYS = {"params", "run"}
+# Physical ranges (low, high, unit): a run of at most a kilometre and a hundred turns; a
+# direction within one turn either way; an uncertainty positive and at most the range.
+MAX_DISTANCE_MM = 1e6
+MAX_ANGLE_DEG = 36000.0
+_RANGES: dict[str, tuple[float, float, str]] = {
+    "distance_mm": (0.0, MAX_DISTANCE_MM, "mm"),
+    "direction_deg": (-360.0, 360.0, "deg"),
+    "angle_deg": (-MAX_ANGLE_DEG, MAX_ANGLE_DEG, "deg"),
+    "distance_std_mm": (0.0, MAX_DISTANCE_MM, "mm"),
+    "direction_std_deg": (0.0, 360.0, "deg"),
+    "heading_std_deg": (0.0, 360.0, "deg"),
+    "angle_std_deg": (0.0, MAX_ANGLE_DEG, "deg"),
+    "center_std_mm": (0.0, MAX_DISTANCE_MM, "mm"),
+}
+# end_pose and end_pose_std: x_mm, y_mm, phi_deg
+_POSE_RANGES = ((MAX_DISTANCE_MM, "mm"), (MAX_DISTANCE_MM, "mm"), (MAX_ANGLE_DEG, "deg"))
+
+
+def _in_range(value: float, low: float, high: float, unit: str, path: Path, line: int | None,
+              name: str) -> float:  # fmt: skip
+    if not low <= value <= high:
+        raise InputError(
+            path, f"{value!r} is outside its range {low:g}..{high:g} {unit}", line=line,
+            field=name,
+        )  # fmt: skip
+    return value
 
 
 @dataclass(frozen=True)
@@ -247,6 +273,8 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
         fname = f"{label}.{key}"
         if key in ("end_pose", "end_pose_std"):
             triple = _triple(table[key], path, line, fname)
+            for v, (high, unit) in zip(triple, _POSE_RANGES, strict=True):
+                _in_range(v, -high, high, unit, path, line, fname)
             if key == "end_pose_std":
                 for v in triple:
                     _positive(v, path, line, fname)
@@ -265,6 +293,7 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
             values[key] = number
         else:
             values[key] = number
+        _in_range(number, *_RANGES[key], path, line, fname)
     return Run(
         index=index + 1,
         file=file,

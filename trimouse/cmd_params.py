@@ -6,7 +6,7 @@ import argparse
 import math
 import sys
 
-from estimator.config import describe_settings
+from estimator.config import describe_settings, setting_range
 from estimator.params import nominal, to_thesis_view
 from estimator.params_toml import load_params, params_to_toml, save_params
 from trimouse import options
@@ -36,9 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def settings_markdown() -> str:
     """The table of every ``[estimator]`` setting, as the README carries it."""
-    rows = ["| key | default | unit | what it does |", "|---|---|---|---|"]
+    rows = ["| key | default | unit | range | what it does |", "|---|---|---|---|---|"]
     for name, default, unit, doc in describe_settings():
-        rows.append(f"| `{name}` | {default!r} | {unit} | {' '.join(doc.split())} |")
+        low, high = setting_range(name)
+        rows.append(
+            f"| `{name}` | {default!r} | {unit} | {low:g}..{high:g} | {' '.join(doc.split())} |"
+        )
     return "\n".join(rows) + "\n"
 
 

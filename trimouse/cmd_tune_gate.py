@@ -25,6 +25,7 @@ from devices.source import open_reports
 from devices.tum import read_tum
 from estimator.atomic import atomic_write
 from estimator.config import setting_range
+from estimator.errors import InputError, read_text
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
 from trimouse import options
@@ -60,11 +61,16 @@ def _faulty_mask_fn(log: Path):
     meta_path = log.parent / "simulation.json"
     if not meta_path.exists():
         return None
-    faults = [
-        (f["sensor"], f["t_start_s"], f["t_end_s"])
-        for f in json.loads(meta_path.read_text())["faults"]
-        if f["kind"] != "resolution_step"
-    ]
+    text = read_text(meta_path)
+    try:
+        faults = [
+            (int(f["sensor"]), float(f["t_start_s"]), float(f["t_end_s"]))
+            for f in json.loads(text)["faults"]
+            if f["kind"] != "resolution_step"
+        ]
+    except (ValueError, TypeError, KeyError, AttributeError) as err:
+        raise InputError(meta_path, f"not a simulation.json's faults ({type(err).__name__})",
+                         field="faults") from None  # fmt: skip
 
     def faulty(t0: float, t1: float) -> int | None:
         for sensor, a, b in faults:
