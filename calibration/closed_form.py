@@ -115,13 +115,16 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
     rotations: list[tuple[np.ndarray, float]] = []
     warnings: list[str] = []
     for run in manifest.runs:
-        s = (sums or {}).get(run.index)
-        if s is None:
-            s = run_sums(run)
-        s = s * np.stack([np.ones(N_SENSORS), signs], axis=1)  # right-handed sensor frames
+        raw = (sums or {}).get(run.index)
+        if raw is None:
+            raw = run_sums(run)
+        s = raw * np.stack([np.ones(N_SENSORS), signs], axis=1)  # right-handed sensor frames
         if not np.any(s):
             warnings.append(plausibility.refused(run, "no counts: the file holds no motion"))
             continue
+        contradiction = plausibility.contradicted_truth(run, raw.reshape(6), nom)
+        if contradiction is not None:
+            warnings.append(contradiction)
         if run.kind == "translation":
             match = [
                 i

@@ -547,6 +547,11 @@ def calibrate_lsq(
     if not data:
         raise InputError(manifest.path, "every run refused: no frame with motion", field="run")
     say(f"using {len(data)} of {len(data) + len(refusals)} runs")
+    contradictions = [
+        w
+        for d in data
+        if (w := plausibility.contradicted_truth(d.run, d.counts.sum(axis=0), base)) is not None
+    ]
     u0 = _u_from_params(base)
     problem = _Problem(data, base, u0)
     u = np.concatenate([u0, np.zeros(problem.n - N_MAIN)])
@@ -594,7 +599,8 @@ def calibrate_lsq(
     jac, fun = _effective(u, result, problem, robust)
     out = _finish(u, result, jac, fun, problem, base, loss)
     flagged = plausibility.far_from_start(out.params, base)
-    return replace(out, warnings=(*refusals, *out.warnings, *flagged), refused=tuple(refusals))
+    warnings = (*refusals, *contradictions, *out.warnings, *flagged)
+    return replace(out, warnings=warnings, refused=tuple(refusals))
 
 
 def _solve(u: np.ndarray, problem: _Problem, *, robust: bool, tr_solver: str) -> object:

@@ -33,9 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="FILE.toml", help="the mapping file")
     parser.add_argument(
         "--sensors",
-        type=int,
+        type=options.integer(1, 3),
         default=3,
-        choices=(1, 2, 3),
         help="how many sensors to assign (default 3)",
     )
     parser.add_argument(
