@@ -38,7 +38,8 @@ def test_every_trimouse_command_in_the_readme_exists():
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     known = set(sub.choices)
-    used = set(re.findall(r"`?trimouse ([a-z][a-z-]+)", README))
+    prose = "\n".join(ln for ln in README.splitlines() if not ln.startswith("#"))  # no headings
+    used = set(re.findall(r"`?trimouse ([a-z][a-z-]+)", prose))
     assert "live" in used and "calibrate" in used  # the search finds them at all
     assert used <= known, used - known
 

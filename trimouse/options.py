@@ -119,9 +119,10 @@ def setting(name: str) -> Callable[[str], float]:
 
 
 def numbers(
-    low: float, high: float, unit: str = "", *, count: int | None = None
+    low: float, high: float, unit: str = "", *, count: int | None = None, most: int = 20
 ) -> Callable[[str], list[float]]:
-    """A comma-separated list of numbers, each in [low, high]; ``count`` of them if given."""
+    """A comma-separated list of numbers, each in [low, high]; ``count`` of them if given,
+    else at most ``most`` (each may cost a whole run: the work stays bounded)."""
     one = number(low, high, unit)
 
     def parse(text: str) -> list[float]:
@@ -132,6 +133,8 @@ def numbers(
             raise argparse.ArgumentTypeError(
                 f"{len(values)} numbers in {quoted(text)}, {count} needed"
             )
+        if len(values) > most:
+            raise argparse.ArgumentTypeError(f"{len(values)} numbers, at most {most}")
         return values
 
     parse.__name__ = "numbers"
