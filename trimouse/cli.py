@@ -72,7 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     first = argv[0] if argv else None
     names = {command_name(m) for m in COMMAND_MODULES}
     parser = build_parser(first if first in names else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # a refused option value (trimouse.options), or --help
+        return exit_.code if isinstance(exit_.code, int) else EXIT_BAD_INPUT
     try:
         return int(args._run(args))
     except InputError as err:
