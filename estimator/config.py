@@ -238,6 +238,18 @@ class EstimatorConfig:
             reason = setting_error(f.name, getattr(self, f.name))
             if reason is not None:
                 raise ValueError(f"{f.name}: {reason}")
+        if self.report_interval_s > MAX_REPORT_INTERVAL_FRAMES * self.frame_period_s:
+            raise ValueError(
+                f"report_interval_s = {self.report_interval_s!r} is more than "
+                f"{MAX_REPORT_INTERVAL_FRAMES} frames of frame_period_s = "
+                f"{self.frame_period_s!r} (the framer holds a silent mouse's frames open "
+                "for 1.5 report intervals)"
+            )
+
+
+# A report interval longer than this many frames keeps too many frames open at once
+# (the framer holds 4096); real mice report at least once a frame or two.
+MAX_REPORT_INTERVAL_FRAMES = 1000
 
 
 def setting_range(name: str) -> tuple[float, float]:

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from devices.columnar_framer import ItemColumns
 from devices.reports_csv import ReportsCsvSource
 from devices.reports_csv_columns import read_columns
-from estimator.config import describe_settings
+from estimator.config import describe_settings, setting_range
 from estimator.errors import InputError
 from estimator.params import nominal
 from estimator.params_toml import load_params, params_to_toml
@@ -183,7 +183,7 @@ def params_toml(draw: st.DrawFn) -> str:
     params = nominal(60.0, 400.0, with_std=draw(st.booleans()))
     sections = params_to_toml(params).split("[[sensor]]")
     for _ in range(draw(st.integers(1, 3))):
-        kind = draw(st.integers(0, 2))
+        kind = draw(st.integers(0, 3))
         if kind == 0:  # a sensor's value
             i = draw(st.integers(1, 3))
             key, value = draw(st.sampled_from(SENSOR_KEYS)), draw(toml_value)
@@ -194,6 +194,12 @@ def params_toml(draw: st.DrawFn) -> str:
         elif kind == 1:  # an estimator key
             key, value = draw(st.sampled_from(ESTIMATOR_KEYS)), draw(toml_value)
             sections[3] = sections[3].rstrip("\n") + f"\n{key} = {value}\n"
+        elif kind == 2:  # several estimator keys at the ends of their ranges together
+            keys = draw(st.lists(st.sampled_from(ESTIMATOR_KEYS), min_size=2, max_size=8,
+                                 unique=True))  # fmt: skip
+            ends = [setting_range(k)[draw(st.integers(0, 1))] for k in keys]
+            sections[3] = sections[3].rstrip("\n") + "".join(
+                f"\n{k} = {v!r}" for k, v in zip(keys, ends, strict=True)) + "\n"
         else:  # one sensor where another is, or on a line through two others
             j, k = draw(st.permutations([1, 2, 3]))[:2]
             xy = [ln for ln in sections[k].splitlines() if ln.startswith(("x_mm =", "y_mm ="))]

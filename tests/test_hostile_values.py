@@ -110,6 +110,21 @@ def test_a_frame_period_of_1e_minus_9_in_the_file_is_refused_with_its_line(tmp_p
     assert re.search(rf"{re.escape(str(params))}:\d+:", line)
 
 
+def test_a_report_interval_of_more_than_1000_frames_is_refused_in_the_file_and_the_flag(
+    tmp_path, log
+):
+    # a silent mouse's frames stay open for 1.5 report intervals: 15,000 frames of 0.1 ms
+    params = tmp_path / "p.toml"
+    params.write_text(_nominal_text() + "report_interval_s = 1.0\n")
+    out = tmp_path / "o.tum"
+    outcome = run_cli("replay", log, "--params", params, "--out", out, "--frame-period-s", "1e-4")
+    _refused(outcome, "--frame-period-s", "report_interval_s = 1.0", "1000 frames")
+    params.write_text(_nominal_text() + "report_interval_s = 1.0\nframe_period_s = 1e-4\n")
+    outcome = run_cli("replay", log, "--params", params, "--out", out)
+    _refused(outcome, f"{params}:", "estimator", "1000 frames")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("value", ["1e-7", "0", "-1", "0.001", "2"])
 def test_calibrate_refuses_a_frame_period_outside_its_range(tmp_path, value):
     manifest = write_calibration_set(tmp_path / "cal")

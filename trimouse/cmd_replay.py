@@ -78,9 +78,12 @@ def run(args: argparse.Namespace) -> int:
     if args.frame_period_s is not None:
         from dataclasses import replace
 
-        params = replace(
-            params, estimator=replace(params.estimator, frame_period_s=args.frame_period_s)
-        )
+        try:
+            estimator = replace(params.estimator, frame_period_s=args.frame_period_s)
+        except ValueError as err:  # with the file's other settings
+            print(f"trimouse replay: --frame-period-s: {err}", file=sys.stderr)
+            return 2
+        params = replace(params, estimator=estimator)
     method = Method(args.method)
     gate = Gate(args.gate) if args.gate else default_gate(method)
     if method is Method.THESIS and gate is Gate.PARITY:
