@@ -73,7 +73,10 @@ def assert_well_behaved(
     assert outcome.code in (0, 2), outcome.stderr
     assert "Traceback" not in outcome.stderr
     if outcome.code == 2:
-        assert len(outcome.stderr.strip().splitlines()) == 1, outcome.stderr
+        # the error is one line, the last (progress lines of a command may precede it)
+        lines = outcome.stderr.strip().splitlines()
+        assert lines and not any(ln[:1].isspace() for ln in lines), outcome.stderr
+        assert "error" in lines[-1] or ": " in lines[-1], outcome.stderr
     for path in outputs:
         assert non_finite_in(path) is None, (path, non_finite_in(path))
     assert digest(inputs) == inputs, "an input file was changed"

@@ -41,7 +41,6 @@ CALIBRATION = "calibration"
 SPEED_MM_S = (1.0, 5000.0, "mm/s")
 TURN_DEG_S = (1.0, 3600.0, "deg/s")
 FAULT_RATE_HZ = (0.0, 100.0, "Hz")  # per sensor: a burst every 10 ms at most
-MAX_EVENT_TIME_S = 1e5  # a fault's time, beyond any scenario's length
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,10 +64,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     world.add_argument("--turn-deg-s", type=options.number(*TURN_DEG_S), default=None,
                        metavar="DEG/S", help="turn rate (default 90; 1..3600)")
     mice = parser.add_argument_group("mice")
-    mice.add_argument("--rate", type=options.number(*options.RATE_HZ), default=None,
-                      metavar="HZ", help="poll rate of all mice (default 1000; 1..20000)")
-    mice.add_argument("--rates", type=options.numbers(*options.RATE_HZ, count=3), default=None,
-                      metavar="HZ,HZ,HZ", help="poll rate per mouse, e.g. 125,500,1000")
+    rates = mice.add_mutually_exclusive_group()
+    rates.add_argument("--rate", type=options.number(*options.RATE_HZ), default=None,
+                       metavar="HZ", help="poll rate of all mice (default 1000; 1..20000)")
+    rates.add_argument("--rates", type=options.numbers(*options.RATE_HZ, count=3), default=None,
+                       metavar="HZ,HZ,HZ", help="poll rate per mouse, e.g. 125,500,1000")
     mice.add_argument("--jitter-us", type=options.number(0.0, 10000.0, "us"), default=None,
                       metavar="US", help="poll jitter, 1 sigma (default 50; 0..10000)")
     mice.add_argument("--latency-us", type=options.number(0.0, 1e6, "us"), default=None,
@@ -89,57 +89,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="HZ",
                         help="rate of random lift-offs per sensor (default 0)")
     faults.add_argument("--burst", action="append", default=[], metavar="S:T0:T1",
+                        type=options.sensor_interval,
                         help="random readings of sensor S over [T0, T1) s (repeatable)")
     faults.add_argument("--liftoff", action="append", default=[], metavar="S:T0:T1",
+                        type=options.sensor_interval,
                         help="sensor S lifted (zero counts) over [T0, T1) s (repeatable)")
     faults.add_argument("--unplug", action="append", default=[], metavar="S:T0:T1",
+                        type=options.sensor_interval,
                         help="sensor S unplugged over [T0, T1) s (repeatable)")
     faults.add_argument("--res-step", action="append", default=[], metavar="S:T:FRAC",
+                        type=options.sensor_step,
                         help="sensor S's resolution times 1+FRAC from T s on (repeatable)")
 
 
 def _bad(option: str, reason: str) -> InputError:
     return InputError(None, reason, field=option)
-
-
-def _sensor(text: str, option: str) -> int:
-    try:
-        sid = int(text)
-    except ValueError:
-        raise _bad(option, f"sensor {text!r} is not 1, 2 or 3") from None
-    if sid not in (1, 2, 3):
-        raise _bad(option, f"sensor {sid} is not 1, 2 or 3")
-    return sid
-
-
-def _floats(text: str, option: str) -> list[float]:
-    try:
-        values = [options.parse_decimal(v) for v in text.split(",") if v.strip()]
-    except ValueError as err:
-        raise _bad(option, str(err)) from None
-    if any(abs(v) > MAX_EVENT_TIME_S for v in values):
-        raise _bad(option, f"{options.quoted(text)}: beyond {MAX_EVENT_TIME_S:g} s")
-    return values
-
-
-def _interval(text: str, option: str) -> Interval:
-    parts = text.split(":")
-    if len(parts) != 3:
-        raise _bad(option, f"{text!r} is not S:T0:T1")
-    t0, t1 = _floats(f"{parts[1]},{parts[2]}", option)
-    if not 0.0 <= t0 < t1:
-        raise _bad(option, f"{text!r} needs 0 <= T0 < T1")
-    return Interval(_sensor(parts[0], option), t0, t1)
-
-
-def _res_step(text: str, option: str) -> ResolutionStep:
-    parts = text.split(":")
-    if len(parts) != 3:
-        raise _bad(option, f"{text!r} is not S:T:FRAC")
-    t, frac = _floats(f"{parts[1]},{parts[2]}", option)
-    if t < 0.0 or frac <= -1.0:
-        raise _bad(option, f"{text!r} needs T >= 0 and FRAC > -1")
-    return ResolutionStep(_sensor(parts[0], option), t, frac)
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -155,8 +119,6 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         if value is not None:
             motion = replace(motion, **{key: value})
     config = replace(config, motion=motion)
-    if args.rate is not None and args.rates is not None:
-        raise _bad("--rate, --rates", "give --rate or --rates, not both")
     if args.rate is not None or args.rates is not None:
         config = config.with_rates([args.rate] * 3 if args.rate is not None else args.rates)
     if args.jitter_us is not None:
@@ -168,10 +130,10 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     faults = FaultConfig(
         burst_rate_hz=args.faults, burst_mean_s=args.fault_duration_s,
         liftoff_rate_hz=args.liftoffs, sensors=args.fault_sensors,
-        bursts=tuple(_interval(t, "--burst") for t in args.burst),
-        liftoffs=tuple(_interval(t, "--liftoff") for t in args.liftoff),
-        unplugs=tuple(_interval(t, "--unplug") for t in args.unplug),
-        resolution_steps=tuple(_res_step(t, "--res-step") for t in args.res_step),
+        bursts=tuple(Interval(*t) for t in args.burst),
+        liftoffs=tuple(Interval(*t) for t in args.liftoff),
+        unplugs=tuple(Interval(*t) for t in args.unplug),
+        resolution_steps=tuple(ResolutionStep(*t) for t in args.res_step),
     )
     return replace(config, faults=faults)
 

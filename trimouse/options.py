@@ -151,6 +151,45 @@ def sensors(text: str) -> tuple[int, ...]:
     return tuple(out)
 
 
+MAX_EVENT_TIME_S = 1e5  # a simulated event's time: beyond any scenario's length
+
+
+def _sensor_and_two(text: str, form: str) -> tuple[int, float, float]:
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{quoted(text)} is not {form}")
+    if parts[0].strip() not in ("1", "2", "3"):
+        raise argparse.ArgumentTypeError(
+            f"{quoted(text)}: sensor {quoted(parts[0])} is not 1, 2 or 3"
+        )
+    try:
+        a, b = parse_decimal(parts[1]), parse_decimal(parts[2])
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{quoted(text)}: {err}") from None
+    if abs(a) > MAX_EVENT_TIME_S:
+        raise argparse.ArgumentTypeError(f"{quoted(text)}: beyond {MAX_EVENT_TIME_S:g} s")
+    return int(parts[0]), a, b
+
+
+def sensor_interval(text: str) -> tuple[int, float, float]:
+    """``S:T0:T1``: sensor 1-3 over [T0, T1) s, 0 <= T0 < T1 <= 1e5."""
+    sensor, t0, t1 = _sensor_and_two(text, "S:T0:T1")
+    if not 0.0 <= t0 < t1 <= MAX_EVENT_TIME_S:
+        raise argparse.ArgumentTypeError(
+            f"{quoted(text)} needs 0 <= T0 < T1 <= {MAX_EVENT_TIME_S:g}"
+        )
+    return sensor, t0, t1
+
+
+def sensor_step(text: str) -> tuple[int, float, float]:
+    """``S:T:FRAC``: sensor 1-3's resolution times 1 + FRAC from T s on, 0 <= T <= 1e5,
+    -1 < FRAC <= 10."""
+    sensor, t, frac = _sensor_and_two(text, "S:T:FRAC")
+    if t < 0.0 or not -1.0 < frac <= 10.0:
+        raise argparse.ArgumentTypeError(f"{quoted(text)} needs T >= 0 and -1 < FRAC <= 10")
+    return sensor, t, frac
+
+
 def existing_file(text: str) -> str:
     """The name of a file that exists (a directory or a missing file is refused)."""
     path = Path(text)
