@@ -1,7 +1,7 @@
 """Whether three sensors' geometry lets the estimators work at all: checked once, where
 parameters are loaded, the same for every method.
 
-Two conditions, both on condition numbers of matrices the estimators invert, computed in
+Three conditions, two on condition numbers of matrices the estimators invert, computed in
 millimetres with omega scaled by the rig's size (so a rig's size does not matter, only
 its shape), with unit resolutions (the resolutions have their own range):
 
@@ -10,7 +10,10 @@ its shape), with unit resolutions (the resolutions have their own range):
   point (coincident) see the same motion and fail it;
 - the three parity relations (the change of each pair's distance) are independent: the
   sensors are not (nearly) collinear, where the change of the longest distance is the sum
-  of the other two and the parity test's covariance is singular.
+  of the other two and the parity test's covariance is singular;
+- no sensor is at the reference point (within :data:`MIN_RADIUS_FRACTION` of the rig's
+  size): the thesis's view of a sensor, a radius and an angle about that point, and its
+  method with it, are undefined there (one check for every method all the same).
 
 :data:`MAX_CONDITION` is 100: sensors 2.5 mm apart on the thesis's 60 mm rig, or a triangle
 whose height is 0.6 % of its base.
@@ -24,6 +27,7 @@ from estimator.kinematics import J, rotation
 from estimator.params import RobotParams
 
 MAX_CONDITION = 100.0
+MIN_RADIUS_FRACTION = 0.01
 # Relation j is the pair of sensors other than j (0-based), as in estimator.gate.
 _PAIRS = ((1, 2), (0, 2), (0, 1))
 
@@ -61,4 +65,12 @@ def geometry_problem(params: RobotParams) -> tuple[int | None, str] | None:
             f"the three sensors are (nearly) collinear: the parity relations' matrix has "
             f"condition number {cond:.3g}, more than {MAX_CONDITION:g}"
         )
+    for k in range(len(pos)):
+        radius = float(np.hypot(*pos[k]))
+        if not radius >= MIN_RADIUS_FRACTION * size:
+            return k + 1, (
+                f"sensor {k + 1} is at the reference point ({radius:.3g} mm from it, less "
+                f"than {MIN_RADIUS_FRACTION:.0%} of the rig's {size:.3g} mm): the thesis's "
+                "radius and angle of a sensor are undefined there"
+            )
     return None

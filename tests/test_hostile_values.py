@@ -258,6 +258,11 @@ def test_degenerate_geometry_is_refused_where_parameters_are_loaded(tmp_path, lo
     assert not (tmp_path / "s").exists()
 
 
+def test_a_sensor_at_the_reference_point_is_refused_for_every_method():
+    message = str(_refusal(_with_positions([(0.0, 0.0), (-51.96, -30.0), (51.96, -30.0)])))
+    assert "sensor[1]" in message and "at the reference point" in message
+
+
 def test_nearly_coincident_sensors_are_refused_and_a_small_rig_is_not():
     refused = _with_positions([(0.0, 60.0), (1.0, 60.0), (51.96, -30.0)])
     assert "coincident" in str(_refusal(refused))
@@ -423,3 +428,18 @@ def test_every_typed_option_of_every_subcommand_is_validated_by_trimouse_options
                     assert action.type.__module__ == "trimouse.options", (p.prog, action.dest)
                     checked += 1
     assert checked >= 25
+
+
+def test_the_live_pose_lines_are_strict_json_whatever_the_pose():
+    from estimator.methods import StepResult
+    from trimouse.live import pose_json
+
+    cov = np.eye(3)
+    cov[0, 1] = math.nan
+    line = pose_json(StepResult(PoseSample(0.1, math.nan, 1.0, 0.2, cov)))
+
+    def refuse(word: str) -> None:
+        raise AssertionError(f"{word} in a pose line")
+
+    row = json.loads(line, parse_constant=refuse)
+    assert row["x_mm"] is None and row["cov"][1] is None and row["y_mm"] == 1.0

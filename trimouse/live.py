@@ -125,7 +125,17 @@ def pose_json(step: StepResult) -> str:
         row["gate"] = step.gate.decision.value
         if step.gate.sensor:
             row["sensor"] = step.gate.sensor
+    # a NaN or infinite value as null: json.dumps would write NaN, which is no JSON
+    row = {k: _finite_or_none(v) for k, v in row.items()}
     return json.dumps(row)
+
+
+def _finite_or_none(value: object) -> object:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, list):
+        return [_finite_or_none(v) for v in value]
+    return value
 
 
 class LivePipeline:
