@@ -5,7 +5,7 @@ The rules are the streaming reader's (devices.reports_csv.RowParser), to the mes
 chunk of whole lines in the plain form (only digits, signs, points, exponents, commas;
 every row as wide as the header; the sensor a single digit) goes to numpy with the types
 fixed (float times, integer counts and sensors), and is then validated on whole columns
-(times finite, non-decreasing, no leap over a day; sensors 1, 2 or 3; counts within
+(times finite, within +-1e10 s, non-decreasing, no leap over a day; sensors 1, 2 or 3; counts within
 +-32767). A chunk in any other form, or that numpy refuses or that fails a check, goes
 line by line to the streaming rules from its first line on: they refuse its first bad row
 with the same ``file:line: field: reason`` as the streaming reader, or take it as that
@@ -30,7 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from devices.columnar_framer import ItemColumns
-from devices.reports_csv import MAX_COUNT, MAX_LEAP_S, STATUS_PREFIX, ReportsCsvSource, RowParser
+from devices.reports_csv import (
+    MAX_COUNT,
+    MAX_LEAP_S,
+    MAX_TIME_S,
+    STATUS_PREFIX,
+    ReportsCsvSource,
+    RowParser,
+)
 from estimator.errors import InputError
 
 CHUNK_BYTES = 1 << 20  # ~40,000 rows
@@ -150,6 +157,7 @@ class _Reader:
             steps = np.diff(t, prepend=last if last != -math.inf else t[0])
         ok = (
             np.isfinite(t).all()
+            and np.abs(t).max() <= MAX_TIME_S
             and steps.min() >= 0.0
             and steps.max() <= MAX_LEAP_S
             and sensor.min() >= 1
@@ -172,7 +180,7 @@ class _Reader:
             return None  # spaces, '+', comments, letters (nan, inf), other scripts
         columns = self.rows.columns
         assert columns is not None
-        width = self.rows.width
+        width = self.rows.fields  # every row as wide as the header
         raw = np.frombuffer(block, dtype=np.uint8)
         ends = np.flatnonzero(raw == _NEWLINE)
         commas = np.flatnonzero(raw == _COMMA)

@@ -76,7 +76,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = {command_name(m) for m in COMMAND_MODULES}
     # --version needs no command module: a name that matches none imports none
     parser = build_parser(first if first in names or first == "--version" else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # a refused option value (trimouse.options), --help, --version
+        return exit_.code if isinstance(exit_.code, int) else EXIT_BAD_INPUT
     try:
         return int(args._run(args))
     except InputError as err:

@@ -14,9 +14,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from estimator.config import format_range
 from estimator.methods import Gate, Method, default_gate
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
+from trimouse import options
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.progress import LogTimeBar
 from trimouse.trajectory_plot import plot_format, plot_paths
@@ -38,7 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="TUM trajectory (m); a directory for several logs",
     )
     parser.add_argument(
-        "--jobs", type=int, metavar="N", help="processes for several logs (default: the cores)"
+        "--jobs",
+        type=options.integer(1, 1024),
+        metavar="N",
+        help="processes for several logs (default: the cores)",
     )
     group = parser.add_argument_group("estimation")
     group.add_argument(
@@ -57,7 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-self-calibration", action="store_true", help="hold the calibration states fixed"
     )
     group.add_argument(
-        "--frame-period-s", type=float, metavar="S", help="overrides the params file"
+        "--frame-period-s",
+        type=options.setting("frame_period_s"),
+        metavar="S",
+        help=f"overrides the params file ({format_range('frame_period_s')})",
     )
     out = parser.add_argument_group("sidecars")
     out.add_argument("--gate-log", metavar="FILE", help="JSON Lines: one gate decision per frame")
@@ -76,21 +84,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     if args.frame_period_s is not None:
-        if not (args.frame_period_s > 0 and math.isfinite(args.frame_period_s)):
-            print("trimouse replay: --frame-period-s must be positive", file=sys.stderr)
-            return 2
         from dataclasses import replace
 
-        params = replace(
-            params, estimator=replace(params.estimator, frame_period_s=args.frame_period_s)
-        )
+        try:
+            estimator = replace(params.estimator, frame_period_s=args.frame_period_s)
+        except ValueError as err:  # with the file's other settings
+            print(f"trimouse replay: --frame-period-s: {err}", file=sys.stderr)
+            return 2
+        params = replace(params, estimator=estimator)
     method = Method(args.method)
     gate = Gate(args.gate) if args.gate else default_gate(method)
     if method is Method.THESIS and gate is Gate.PARITY:
         print("trimouse replay: --method thesis takes --gate distance or none", file=sys.stderr)
         return 2
-    if args.jobs is not None and args.jobs < 1:
-        print("trimouse replay: --jobs must be at least 1", file=sys.stderr)
+    if method is Method.THESIS and args.covariance:
+        print("trimouse replay: --covariance: the thesis method has no covariance",
+              file=sys.stderr)  # fmt: skip
         return 2
     if args.plot is not None and plot_format(args.plot) is None:
         print(f"trimouse replay: --plot: {args.plot}: not .png or .svg", file=sys.stderr)
@@ -113,7 +122,19 @@ def run(args: argparse.Namespace) -> int:
         print(prefix + _describe(summary), file=sys.stderr)
         for line in implausible_lines(summary, limit):
             print(f"trimouse replay: {prefix}{line}", file=sys.stderr)
+        if 0 < summary.frames <= FEW_FRAMES and summary.moving_frames:
+            print(
+                f"trimouse replay: warning: {log}: its motion falls in {summary.frames} "
+                f"frame(s) of {params.estimator.frame_period_s:g} s: the path is not "
+                "resolved (a frame period shorter than the log gives one)",
+                file=sys.stderr,
+            )
     return 0
+
+
+# A log whose motion falls in this many frames or fewer (a frame period as long as the
+# log) gives a path of one or two poses: said on stderr, not refused (a short log is valid)
+FEW_FRAMES = 2
 
 
 Files = tuple[str, str, str | None, str | None]  # log, TUM, gate log, covariance
