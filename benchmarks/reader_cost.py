@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from devices.evdev_accumulator import (
+from trimouse.devices.evdev_accumulator import (
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
@@ -38,9 +38,9 @@ from devices.evdev_accumulator import (
     EventAccumulator,
     TimeMerger,
 )
-from devices.evdev_reader import READ_BYTES
-from devices.recording import RecordingSource, RecordingWriter
-from estimator.records import Report, SourceItem
+from trimouse.devices.evdev_reader import READ_BYTES
+from trimouse.devices.recording import RecordingSource, RecordingWriter
+from trimouse.estimator.records import Report, SourceItem
 
 
 def make_reads(

@@ -20,10 +20,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from calibration.manifest import Run
-from estimator import kinematics
-from estimator.params import RobotParams
+from trimouse.calibration.manifest import Run
+from trimouse.estimator import kinematics
+from trimouse.estimator.params import RobotParams
 
 RESULT_FACTOR = 2.0
 ORIENTATION_CHANGE_DEG = 10.0

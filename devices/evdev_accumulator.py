@@ -24,7 +24,7 @@ import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from estimator.records import Report, SensorStatus, SourceItem
+from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 # linux/input-event-codes.h (equal to evdev.ecodes: tested)
 EV_SYN = 0x00

@@ -18,11 +18,10 @@ import struct
 from collections.abc import Iterable, Mapping, Sequence
 
 from evdev import InputDevice, ecodes
-
-from devices.evdev_accumulator import CLOCK_MONOTONIC
-from devices.evdev_discovery import DeviceInfo, classify, list_mice
-from devices.evdev_permissions import permission_message
-from estimator.errors import InputError
+from trimouse.devices.evdev_accumulator import CLOCK_MONOTONIC
+from trimouse.devices.evdev_discovery import DeviceInfo, classify, list_mice
+from trimouse.devices.evdev_permissions import permission_message
+from trimouse.estimator.errors import InputError
 
 
 def _iow(kind: str, nr: int, size: int) -> int:

@@ -12,8 +12,8 @@ import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
-from devices.evdev_discovery import DeviceInfo
-from estimator.errors import InputError
+from trimouse.devices.evdev_discovery import DeviceInfo
+from trimouse.estimator.errors import InputError
 
 SensorMapping = dict[int, str]
 

@@ -48,8 +48,7 @@ from typing import Protocol
 
 from evdev import InputDevice
 from evdev.ecodes import EV_KEY
-
-from devices.evdev_accumulator import (
+from trimouse.devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
     EV_REL,
     EV_SYN,
@@ -63,25 +62,30 @@ from devices.evdev_accumulator import (
     SensorStats,
     TimeMerger,
 )
-from devices.evdev_device import (
+from trimouse.devices.evdev_device import (
     EVIOCSCLOCKID,
     can_grab_all,
     open_device_fds,
     open_mouse,
     release,
 )
-from devices.evdev_discovery import KEYBOARD_KEYS, DeviceInfo, list_input_devices, list_mice
-from devices.evdev_mapping import (
+from trimouse.devices.evdev_discovery import (
+    KEYBOARD_KEYS,
+    DeviceInfo,
+    list_input_devices,
+    list_mice,
+)
+from trimouse.devices.evdev_mapping import (
     SensorMapping,
     best_identity,
     format_mapping,
     load_mapping,
     resolve_mapping,
 )
-from devices.evdev_permissions import UDEV_RULE_PATH, permission_message
-from devices.source import SourceBase
-from estimator.errors import InputError
-from estimator.records import SensorStatus, SourceItem, Watermark
+from trimouse.devices.evdev_permissions import UDEV_RULE_PATH, permission_message
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import SensorStatus, SourceItem, Watermark
 
 __all__ = [
     "CLOCK_MONOTONIC",

@@ -60,22 +60,21 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
-
-from devices import recording_estimate
-from devices.evdev_accumulator import (
+from trimouse.devices import recording_estimate
+from trimouse.devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
     EVENT_STRUCT,
     EventAccumulator,
     SensorStats,
     TimeMerger,
 )
-from devices.source import SourceBase
-from estimator.errors import InputError
-from estimator.methods import StepResult
-from estimator.records import Frame, Report, SensorStatus, SourceItem
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import StepResult
+from trimouse.estimator.records import Frame, Report, SensorStatus, SourceItem
 
 if TYPE_CHECKING:  # replaying a recording needs no python-evdev (it installs on Linux only)
-    from devices.evdev_discovery import DeviceInfo
+    from trimouse.devices.evdev_discovery import DeviceInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "trimouse"
@@ -569,7 +568,7 @@ class RecordingSource(SourceBase):
 def recording_to_csv(path: str | Path, out: str | Path) -> tuple[int, RecordingSource]:
     """Convert a recording to reports CSV (INTERFACES.md section 1), written atomically;
     status changes are kept as comment lines. Returns (rows, the source with its stats)."""
-    from devices.reports_csv import write_reports_csv
+    from trimouse.devices.reports_csv import write_reports_csv
 
     source = RecordingSource(path)
     comment = f"converted from {Path(path).name} (trimouse recording)"

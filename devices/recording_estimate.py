@@ -20,9 +20,8 @@ import math
 from typing import Any
 
 import numpy as np
-
-from estimator.methods import StepResult
-from estimator.records import Frame
+from trimouse.estimator.methods import StepResult
+from trimouse.estimator.records import Frame
 
 POSE_TOPIC, TF_TOPIC = "/trimouse/pose", "/tf"
 COUNTS_TOPIC, GATE_TOPIC = "/trimouse/counts", "/trimouse/gate"

@@ -28,9 +28,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-
-from devices.columnar_framer import ItemColumns
-from devices.reports_csv import (
+from trimouse.devices.columnar_framer import ItemColumns
+from trimouse.devices.reports_csv import (
     MAX_COUNT,
     MAX_LEAP_S,
     MAX_TIME_S,
@@ -38,7 +37,7 @@ from devices.reports_csv import (
     ReportsCsvSource,
     RowParser,
 )
-from estimator.errors import InputError
+from trimouse.estimator.errors import InputError
 
 CHUNK_BYTES = 1 << 20  # ~40,000 rows
 _STATUS_BYTES = STATUS_PREFIX.encode()

@@ -14,7 +14,7 @@ import numpy as np
 
 # numba caches run_frames with the kernels below compiled in, keyed on this file alone:
 # after editing estimator/_ekf_kernels.py, clear estimator/__pycache__/*.nb[ci]
-from estimator._ekf_kernels import (  # numba's, after its cache dir is set
+from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is set
     _CACHE,
     ACCEPTED,
     O_HEALTH,
@@ -27,9 +27,9 @@ from estimator._ekf_kernels import (  # numba's, after its cache dir is set
     pose_row,
     twist_matrix_into,
 )
-from estimator._step_detector_kernels import close_chunk
-from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
-from estimator.state import S
+from trimouse.estimator._step_detector_kernels import close_chunk
+from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from trimouse.estimator.state import S
 
 EV_DONE = 0  # every frame done
 EV_PYTHON = 1  # a deferred frame's counts pending: the whole frame on the Python path

@@ -50,11 +50,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from estimator.chi2 import chi2_upper_quantile
-from estimator.config import EstimatorConfig
-from estimator.methods import Decision, GateRecord
-from estimator.records import N_SENSORS
+from trimouse.estimator.chi2 import chi2_upper_quantile
+from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.methods import Decision, GateRecord
+from trimouse.estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
 PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))

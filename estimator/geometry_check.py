@@ -22,9 +22,8 @@ whose height is 0.6 % of its base.
 from __future__ import annotations
 
 import numpy as np
-
-from estimator.kinematics import J, rotation
-from estimator.params import RobotParams
+from trimouse.estimator.kinematics import J, rotation
+from trimouse.estimator.params import RobotParams
 
 MAX_CONDITION = 100.0
 MIN_RADIUS_FRACTION = 0.01

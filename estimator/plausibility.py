@@ -27,11 +27,10 @@ from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
-
-from estimator.methods import Decision, GateRecord, StepResult
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, FrameBatch
-from estimator.step_batch import StepBatch
+from trimouse.estimator.methods import Decision, GateRecord, StepResult
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch
+from trimouse.estimator.step_batch import StepBatch
 
 
 def _screen_rows(

@@ -8,10 +8,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-
-from estimator import kinematics
-from estimator.params import RobotParams, nominal
-from estimator.params_toml import save_params
+from trimouse.estimator import kinematics
+from trimouse.estimator.params import RobotParams, nominal
+from trimouse.estimator.params_toml import save_params
 
 REPORT_S = 0.008
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.special import chdtrc, chdtri
-
-from estimator.chi2 import chi2_survival, chi2_upper_quantile
+from trimouse.estimator.chi2 import chi2_survival, chi2_upper_quantile
 
 
 @pytest.mark.parametrize("dof", [1, 2, 3, 4, 5, 6, 9])

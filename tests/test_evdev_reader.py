@@ -18,10 +18,9 @@ from pathlib import Path
 import pytest
 from evdev import ecodes
 from evdev.eventio import EventIO
-
-from devices import evdev_accumulator
-from devices.evdev_device import EVIOCSCLOCKID, classify_capabilities, open_mouse
-from devices.evdev_reader import (
+from trimouse.devices import evdev_accumulator
+from trimouse.devices.evdev_device import EVIOCSCLOCKID, classify_capabilities, open_mouse
+from trimouse.devices.evdev_reader import (
     CLOCK_MONOTONIC,
     EV_KEY,
     EV_REL,
@@ -42,8 +41,8 @@ from devices.evdev_reader import (
     permission_message,
     resolve_mapping,
 )
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 
 REL_WHEEL = 0x08
 BTN_LEFT = 0x110
@@ -134,7 +133,7 @@ def test_merger_releases_in_time_order_up_to_the_watermark():
 
 
 def test_an_item_older_than_one_released_keeps_order_and_is_counted():
-    from devices.evdev_reader import SensorStats
+    from trimouse.devices.evdev_reader import SensorStats
 
     stats = {1: SensorStats(), 2: SensorStats()}
     m = TimeMerger(stats)

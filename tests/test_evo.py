@@ -10,8 +10,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from estimator.params_toml import load_params
+from trimouse.estimator.params_toml import load_params
 
 evo_sync = pytest.importorskip("evo.core.sync", reason="evo is in the test extra")
 from evo.core import metrics  # noqa: E402

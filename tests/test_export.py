@@ -15,8 +15,7 @@ import pytest
 from conftest import run_trimouse
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
-
-from devices.tum import read_tum
+from trimouse.devices.tum import read_tum
 
 BURST = "2:3.0:3.3"  # random readings of sensor 2: the gate isolates it
 

@@ -21,8 +21,7 @@ import pytest
 from conftest import run_trimouse
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
-
-from devices.tum import read_tum
+from trimouse.devices.tum import read_tum
 
 EV_SYN, EV_REL, REL_X, REL_Y = 0, 2, 0, 1
 

@@ -19,14 +19,14 @@ from calibration_set import write_calibration_set
 from hostile import assert_well_behaved, digest, run_cli
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from trimouse.devices.columnar_framer import ItemColumns
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.devices.reports_csv_columns import read_columns
+from trimouse.estimator.config import describe_settings, setting_range
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import load_params, params_to_toml
 
-from devices.columnar_framer import ItemColumns
-from devices.reports_csv import ReportsCsvSource
-from devices.reports_csv_columns import read_columns
-from estimator.config import describe_settings, setting_range
-from estimator.errors import InputError
-from estimator.params import nominal
-from estimator.params_toml import load_params, params_to_toml
 from trimouse import cli
 
 FUZZ = settings(

@@ -16,15 +16,15 @@ import pytest
 from calibration_set import write_calibration_set
 from conftest import run_trimouse
 from hostile import assert_well_behaved, digest, run_cli
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.devices.reports_csv_columns import read_columns
+from trimouse.devices.tum import NonFiniteOutput, tum_line, tum_rows
+from trimouse.estimator.config import describe_settings, format_range, setting_range
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import load_params, params_to_toml, parse_params, save_params
+from trimouse.estimator.records import PoseSample
 
-from devices.reports_csv import ReportsCsvSource
-from devices.reports_csv_columns import read_columns
-from devices.tum import NonFiniteOutput, tum_line, tum_rows
-from estimator.config import describe_settings, format_range, setting_range
-from estimator.errors import InputError
-from estimator.params import nominal
-from estimator.params_toml import load_params, params_to_toml, parse_params, save_params
-from estimator.records import PoseSample
 from trimouse import cli
 from trimouse.sidecars import write_covariance_rows
 
@@ -431,7 +431,8 @@ def test_every_typed_option_of_every_subcommand_is_validated_by_trimouse_options
 
 
 def test_the_live_pose_lines_are_strict_json_whatever_the_pose():
-    from estimator.methods import StepResult
+    from trimouse.estimator.methods import StepResult
+
     from trimouse.live import pose_json
 
     cov = np.eye(3)

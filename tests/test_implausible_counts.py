@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import run_trimouse
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.devices.source import ListSource
+from trimouse.estimator.methods import Decision, Gate, Method, default_gate
+from trimouse.estimator.params import RobotParams, nominal
+from trimouse.estimator.params_toml import load_params, save_params
+from trimouse.estimator.plausibility import PlausibilityScreen, _screen_rows, screen_rows
+from trimouse.estimator.records import Frame, Report
 
-from devices.reports_csv import write_reports_csv
-from devices.simulator import SimConfig, simulate
-from devices.source import ListSource
-from estimator.methods import Decision, Gate, Method, default_gate
-from estimator.params import RobotParams, nominal
-from estimator.params_toml import load_params, save_params
-from estimator.plausibility import PlausibilityScreen, _screen_rows, screen_rows
-from estimator.records import Frame, Report
 from trimouse.pipeline import ReplaySummary, replay_steps, stream_steps
 
 HOSTILE_S = (2.0, 2.3)  # 0.3 s of the straight drive's cruise at 400 mm/s

@@ -10,9 +10,9 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
+from trimouse.calibration.simulated import TRUTH_FILE, write_calibration_set
+from trimouse.devices.simulator import FaultConfig, SimConfig, simulate
 
-from calibration.simulated import TRUTH_FILE, write_calibration_set
-from devices.simulator import FaultConfig, SimConfig, simulate
 from trimouse.cmd_simulate import write_result
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
+from trimouse.devices.tum import read_tum
 
-from devices.tum import read_tum
 from trimouse.cli import COMMAND_MODULES, build_parser, command_name
 from trimouse.cmd_params import settings_markdown
 

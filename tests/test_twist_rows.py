@@ -7,11 +7,11 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from trimouse.devices.simulator import FaultConfig, Interval, SimConfig, simulate
+from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.state import S
+from trimouse.estimator.step_batch import DECISION_CODE
 
-from devices.simulator import FaultConfig, Interval, SimConfig, simulate
-from estimator.methods import Decision, Gate, Method, make_estimator
-from estimator.state import S
-from estimator.step_batch import DECISION_CODE
 from trimouse.pipeline import make_framer, replay_batches
 
 

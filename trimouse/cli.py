@@ -13,8 +13,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from estimator.errors import InputError
 from trimouse import __version__
+from trimouse.estimator.errors import InputError
 
 # Order is the order of `trimouse --help`.
 COMMAND_MODULES: tuple[str, ...] = (

@@ -17,11 +17,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from estimator.atomic import atomic_write
-from estimator.errors import InputError
-from estimator.params import RobotParams, to_thesis_view
-from estimator.params_toml import params_to_toml, parse_params, save_params
 from trimouse import options
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import RobotParams, to_thesis_view
+from trimouse.estimator.params_toml import params_to_toml, parse_params, save_params
 from trimouse.progress import bar
 
 NAME = "calibrate"
@@ -121,20 +121,20 @@ def _plot_residuals(result: object, path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calibration.manifest import load_manifest
+    from trimouse.calibration.manifest import load_manifest
 
     manifest = load_manifest(args.manifest)
     _progress(f"{len(manifest.runs)} runs from {manifest.path}; method {args.method}")
     warnings: tuple[str, ...]
     if args.method == "thesis":
-        from calibration.closed_form import calibrate_closed_form
+        from trimouse.calibration.closed_form import calibrate_closed_form
 
         result = calibrate_closed_form(manifest)
         params = result.params
         warnings = result.warnings
         summary = "method: thesis closed form (eqs. 1-10); +- is the standard error over runs"
     else:
-        from calibration.lsq import calibrate_lsq
+        from trimouse.calibration.lsq import calibrate_lsq
 
         with bar("calibrate: framing", total=len(manifest.runs), unit="run") as framing:
             result = calibrate_lsq(

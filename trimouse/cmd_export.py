@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from devices.source import open_reports
-from estimator.errors import InputError
-from estimator.methods import Gate, Method, default_gate
-from estimator.params_toml import load_params
+from trimouse.devices.source import open_reports
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Gate, Method, default_gate
+from trimouse.estimator.params_toml import load_params
 from trimouse.pipeline import ReplaySummary, replay_batches
 from trimouse.progress import LogTimeBar
 

@@ -6,10 +6,10 @@ import argparse
 import math
 import sys
 
-from estimator.config import describe_settings, setting_range
-from estimator.params import nominal, to_thesis_view
-from estimator.params_toml import load_params, params_to_toml, save_params
 from trimouse import options
+from trimouse.estimator.config import describe_settings, setting_range
+from trimouse.estimator.params import nominal, to_thesis_view
+from trimouse.estimator.params_toml import load_params, params_to_toml, save_params
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"

@@ -15,11 +15,11 @@ import signal
 import sys
 from types import FrameType
 
-from devices.evdev_reader import EvdevReader, load_mapping
-from devices.recording import RecordingWriter
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
 from trimouse import options
+from trimouse.devices.evdev_reader import EvdevReader, load_mapping
+from trimouse.devices.recording import RecordingWriter
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 
 NAME = "record"
 HELP = "record the mice to a native recording (MCAP), every raw event"

@@ -14,11 +14,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from estimator.config import format_range
-from estimator.methods import Gate, Method, default_gate
-from estimator.params import RobotParams
-from estimator.params_toml import load_params
 from trimouse import options
+from trimouse.estimator.config import format_range
+from trimouse.estimator.methods import Gate, Method, default_gate
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.params_toml import load_params
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.progress import LogTimeBar
 from trimouse.trajectory_plot import plot_format, plot_paths

@@ -18,13 +18,13 @@ when that module exists (it writes a whole calibration set), see :func:`run`.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 from dataclasses import replace
 from pathlib import Path
 
-from devices.simulator import (
+from trimouse import options
+from trimouse.devices.simulator import (
     SURFACES,
     FaultConfig,
     Interval,
@@ -34,8 +34,7 @@ from devices.simulator import (
     scenario_names,
     simulate,
 )
-from estimator.errors import InputError
-from trimouse import options
+from trimouse.estimator.errors import InputError
 
 NAME = "simulate"
 HELP = "simulate a three-mouse robot run: reports.csv, truth.tum, params.toml"
@@ -132,7 +131,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     """The :class:`SimConfig` the flags describe (flag > default)."""
     config = SimConfig.for_surface(args.surface, robot_seed=args.robot_seed)
     if args.params is not None:
-        from estimator.params_toml import load_params
+        from trimouse.estimator.params_toml import load_params
 
         config = replace(config, nominal=load_params(args.params))
     # the ranges are checked as the arguments are parsed (trimouse.options)
@@ -162,9 +161,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def write_result(out_dir: Path, result: SimulationResult) -> None:
     """Write the run's files into ``out_dir`` (each whole or not at all)."""
-    from devices.reports_csv import write_reports_csv
-    from devices.tum import write_tum
-    from estimator.params_toml import save_params
+    from trimouse.devices.reports_csv import write_reports_csv
+    from trimouse.devices.tum import write_tum
+    from trimouse.estimator.params_toml import save_params
     from trimouse.output import atomic_write
 
     header = (f"trimouse simulate {result.scenario.name} surface={result.config.surface.name} "
@@ -211,15 +210,9 @@ def run(args: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise _bad("--out", f"{out_dir} exists and is not a directory")
     if args.scenario == CALIBRATION:
-        # Hook for the calibration-set simulation (owned by calibration/).
-        try:
-            module = importlib.import_module("calibration.simulate")
-        except ModuleNotFoundError as err:
-            if err.name not in ("calibration.simulate", "calibration"):
-                raise
-            raise _bad("SCENARIO", "'calibration' needs calibration.simulate, not built yet") \
-                from None
-        print(module.simulate_calibration(out_dir, config, args.seed))
+        from trimouse.calibration.simulate import simulate_calibration
+
+        print(simulate_calibration(out_dir, config, args.seed))
         return 0
     result = simulate(args.scenario, config, args.seed)
     write_result(out_dir, result)

@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.source import open_reports
-from devices.tum import read_tum
-from estimator.atomic import atomic_write
-from estimator.config import setting_range
-from estimator.errors import InputError, read_text
-from estimator.methods import Decision, Gate, Method
-from estimator.params_toml import load_params
 from trimouse import options
+from trimouse.devices.source import open_reports
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.config import setting_range
+from trimouse.estimator.errors import InputError, read_text
+from trimouse.estimator.methods import Decision, Gate, Method
+from trimouse.estimator.params_toml import load_params
 from trimouse.pipeline import replay_steps
 from trimouse.progress import bar
 

@@ -28,7 +28,7 @@ from typing import IO
 
 import numpy as np
 
-from devices.evdev_reader import (
+from trimouse.devices.evdev_reader import (
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
@@ -38,14 +38,14 @@ from devices.evdev_reader import (
     EventAccumulator,
     SensorStats,
 )
-from devices.source import ReportSource, SourceBase
-from devices.tum import tum_line
-from estimator.atomic import atomic_write
-from estimator.ekf import EkfOdometry
-from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
-from estimator.state import S
+from trimouse.devices.source import ReportSource, SourceBase
+from trimouse.devices.tum import tum_line
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.ekf import EkfOdometry
+from trimouse.estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
+from trimouse.estimator.state import S
 from trimouse.pipeline import make_framer
 
 _END = object()

@@ -16,7 +16,7 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
-from estimator.config import format_range, setting_error
+from trimouse.estimator.config import format_range, setting_error
 
 # what a user types for a number: sign, digits, one point, an exponent (Python's float
 # syntax without its underscores, "inf" and "nan")

@@ -1,5 +1,5 @@
 """Outputs of the application: written whole or not at all."""
 
-from estimator.atomic import atomic_write
+from trimouse.estimator.atomic import atomic_write
 
 __all__ = ["atomic_write"]

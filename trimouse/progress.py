@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from devices.recording import is_recording
+from trimouse.devices.recording import is_recording
 
 _TAIL_BYTES = 4096
 

@@ -31,10 +31,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from estimator.errors import InputError
-from estimator.methods import Decision, StepResult
-from estimator.records import N_SENSORS, Frame, FrameBatch
-from estimator.step_batch import DECISIONS, NO_SENSOR, StepBatch
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Decision, StepResult
+from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch
+from trimouse.estimator.step_batch import DECISIONS, NO_SENSOR, StepBatch
 
 COUNTS_MSGTYPE = "trimouse_msgs/msg/MouseCounts"
 COUNTS_MSG_FILE = Path(__file__).with_name("msg") / "MouseCounts.msg"

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.tum import read_tum
-from estimator.atomic import atomic_write
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.atomic import atomic_write
 
 FORMATS = {".png": "png", ".svg": "svg"}
 
