@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from devices.source import open_reports
-from estimator.errors import InputError, parse_toml, read_text
+from estimator.errors import InputError, parse_toml, quoted, read_text
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
 from estimator.records import SourceItem
@@ -164,10 +164,12 @@ class _Lines:
 def _number(value: object, path: Path, line: int | None, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         hint = " (write the number alone, in the key's unit)" if isinstance(value, str) else ""
-        raise InputError(path, f"expected a number, got {value!r}{hint}", line=line, field=name)
+        raise InputError(
+            path, f"expected a number, got {quoted(value)}{hint}", line=line, field=name
+        )
     number = float(value)
     if not math.isfinite(number):
-        raise InputError(path, f"must be finite, got {value!r}", line=line, field=name)
+        raise InputError(path, f"must be finite, got {quoted(value)}", line=line, field=name)
     return number
 
 
@@ -180,7 +182,7 @@ def _positive(value: float, path: Path, line: int | None, name: str) -> float:
 def _triple(value: object, path: Path, line: int | None, name: str) -> tuple[float, float, float]:
     if not isinstance(value, list) or len(value) != 3:
         raise InputError(
-            path, f"expected [x_mm, y_mm, phi_deg], got {value!r}", line=line, field=name
+            path, f"expected [x_mm, y_mm, phi_deg], got {quoted(value)}", line=line, field=name
         )
     return tuple(_number(v, path, line, name) for v in value)  # type: ignore[return-value]
 
@@ -196,7 +198,7 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
     if kind not in KINDS:
         raise InputError(
             path,
-            f"unknown kind {kind!r} (expected one of {', '.join(KINDS)})",
+            f"unknown kind {quoted(kind)} (expected one of {', '.join(KINDS)})",
             line=where.run_key(index, "kind"),
             field=f"{label}.kind",
         )

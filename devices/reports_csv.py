@@ -25,7 +25,7 @@ from pathlib import Path
 
 from devices.source import SourceBase
 from estimator.atomic import atomic_write
-from estimator.errors import InputError
+from estimator.errors import InputError, quoted
 from estimator.records import Report, SensorStatus, SourceItem
 
 REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
@@ -38,7 +38,7 @@ def _parse_int(text: str, path: Path, line: int, field: str) -> int:
         value = int(stripped)
     except ValueError:
         raise InputError(
-            path, f"not an integer count: {stripped!r}", line=line, field=field
+            path, f"not an integer count: {quoted(stripped)}", line=line, field=field
         ) from None
     if abs(value) > MAX_COUNT:
         raise InputError(path, f"count {value} beyond +-{MAX_COUNT}", line=line, field=field)
@@ -78,10 +78,12 @@ def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
         dropped = int(fields.get("dropped", "0"))
     except (KeyError, ValueError):
         raise InputError(
-            path, f"bad status comment {line!r}", line=line_number, field="status"
+            path, f"bad status comment {quoted(line)}", line=line_number, field="status"
         ) from None
     if sensor not in (1, 2, 3) or not math.isfinite(t):
-        raise InputError(path, f"bad status comment {line!r}", line=line_number, field="status")
+        raise InputError(
+            path, f"bad status comment {quoted(line)}", line=line_number, field="status"
+        )
     reason = fields.get("reason", "-")
     return SensorStatus(t, sensor, connected, dropped, "" if reason == "-" else reason)
 
@@ -139,7 +141,7 @@ class RowParser:
         if missing:
             raise InputError(
                 self.path,
-                f"header lacks column(s) {', '.join(missing)} (found: {line!r})",
+                f"header lacks column(s) {', '.join(missing)} (found: {quoted(line)})",
                 line=line_number,
                 field="header",
             )
@@ -163,7 +165,7 @@ class RowParser:
             t = float(t_text)
         except ValueError:
             raise InputError(
-                path, f"not a number: {t_text!r}", line=line_number, field="t"
+                path, f"not a number: {quoted(t_text)}", line=line_number, field="t"
             ) from None
         if not math.isfinite(t):
             raise InputError(
@@ -182,7 +184,7 @@ class RowParser:
         if sensor_text not in ("1", "2", "3"):
             raise InputError(
                 path,
-                f"sensor must be 1, 2 or 3, got {sensor_text!r}",
+                f"sensor must be 1, 2 or 3, got {quoted(sensor_text)}",
                 line=line_number,
                 field="sensor",
             )

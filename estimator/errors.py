@@ -8,6 +8,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+QUOTE_LIMIT = 80  # characters of a quoted value an error line shows
+
+
+def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` for an error line: one line, cut to about ``limit`` characters
+    (a whole field can be megabytes) with the length it had."""
+    return _cut(repr(value), limit)
+
+
+def _cut(text: str, limit: int = QUOTE_LIMIT) -> str:
+    if len(text) <= limit:
+        return text
+    return f"{text[: limit - 1]}… ({len(text)} characters)"
+
 
 class InputError(ValueError):
     """Bad input, located: ``file:line: field: reason`` (parts that are unknown are left out)."""
@@ -30,10 +44,11 @@ class InputError(ValueError):
         return _rebuild, (self.path, self.reason, self.line, self.field)
 
     def _format(self) -> str:
-        where = self.path or "<input>"
+        where = _cut(self.path.encode("unicode_escape").decode("ascii")) if self.path else "<input>"
         if self.line is not None:
             where = f"{where}:{self.line}"
-        what = f"{self.field}: {self.reason}" if self.field else self.reason
+        field = _cut(self.field.encode("unicode_escape").decode("ascii")) if self.field else None
+        what = f"{field}: {self.reason}" if field else self.reason
         return f"{where}: {what}"
 
 

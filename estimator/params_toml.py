@@ -15,7 +15,7 @@ from pathlib import Path
 
 from estimator.atomic import atomic_write
 from estimator.config import EstimatorConfig
-from estimator.errors import InputError, parse_toml, read_text
+from estimator.errors import InputError, parse_toml, quoted, read_text
 from estimator.params import RobotParams, SensorParams
 from estimator.records import N_SENSORS
 
@@ -61,10 +61,10 @@ class _Locator:
 
 def _finite_float(value: object, path: Path, line: int | None, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InputError(path, f"expected a number, got {value!r}", line=line, field=key)
+        raise InputError(path, f"expected a number, got {quoted(value)}", line=line, field=key)
     number = float(value)
     if not math.isfinite(number):
-        raise InputError(path, f"must be finite, got {value!r}", line=line, field=key)
+        raise InputError(path, f"must be finite, got {quoted(value)}", line=line, field=key)
     return number
 
 

@@ -23,11 +23,11 @@ from devices.recording import RawBatch, RecordingReader, RecordingSource
 from estimator.records import Report, SensorStatus
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hil"))
-from rig import Rig, missing_prerequisite  # noqa: E402  (tests/hil/rig.py)
+from rig import Rig, RigUnavailable, guest_python, missing_prerequisite  # noqa: E402
 
 pytestmark = pytest.mark.hil
 
-PY = ".venv/bin/python"
+PY = guest_python()  # the interpreter running these tests, in the guest too
 # sensor -> uniq: deliberately not in port order, so only identity can get it right
 MAPPING = {1: "M3", 2: "M1", 3: "M2"}
 SENSOR_OF_MOUSE = {f"mouse{u[1]}": s for s, u in MAPPING.items()}
@@ -205,7 +205,10 @@ def rig_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     if why:
         pytest.skip(why)
     work = tmp_path_factory.mktemp("hil")
-    return _scenario(work), work
+    try:
+        return _scenario(work), work
+    except RigUnavailable as why:
+        pytest.skip(str(why))
 
 
 def test_three_mice_found_by_stable_identity_keyboards_left_out(rig_run):

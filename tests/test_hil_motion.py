@@ -86,11 +86,19 @@ from estimator.records import Report, SensorStatus
 from trimouse.pipeline import replay_steps
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hil"))
-from rig import CACHE, REPO, Rig, late_deliveries, missing_prerequisite  # noqa: E402
+from rig import (  # noqa: E402
+    CACHE,
+    REPO,
+    Rig,
+    RigUnavailable,
+    guest_python,
+    late_deliveries,
+    missing_prerequisite,
+)
 
 pytestmark = pytest.mark.hil
 
-PY = ".venv/bin/python"
+PY = guest_python()  # the interpreter running these tests, in the guest too
 SLOW = 4.0  # slow motion: report times x SLOW
 METHOD = Method.EKF
 MAPPING = {1: "M3", 2: "M1", 3: "M2"}  # sensor -> uniq, not in port order
@@ -299,7 +307,7 @@ def _pose_errors(
 def _replay(work: Path, name: str) -> tuple[np.ndarray, subprocess.CompletedProcess]:
     out = work / f"{name}.replay.tum"
     proc = subprocess.run(
-        [str(REPO / PY), "-m", "trimouse", "replay", str(work / f"{name}.mcap")]
+        [PY, "-m", "trimouse", "replay", str(work / f"{name}.mcap")]
         + ["--params", str(work / "params.toml"), "--out", str(out), "--method", METHOD.value],
         cwd=REPO,
         capture_output=True,
@@ -327,7 +335,10 @@ def motion_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         pytest.skip(why)
     work = tmp_path_factory.mktemp("hil_motion")
     result = motion()
-    r = _scenario(work, result)
+    try:
+        r = _scenario(work, result)
+    except RigUnavailable as why:
+        pytest.skip(str(why))
     r["work"], r["result"] = work, result
     # the same time-scaled reports replayed directly on the host, as simulated (no stalls):
     # an informational figure only (see the rig replay accuracy test)

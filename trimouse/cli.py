@@ -2,7 +2,10 @@
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
 ``run(args) -> int`` (evo's shape: a parser builder and a run per command). Exit status:
-0 success, 2 bad usage or bad input (one line on stderr, no traceback), 1 internal error.
+0 success; 2 bad usage, bad input or a file that cannot be read or written (one line on
+stderr, no traceback); 130 and 143 interrupted by SIGINT and SIGTERM (temporaries
+removed); 1 an internal error: one line saying where, asking for a bug report (the
+traceback with ``TRIMOUSE_DEBUG=1``).
 Precedence of settings everywhere: command-line flag > parameters file > documented default.
 """
 
@@ -10,10 +13,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
 from collections.abc import Sequence
+from pathlib import Path
 
-from estimator.errors import InputError
+from estimator.errors import InputError, quoted
+from trimouse.interruption import exit_status, raise_on_sigterm
 
 # Order is the order of `trimouse --help`.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -71,17 +78,49 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = argv[0] if argv else None
     names = {command_name(m) for m in COMMAND_MODULES}
+    raise_on_sigterm()
     parser = build_parser(first if first in names else None)
     args = parser.parse_args(argv)
+    prefix = f"trimouse {args.command}"
     try:
         return int(args._run(args))
     except InputError as err:
-        print(f"trimouse {args.command}: {err}", file=sys.stderr)
+        print(f"{prefix}: {one_line(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as err:
+        print(f"{prefix}: interrupted; unfinished outputs removed", file=sys.stderr)
+        return exit_status(err)
     except BrokenPipeError:
         return EXIT_OK
+    except OSError as err:  # the system's refusal (no space, permission), not a bug
+        where = f"{quoted(err.filename)}: " if err.filename else ""
+        print(f"{prefix}: {where}{one_line(err.strerror or str(err))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as err:
+        if os.environ.get("TRIMOUSE_DEBUG") == "1":
+            raise
+        print(f"{prefix}: {internal_error(err)}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def one_line(message: str) -> str:
+    return message.replace("\r", "\\r").replace("\n", "\\n")
+
+
+_OURS = tuple(str(Path(__file__).resolve().parent.parent / p) + os.sep
+              for p in ("trimouse", "estimator", "devices", "calibration"))
+
+
+def internal_error(err: BaseException) -> str:
+    """One line for a bug: the exception and the innermost frame in our code."""
+    frames = [f for f in traceback.extract_tb(err.__traceback__)
+              if os.path.abspath(f.filename).startswith(_OURS)]
+    where = ""
+    if frames:
+        root = Path(__file__).resolve().parent.parent
+        where = f" at {Path(frames[-1].filename).resolve().relative_to(root)}:{frames[-1].lineno}"
+    return (f"internal error: {type(err).__name__}{where}: {one_line(quoted(str(err), 200))}; "
+            "please report this as a bug (TRIMOUSE_DEBUG=1 shows the traceback)")
 
 
 if __name__ == "__main__":

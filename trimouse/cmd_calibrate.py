@@ -18,6 +18,7 @@ from pathlib import Path
 from estimator.atomic import atomic_write
 from estimator.params import RobotParams, to_thesis_view
 from estimator.params_toml import save_params
+from trimouse.outputs import check_output_directory, check_outputs
 
 NAME = "calibrate"
 HELP = "calibrate the sensors' geometry and resolutions from runs with known truth"
@@ -116,6 +117,13 @@ def run(args: argparse.Namespace) -> int:
     from calibration.manifest import load_manifest
 
     manifest = load_manifest(args.manifest)
+    outputs = [("--out", args.out)]
+    if args.report:
+        check_output_directory("--report", args.report)
+        outputs += [("--report", Path(args.report) / n) for n in ("report.txt", "residuals.png")]
+    inputs = [("MANIFEST", args.manifest), ("the manifest's params", manifest.params_path)]
+    inputs += [(f"run {run.name}", run.file) for run in manifest.runs]
+    check_outputs(outputs, inputs)
     _progress(f"{len(manifest.runs)} runs from {manifest.path}; method {args.method}")
     warnings: tuple[str, ...]
     if args.method == "thesis":

@@ -13,6 +13,7 @@ import sys
 from devices.recording import RecordingSource, is_recording
 from devices.reports_csv import write_reports_csv
 from estimator.errors import InputError
+from trimouse.outputs import check_outputs
 
 NAME = "convert"
 HELP = "convert a native recording to reports CSV (t,sensor,dx,dy)"
@@ -24,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs([("--out", args.out)], [("REC", args.recording)])
     if not is_recording(args.recording):
         raise InputError(args.recording, "not a trimouse recording (no MCAP magic)")
     source = RecordingSource(args.recording)

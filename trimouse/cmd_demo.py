@@ -20,6 +20,7 @@ from devices.tum import read_tum, write_tum
 from estimator.atomic import atomic_write
 from estimator.methods import Method, default_gate
 from estimator.params_toml import save_params
+from trimouse.outputs import check_output_directory, check_outputs
 from trimouse.pipeline import replay_to_files
 
 NAME = "demo"
@@ -35,8 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     scenario = f"umbmark-{args.direction}"
+    check_output_directory("--out", out)
+    written = ("reports.csv", "truth.tum", "params.toml", "params_nominal.toml",
+               *(f"{m.value}.tum" for m in (Method.THESIS, Method.EKF)), "paths.png")
+    check_outputs([("--out", out / name) for name in written])
+    out.mkdir(parents=True, exist_ok=True)
     result = simulate(scenario, SimConfig.for_surface(args.surface), seed=args.seed)
     write_reports_csv(out / "reports.csv", result.reports, comment=f"trimouse demo: {scenario}")
     write_tum(out / "truth.tum", result.truth)

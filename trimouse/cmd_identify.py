@@ -23,6 +23,7 @@ from devices.evdev_reader import EvdevReader, best_identity, format_mapping, lis
 from estimator.errors import InputError
 from estimator.records import Report
 from trimouse.output import atomic_write
+from trimouse.outputs import check_outputs
 
 NAME = "identify"
 HELP = "move each mouse in turn to assign sensors 1-3; writes a mapping TOML"
@@ -54,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs([("--out", args.out)])
     mice = list_mice()
     if len(mice) < args.sensors:
         raise InputError(

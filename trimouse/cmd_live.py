@@ -26,6 +26,7 @@ from estimator.methods import Gate, Method, StepResult, default_gate
 from estimator.params import nominal
 from estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource
+from trimouse.outputs import check_outputs
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
@@ -149,6 +150,10 @@ def _simulated_source(scenario: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(
+        [("--out", args.out), ("--record", args.record), ("--plot", args.plot)],
+        [("--params", args.params), ("--mapping", args.mapping)],
+    )
     params = load_params(args.params) if args.params else None
     method = Method(args.method)
     gate = Gate(args.gate) if args.gate else default_gate(method)

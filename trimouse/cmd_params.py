@@ -9,6 +9,7 @@ import sys
 from estimator.config import describe_settings
 from estimator.params import nominal, to_thesis_view
 from estimator.params_toml import load_params, params_to_toml, save_params
+from trimouse.outputs import check_outputs
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"
@@ -40,6 +41,7 @@ def settings_markdown() -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.params_command == "nominal":
+        check_outputs([("--out", args.out)])
         if not (args.radius_mm > 0 and math.isfinite(args.radius_mm)):
             print("trimouse params: --radius-mm must be positive", file=sys.stderr)
             return 2

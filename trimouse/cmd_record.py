@@ -20,6 +20,7 @@ from devices.evdev_reader import EvdevReader, load_mapping
 from devices.recording import RecordingWriter
 from estimator.errors import InputError
 from estimator.records import Report, SensorStatus
+from trimouse.outputs import check_outputs
 
 NAME = "record"
 HELP = "record the mice to a native recording (MCAP), every raw event"
@@ -56,6 +57,7 @@ def _stop_on_signals(reader: EvdevReader) -> dict[int, object]:
 def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise InputError(None, "must be a positive number of seconds", field="--duration")
+    check_outputs([("--out", args.out)], [("--mapping", args.mapping)])
     mapping = load_mapping(args.mapping) if args.mapping else None
     if mapping is not None and args.device:
         raise InputError(None, "give either --mapping or --device, not both", field="--device")

@@ -16,6 +16,7 @@ from pathlib import Path
 from estimator.methods import Gate, Method, default_gate
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
+from trimouse.outputs import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.work_pool import map_in_processes
 
@@ -88,12 +89,35 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(plan, str):
         print(f"trimouse replay: {plan}", file=sys.stderr)
         return 2
+    _check_files(args, plan)
+    for d in (args.out, args.gate_log, args.covariance) if len(plan) > 1 else ():
+        if d is not None:
+            Path(d).mkdir(parents=True, exist_ok=True)
     job = _Job(params, method, gate, not args.no_self_calibration)
     summaries = map_in_processes(job, plan, workers=args.jobs, desc="replay", unit="log")
     for (log, *_), summary in zip(plan, summaries, strict=True):
         prefix = f"{log}: " if len(plan) > 1 else ""
+        if summary.truncated:
+            print(f"trimouse replay: warning: {log}: recording cut short (no footer); "
+                  "replayed up to its last complete record", file=sys.stderr)
         print(prefix + _describe(summary), file=sys.stderr)
     return 0
+
+
+def _check_files(args: argparse.Namespace, plan: list[Files]) -> None:
+    """No output may name an input or another output (see trimouse.outputs)."""
+    inputs = [("LOG", log) for log in args.log] + [("--params", args.params)]
+    if len(plan) > 1:
+        for flag in ("--out", "--gate-log", "--covariance"):
+            d = getattr(args, flag[2:].replace("-", "_"))
+            if d is not None:
+                check_output_directory(flag, d)
+    outputs = [
+        (flag, path)
+        for _, *files in plan
+        for flag, path in zip(("--out", "--gate-log", "--covariance"), files, strict=True)
+    ]
+    check_outputs(outputs, inputs)
 
 
 Files = tuple[str, str, str | None, str | None]  # log, TUM, gate log, covariance
@@ -107,13 +131,9 @@ def _plan(args: argparse.Namespace) -> list[Files] | str:
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         return f"several logs named {', '.join(twice)}: their outputs would collide"
-    dirs = [args.out, args.gate_log, args.covariance]
-    for d in dirs:
+    for d in (args.out, args.gate_log, args.covariance):
         if d is not None and Path(d).exists() and not Path(d).is_dir():
             return f"{d}: not a directory (several logs write one file each into it)"
-    for d in dirs:
-        if d is not None:
-            Path(d).mkdir(parents=True, exist_ok=True)
     return [
         (
             log,

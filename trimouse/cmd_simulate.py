@@ -33,6 +33,7 @@ from devices.simulator import (
     simulate,
 )
 from estimator.errors import InputError
+from trimouse.outputs import check_output_directory, check_outputs
 
 NAME = "simulate"
 HELP = "simulate a three-mouse robot run: reports.csv, truth.tum, params.toml"
@@ -224,11 +225,25 @@ def write_result(out_dir: Path, result: SimulationResult) -> None:
         handle.write("\n")
 
 
+RESULT_FILES = ("reports.csv", "truth.tum", "params.toml", "params_nominal.toml",
+                "simulation.json")
+
+
+def _check_files(args: argparse.Namespace) -> None:
+    check_output_directory("--out", args.out)
+    if args.scenario == CALIBRATION:
+        from calibration.simulated import MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE
+
+        names: tuple[str, ...] = (MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE)
+    else:
+        names = RESULT_FILES
+    check_outputs([("--out", Path(args.out) / n) for n in names], [("--params", args.params)])
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_files(args)
     config = config_from_args(args)
     out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise _bad("--out", f"{out_dir} exists and is not a directory")
     if args.scenario == CALIBRATION:
         # Hook for the calibration-set simulation (owned by calibration/).
         try:

@@ -27,6 +27,7 @@ from estimator.atomic import atomic_write
 from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
+from trimouse.outputs import check_outputs
 from trimouse.pipeline import replay_steps
 
 NAME = "tune-gate"
@@ -131,6 +132,11 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     probabilities = _probabilities(args.pfa)
     truth_path = Path(args.truth) if args.truth else log.parent / "truth.tum"
+    check_outputs(
+        [("--csv", args.csv)],
+        [("LOG", log), ("--params", args.params), ("--truth", truth_path),
+         ("simulation.json beside LOG", log.parent / "simulation.json")],
+    )
     truth = read_tum(truth_path) if truth_path.exists() else None
     rows = [score(log, params, Method(args.method), p, truth) for p in probabilities]
     has_faults = any(r["fault_frames"] for r in rows) or any(r["clean_frames"] for r in rows)

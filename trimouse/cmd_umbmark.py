@@ -23,6 +23,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method
 from estimator.params_toml import load_params
 from estimator.se2 import between
+from trimouse.outputs import check_outputs
 
 NAME = "umbmark"
 HELP = "UMBmark: return errors, centres of gravity and E_max from cw/ccw square runs"
@@ -72,9 +73,14 @@ def run(args: argparse.Namespace) -> int:
         gate = Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
     else:
         gate = Gate(args.gate)
+    located = [_locate(run_arg) for run_arg in args.runs]
+    inputs = [("--params", args.params)]
+    for run_arg, (reports, truth_path) in zip(args.runs, located, strict=True):
+        inputs += [(f"RUN {run_arg}", reports), (f"RUN {run_arg}'s truth", truth_path)]
+    check_outputs([("--plot", args.plot)], inputs)
     runs = []
     for k, run_arg in enumerate(args.runs, 1):
-        reports, truth_path = _locate(run_arg)
+        reports, truth_path = located[k - 1]
         print(f"trimouse umbmark: run {k}/{len(args.runs)}: {reports}", file=sys.stderr)
         try:
             est = _end_pose(reports, params, method, gate)

@@ -52,6 +52,7 @@ class ReplaySummary:
     final_pose: PoseSample | None = None
     report_intervals_s: tuple[float, ...] = ()
     dropped: list[int] = field(default_factory=lambda: [0, 0, 0])
+    truncated: bool = False  # a recording cut short (no footer): read to its last record
 
 
 def stream_steps(
@@ -179,8 +180,9 @@ def replay_to_files(
         covs = stack.enter_context(atomic_write(covariance_out)) if covariance_out else None
         if covs is not None:
             covs.write(COVARIANCE_HEADER)
+        source = open_reports(log)
         batches = replay_batches(
-            open_reports(log),
+            source,
             params,
             method,
             gate,
@@ -193,4 +195,5 @@ def replay_to_files(
                 write_gate_rows(gates, steps)
             if covs is not None:
                 write_covariance_rows(covs, steps.t_s, steps.cov)
+        summary.truncated = bool(getattr(source, "truncated", False))
     return summary

@@ -4,13 +4,18 @@ the benchmarks' drives. One job runs in this process, without a pool."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from types import FrameType
 from typing import TypeVar
 
 from tqdm import tqdm
+
+from trimouse.interruption import Terminated, exit_status
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -45,15 +50,58 @@ def map_in_processes(
                 out.append(fn(job))
                 bar.update()
             return out
-        with ProcessPoolExecutor(workers) as pool:
-            futures = [pool.submit(fn, job) for job in jobs]
+        with ProcessPoolExecutor(workers, initializer=_worker_signals) as pool:
+            futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
             pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                bar.update(len(done))
-                for future in done:
-                    if future.exception() is not None:
-                        for other in pending:
-                            other.cancel()
-                        raise future.exception()  # type: ignore[misc]
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                    bar.update(len(done))
+                    for future in done:
+                        if future.exception() is not None:
+                            for other in pending:
+                                other.cancel()
+                            raise future.exception()  # type: ignore[misc]
+            except KeyboardInterrupt:
+                # the workers may not have had the signal (SIGTERM to this process
+                # alone): each removes its temporaries and exits
+                for other in pending:
+                    other.cancel()
+                for child in multiprocessing.active_children():
+                    child.terminate()
+                raise
             return [f.result() for f in futures]
+
+
+_job_running = False
+
+
+def _worker_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _worker_interrupted)
+
+
+def _worker_interrupted(signum: int, frame: FrameType | None) -> None:
+    """In a job: an exception, so its writers clean up; between jobs: exit at once."""
+    if not _job_running:
+        os._exit(128 + signum)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+class _Interruptible:
+    """A job in a worker process: interrupted, it cleans up and the worker exits with
+    the signal's status (the pool's loop would otherwise report the exception as the
+    job's result and take the next job)."""
+
+    def __init__(self, fn: Callable) -> None:
+        self.fn = fn
+
+    def __call__(self, job: object) -> object:
+        global _job_running
+        _job_running = True
+        try:
+            return self.fn(job)
+        except KeyboardInterrupt as err:
+            os._exit(exit_status(err))
+        finally:
+            _job_running = False

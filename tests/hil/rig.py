@@ -4,7 +4,8 @@ in the guest.
 
 The guest is the Debian 12 kernel with a busybox initramfs (``tests/hil/setup.sh`` builds
 both into ``tests/hil/cache``); it mounts the host's ``/`` read-only over virtio-9p and
-``workdir`` writable, so it runs this very checkout with the project's venv.
+``workdir`` writable, so it runs this very checkout with the interpreter that runs the
+tests (:func:`guest_python`), which must therefore lie where the guest sees the host.
 
 Mice are ``usb-mouse`` on an xHCI controller (the real usbhid path; 8 ms polling, motion
 coalesced, totals exact), ``serial=M1..M3`` (evdev ``uniq``), qdev ids ``mouse1..3``; the
@@ -22,6 +23,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -33,14 +35,65 @@ REPO = HERE.parent.parent
 CACHE = Path(os.environ.get("TRIMOUSE_HIL_CACHE", HERE / "cache"))
 
 
-def missing_prerequisite() -> str | None:
-    """Why the rig cannot run here (None when it can)."""
+# The guest mounts its own tmpfs over these host folders (tests/hil/init): what lies below
+# them is not the host's, except the checkout itself, which init binds back.
+GUEST_OWN_FOLDERS = (Path("/tmp"), Path("/run"))
+
+
+class RigUnavailable(RuntimeError):
+    """The guest booted but lacks a prerequisite (its console says which): a skip."""
+
+
+def guest_python() -> str:
+    """The interpreter the guest runs trimouse with: the one running the tests, or
+    ``TRIMOUSE_HIL_PYTHON``. Not resolved: a venv's ``bin/python`` link finds its venv."""
+    return os.environ.get("TRIMOUSE_HIL_PYTHON") or sys.executable
+
+
+def _hidden_in_guest(path: Path) -> bool:
+    path = Path(os.path.abspath(path))
+    if path.is_relative_to(REPO):
+        return False
+    return any(path.is_relative_to(folder) for folder in GUEST_OWN_FOLDERS)
+
+
+def unreachable_interpreter(python: str) -> str | None:
+    """Why the guest cannot run ``python`` with this checkout (None when it can): the
+    interpreter, its target, its prefixes must lie where the guest sees the host."""
+    if not os.path.isabs(python) or any(c.isspace() for c in python):
+        return f"guest interpreter {python!r}: needs an absolute path without spaces"
+    folders = ", ".join(map(str, GUEST_OWN_FOLDERS))
+    for path in (python, os.path.realpath(python)):
+        if _hidden_in_guest(Path(path)):
+            return (f"guest interpreter {python}: {path} is below {folders}, which the "
+                    "guest replaces by its own tmpfs (set TRIMOUSE_HIL_PYTHON)")
+    if not os.access(python, os.X_OK):
+        return f"guest interpreter {python} is not an executable file"
+    probe = "import sys, numpy, trimouse; print(sys.prefix); print(sys.base_prefix)"
+    try:
+        proc = subprocess.run([python, "-c", probe], cwd=REPO, capture_output=True,
+                              text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return f"guest interpreter {python} does not run: {err}"
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return f"guest interpreter {python} cannot import the project: {last}"
+    for prefix in proc.stdout.splitlines():
+        if _hidden_in_guest(Path(prefix)):
+            return (f"guest interpreter {python}: its prefix {prefix} is below {folders}, "
+                    "which the guest replaces by its own tmpfs (set TRIMOUSE_HIL_PYTHON)")
+    return None
+
+
+def missing_prerequisite(python: str | None = None) -> str | None:
+    """Why the rig cannot run here (None when it can); ``python`` is the guest's
+    interpreter (default :func:`guest_python`)."""
     if shutil.which("qemu-system-x86_64") is None:
         return "qemu-system-x86_64 not installed (run tests/hil/setup.sh)"
     for f in ("vmlinuz", "initrd.gz"):
         if not (CACHE / f).is_file():
             return f"kernel cache missing: {CACHE / f} (run tests/hil/setup.sh)"
-    return None
+    return unreachable_interpreter(python or guest_python())
 
 
 def connect_unix(path: Path, timeout_s: float) -> socket.socket:
@@ -196,7 +249,10 @@ class Rig:
 
     MICE = ("mouse1", "mouse2", "mouse3")
 
-    def __init__(self, workdir: Path, *, smp: int = 2, kernel_args: str = "") -> None:
+    def __init__(
+        self, workdir: Path, *, smp: int = 2, kernel_args: str = "", python: str | None = None
+    ) -> None:
+        self.python = python or guest_python()
         self.workdir = Path(workdir).resolve()
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.smp = smp
@@ -234,7 +290,7 @@ class Rig:
             str(CACHE / "initrd.gz"),
             "-append",
             f"console=ttyS0 quiet loglevel=4 hilcmd={HERE / 'guest_boot.sh'} hilrepo={REPO} "
-            f"hilout={w} {self.kernel_args}",
+            f"hilout={w} hilpy={self.python} {self.kernel_args}",
             "-serial",
             f"file:{w / 'console.log'}",
             "-chardev",
@@ -264,12 +320,33 @@ class Rig:
         try:
             self.qmp = QMP(self.workdir / "qmp.sock")
             self.agent = Agent(self.workdir / "agent.sock")
-            self.agent.wait_reply(0, 180)  # the agent's hello
+            self._await_hello(180)
         except BaseException:
             self.__exit__()
             raise
         self.boot_s = time.monotonic() - t0
         return self
+
+    def _await_hello(self, timeout_s: float) -> None:
+        """The agent's hello; a guest that stops before it fails at once, with the
+        console's last lines (a missing prerequisite it names: RigUnavailable)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.agent.wait_reply(0, min(2.0, max(0.0, deadline - time.monotonic())))
+                return
+            except TimeoutError:
+                if self.proc.poll() is not None or self.agent._closed:
+                    break
+                if time.monotonic() >= deadline:
+                    raise
+        self.proc.wait(15)
+        console = self.console()
+        for line in console.splitlines():
+            if "missing prerequisite:" in line:
+                raise RigUnavailable(line.split("missing prerequisite:", 1)[1].strip())
+        tail = " | ".join(console.strip().splitlines()[-5:])
+        raise RuntimeError(f"the guest stopped before its agent started: {tail}")
 
     def __exit__(self, *exc: object) -> None:
         if self.agent is not None:
