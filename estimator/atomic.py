@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import stat
 import tempfile
 from collections.abc import Iterator
@@ -33,6 +34,19 @@ def current_umask() -> int:
 
 
 @contextlib.contextmanager
+def _interruptions_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM held back: an interruption between making a temporary file and
+    noting its name (or while removing it) would leave it behind. Python runs the handler
+    as soon as they are let through again."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO]:
     """Write to a temporary file beside ``path``; rename it over ``path`` only on success.
 
@@ -51,8 +65,12 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
             yield handle
         return
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    tmp_name = None
     try:
+        with _interruptions_deferred():
+            fd, tmp_name = tempfile.mkstemp(
+                prefix=f".{target.name}.", suffix=".part", dir=target.parent
+            )
         file_mode = 0o666 & ~current_umask() if existing is None else existing.st_mode
         with os.fdopen(fd, mode, encoding=encoding) as handle:
             os.fchmod(handle.fileno(), stat.S_IMODE(file_mode))  # mkstemp makes 0600
@@ -61,6 +79,7 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
             os.fsync(handle.fileno())
         os.replace(tmp_name, target)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp_name)
+        if tmp_name is not None:
+            with _interruptions_deferred(), contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp_name)
         raise

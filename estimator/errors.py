@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 QUOTE_LIMIT = 80  # characters of a quoted value an error line shows
+REASON_LIMIT = 400  # of a path or a reason (a forgotten quoted() cut short all the same)
 
 
 def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
@@ -21,6 +22,13 @@ def _cut(text: str, limit: int = QUOTE_LIMIT) -> str:
     if len(text) <= limit:
         return text
     return f"{text[: limit - 1]}… ({len(text)} characters)"
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped: a newline in a name keeps the line one."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
 
 
 class InputError(ValueError):
@@ -44,11 +52,12 @@ class InputError(ValueError):
         return _rebuild, (self.path, self.reason, self.line, self.field)
 
     def _format(self) -> str:
-        where = _cut(self.path.encode("unicode_escape").decode("ascii")) if self.path else "<input>"
+        where = _cut(_printable(self.path), REASON_LIMIT) if self.path else "<input>"
         if self.line is not None:
             where = f"{where}:{self.line}"
-        field = _cut(self.field.encode("unicode_escape").decode("ascii")) if self.field else None
-        what = f"{field}: {self.reason}" if field else self.reason
+        field = _cut(_printable(self.field)) if self.field else None
+        reason = _cut(self.reason, REASON_LIMIT)  # in case a value was quoted whole
+        what = f"{field}: {reason}" if field else reason
         return f"{where}: {what}"
 
 

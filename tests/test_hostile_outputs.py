@@ -244,7 +244,7 @@ def test_signal_mid_write_removes_temporaries_and_keeps_earlier_output(
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == status, stderr
     assert "Traceback" not in stderr
-    assert part_files(tmp_path) == []
+    assert part_files(tmp_path) == [], stderr
     assert out.read_text() == "earlier complete output\n"
     assert not (tmp_path / "g.jsonl").exists()
 
@@ -282,8 +282,8 @@ def test_sigterm_to_a_replay_with_worker_processes_leaves_no_temporaries(tmp_pat
     for pid in workers:
         while not _gone(pid):  # each worker exits after removing its temporaries
             time.sleep(0.01)
-    assert part_files(out) == []
-    assert (out / "c.tum").read_text() == "earlier\n"
+    assert part_files(out) == [], stderr
+    assert (out / "c.tum").read_text() == "earlier\n", stderr
 
 
 # -- messages --------------------------------------------------------------------------------
@@ -370,11 +370,8 @@ def test_rig_names_an_interpreter_the_guest_cannot_see():
     why = unreachable_interpreter("/tmp/elsewhere/venv/bin/python")
     assert why is not None and "/tmp/elsewhere/venv/bin/python" in why and "tmpfs" in why
     assert "absolute" in unreachable_interpreter("venv/bin/python")
-    if shutil.which("qemu-system-x86_64") and (HIL / "cache" / "vmlinuz").is_file():
-        assert missing_prerequisite("/run/x/bin/python") == unreachable_interpreter(
-            "/run/x/bin/python"
-        )
-        assert unreachable_interpreter(sys.executable) is None or "/tmp" in sys.prefix
+    assert "/run/x/bin/python" in missing_prerequisite("/run/x/bin/python")
+    assert "cannot import" in unreachable_interpreter(shutil.which("false") or "/bin/false")
 
 
 def test_rig_tests_skip_saying_which_interpreter_is_missing():
@@ -387,4 +384,4 @@ def test_rig_tests_skip_saying_which_interpreter_is_missing():
     assert result.returncode == 0, result.stdout + result.stderr
     skipped = [line for line in result.stdout.splitlines() if line.startswith("SKIPPED")]
     assert len(skipped) == 1, result.stdout
-    assert "/tmp/elsewhere/venv/bin/python" in skipped[0] or "qemu" in skipped[0]
+    assert "/tmp/elsewhere/venv/bin/python" in skipped[0] and "tmpfs" in skipped[0]

@@ -18,7 +18,7 @@ from pathlib import Path
 from estimator.atomic import atomic_write
 from estimator.params import RobotParams, to_thesis_view
 from estimator.params_toml import save_params
-from trimouse.outputs import check_output_directory, check_outputs
+from trimouse.output import check_output_directory, check_outputs
 
 NAME = "calibrate"
 HELP = "calibrate the sensors' geometry and resolutions from runs with known truth"

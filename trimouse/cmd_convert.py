@@ -13,7 +13,7 @@ import sys
 from devices.recording import RecordingSource, is_recording
 from devices.reports_csv import write_reports_csv
 from estimator.errors import InputError
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 
 NAME = "convert"
 HELP = "convert a native recording to reports CSV (t,sensor,dx,dy)"

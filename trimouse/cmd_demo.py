@@ -20,7 +20,7 @@ from devices.tum import read_tum, write_tum
 from estimator.atomic import atomic_write
 from estimator.methods import Method, default_gate
 from estimator.params_toml import save_params
-from trimouse.outputs import check_output_directory, check_outputs
+from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import replay_to_files
 
 NAME = "demo"

@@ -22,8 +22,7 @@ import threading
 from devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
 from estimator.errors import InputError
 from estimator.records import Report
-from trimouse.output import atomic_write
-from trimouse.outputs import check_outputs
+from trimouse.output import atomic_write, check_outputs
 
 NAME = "identify"
 HELP = "move each mouse in turn to assign sensors 1-3; writes a mapping TOML"

@@ -26,7 +26,7 @@ from estimator.methods import Gate, Method, StepResult, default_gate
 from estimator.params import nominal
 from estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"

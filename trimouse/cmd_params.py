@@ -9,7 +9,7 @@ import sys
 from estimator.config import describe_settings
 from estimator.params import nominal, to_thesis_view
 from estimator.params_toml import load_params, params_to_toml, save_params
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"

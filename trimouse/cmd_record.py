@@ -20,7 +20,7 @@ from devices.evdev_reader import EvdevReader, load_mapping
 from devices.recording import RecordingWriter
 from estimator.errors import InputError
 from estimator.records import Report, SensorStatus
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 
 NAME = "record"
 HELP = "record the mice to a native recording (MCAP), every raw event"

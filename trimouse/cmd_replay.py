@@ -16,7 +16,7 @@ from pathlib import Path
 from estimator.methods import Gate, Method, default_gate
 from estimator.params import RobotParams
 from estimator.params_toml import load_params
-from trimouse.outputs import check_output_directory, check_outputs
+from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.work_pool import map_in_processes
 
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_files(args: argparse.Namespace, plan: list[Files]) -> None:
-    """No output may name an input or another output (see trimouse.outputs)."""
+    """No output may name an input or another output (see trimouse.output)."""
     inputs = [("LOG", log) for log in args.log] + [("--params", args.params)]
     if len(plan) > 1:
         for flag in ("--out", "--gate-log", "--covariance"):

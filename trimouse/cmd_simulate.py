@@ -33,7 +33,7 @@ from devices.simulator import (
     simulate,
 )
 from estimator.errors import InputError
-from trimouse.outputs import check_output_directory, check_outputs
+from trimouse.output import check_output_directory, check_outputs
 
 NAME = "simulate"
 HELP = "simulate a three-mouse robot run: reports.csv, truth.tum, params.toml"

@@ -27,7 +27,7 @@ from estimator.atomic import atomic_write
 from estimator.errors import InputError
 from estimator.methods import Decision, Gate, Method
 from estimator.params_toml import load_params
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 from trimouse.pipeline import replay_steps
 
 NAME = "tune-gate"

@@ -23,7 +23,7 @@ from estimator.errors import InputError
 from estimator.methods import Gate, Method
 from estimator.params_toml import load_params
 from estimator.se2 import between
-from trimouse.outputs import check_outputs
+from trimouse.output import check_outputs
 
 NAME = "umbmark"
 HELP = "UMBmark: return errors, centres of gravity and E_max from cw/ccw square runs"

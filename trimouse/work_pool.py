@@ -51,9 +51,11 @@ def map_in_processes(
                 bar.update()
             return out
         with ProcessPoolExecutor(workers, initializer=_worker_signals) as pool:
-            futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
-            pending = set(futures)
+            futures: list = []
+            pending: set = set()
             try:
+                futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
+                pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_EXCEPTION)
                     bar.update(len(done))

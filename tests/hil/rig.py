@@ -88,12 +88,15 @@ def unreachable_interpreter(python: str) -> str | None:
 def missing_prerequisite(python: str | None = None) -> str | None:
     """Why the rig cannot run here (None when it can); ``python`` is the guest's
     interpreter (default :func:`guest_python`)."""
+    why = unreachable_interpreter(python or guest_python())
+    if why:
+        return why
     if shutil.which("qemu-system-x86_64") is None:
         return "qemu-system-x86_64 not installed (run tests/hil/setup.sh)"
     for f in ("vmlinuz", "initrd.gz"):
         if not (CACHE / f).is_file():
             return f"kernel cache missing: {CACHE / f} (run tests/hil/setup.sh)"
-    return unreachable_interpreter(python or guest_python())
+    return None
 
 
 def connect_unix(path: Path, timeout_s: float) -> socket.socket:
