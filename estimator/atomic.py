@@ -34,7 +34,7 @@ def current_umask() -> int:
 
 
 @contextlib.contextmanager
-def _interruptions_deferred() -> Iterator[None]:
+def interruptions_deferred() -> Iterator[None]:
     """SIGINT and SIGTERM held back: an interruption between making a temporary file and
     noting its name (or while removing it) would leave it behind. Python runs the handler
     as soon as they are let through again."""
@@ -67,7 +67,7 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp_name = None
     try:
-        with _interruptions_deferred():
+        with interruptions_deferred():
             fd, tmp_name = tempfile.mkstemp(
                 prefix=f".{target.name}.", suffix=".part", dir=target.parent
             )
@@ -80,6 +80,6 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
         os.replace(tmp_name, target)
     except BaseException:
         if tmp_name is not None:
-            with _interruptions_deferred(), contextlib.suppress(FileNotFoundError):
+            with interruptions_deferred(), contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp_name)
         raise

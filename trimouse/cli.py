@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from estimator.errors import InputError, quoted
-from trimouse.interruption import exit_status, raise_on_sigterm
+from trimouse.interruption import exit_status, interrupted_status, raise_on_sigterm
 
 # Order is the order of `trimouse --help`.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -79,10 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     first = argv[0] if argv else None
     names = {command_name(m) for m in COMMAND_MODULES}
     raise_on_sigterm()
-    parser = build_parser(first if first in names else None)
-    args = parser.parse_args(argv)
-    prefix = f"trimouse {args.command}"
+    prefix = f"trimouse {first}" if first in names else "trimouse"
     try:
+        args = build_parser(first if first in names else None).parse_args(argv)
         return int(args._run(args))
     except InputError as err:
         print(f"{prefix}: {one_line(str(err))}", file=sys.stderr)
@@ -97,6 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{prefix}: {where}{one_line(err.strerror or str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as err:
+        interrupted = interrupted_status()
+        if interrupted is not None:  # an interruption some code turned into another error
+            print(f"{prefix}: interrupted; unfinished outputs removed", file=sys.stderr)
+            return interrupted
         if os.environ.get("TRIMOUSE_DEBUG") == "1":
             raise
         print(f"{prefix}: {internal_error(err)}", file=sys.stderr)

@@ -15,6 +15,7 @@ from typing import TypeVar
 
 from tqdm import tqdm
 
+from estimator.atomic import interruptions_deferred
 from trimouse.interruption import Terminated, exit_status
 
 T = TypeVar("T")
@@ -54,7 +55,8 @@ def map_in_processes(
             futures: list = []
             pending: set = set()
             try:
-                futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
+                with interruptions_deferred():  # the workers start with them held
+                    futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_EXCEPTION)
@@ -67,7 +69,7 @@ def map_in_processes(
             except KeyboardInterrupt:
                 # the workers may not have had the signal (SIGTERM to this process
                 # alone): each removes its temporaries and exits
-                for other in pending:
+                for other in futures:
                     other.cancel()
                 for child in multiprocessing.active_children():
                     child.terminate()
@@ -76,17 +78,22 @@ def map_in_processes(
 
 
 _job_running = False
+_worker_received: list[int] = []
 
 
 def _worker_signals() -> None:
+    """A worker's handlers, set before the signals held since its fork are let through
+    (the parent's handler it inherited would print a traceback)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _worker_interrupted)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def _worker_interrupted(signum: int, frame: FrameType | None) -> None:
     """In a job: an exception, so its writers clean up; between jobs: exit at once."""
     if not _job_running:
         os._exit(128 + signum)
+    _worker_received.append(signum)
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
@@ -105,5 +112,10 @@ class _Interruptible:
             return self.fn(job)
         except KeyboardInterrupt as err:
             os._exit(exit_status(err))
+        except BaseException:
+            if _worker_received:  # an interruption turned into another error
+                os._exit(128 + _worker_received[0])
+            raise
         finally:
             _job_running = False
+_worker_received: list[int] = []
