@@ -83,6 +83,11 @@ SAME_FILE_CASES = {
         ["simulate", "straight", "--params", "{params}", "--out", "{dir}"], "--out", "--params"),
     "tune-gate --csv is the log": (
         ["tune-gate", "{log}", "--params", "{params}", "--csv", "{log}"], "--csv", "LOG"),
+    "record --out is the mapping": (
+        ["record", "--mapping", "{params}", "--out", "{params}"], "--out", "--mapping"),
+    "live --record is --out": (
+        ["live", "--simulate", "straight", "--out", "{dir}/t.tum", "--record", "{dir}/t.tum"],
+        "--record", "--out"),
     "umbmark --plot is the run": (
         ["umbmark", "{log}", "--params", "{params}", "--plot", "{log}"], "--plot", "RUN"),
 }
