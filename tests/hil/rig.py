@@ -62,7 +62,7 @@ def unreachable_interpreter(python: str) -> str | None:
     interpreter, its target, its prefixes must lie where the guest sees the host."""
     if not os.path.isabs(python) or any(c.isspace() for c in python):
         return f"guest interpreter {python!r}: needs an absolute path without spaces"
-    folders = ", ".join(map(str, GUEST_OWN_FOLDERS))
+    folders = " or ".join(map(str, GUEST_OWN_FOLDERS))
     for path in (python, os.path.realpath(python)):
         if _hidden_in_guest(Path(path)):
             return (f"guest interpreter {python}: {path} is below {folders}, which the "
