@@ -47,6 +47,17 @@ def interruptions_deferred() -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def _named(target: Path) -> Iterator[None]:
+    """An OSError of the last writes (a full disk shows at the flush) names the file."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None:
+            raise
+        raise OSError(err.errno, err.strerror, str(target)) from err
+
+
+@contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO]:
     """Write to a temporary file beside ``path``; rename it over ``path`` only on success.
 
@@ -61,8 +72,15 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
     except FileNotFoundError:
         existing = None
     if existing is not None and not stat.S_ISREG(existing.st_mode):
-        with open(target, mode, encoding=encoding) as handle:
-            yield handle
+        stream = open(target, mode, encoding=encoding)  # noqa: SIM115 - closed below
+        try:
+            yield stream
+        except BaseException:
+            with contextlib.suppress(OSError):
+                stream.close()
+            raise
+        with _named(target):
+            stream.close()
         return
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp_name = None
@@ -75,8 +93,9 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
         with os.fdopen(fd, mode, encoding=encoding) as handle:
             os.fchmod(handle.fileno(), stat.S_IMODE(file_mode))  # mkstemp makes 0600
             yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
+            with _named(target):
+                handle.flush()
+                os.fsync(handle.fileno())
         os.replace(tmp_name, target)
     except BaseException:
         if tmp_name is not None:

@@ -248,7 +248,7 @@ def test_signal_mid_write_removes_temporaries_and_keeps_earlier_output(
     proc.send_signal(sig)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == status, stderr
-    assert "Traceback" not in stderr
+    assert "Traceback" not in stderr, stderr
     assert part_files(tmp_path) == [], stderr
     assert out.read_text() == "earlier complete output\n"
     assert not (tmp_path / "g.jsonl").exists()
@@ -283,7 +283,7 @@ def test_sigterm_to_a_replay_with_worker_processes_leaves_no_temporaries(tmp_pat
     proc.send_signal(signal.SIGTERM)  # to the parent alone
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 143, stderr
-    assert "Traceback" not in stderr
+    assert "Traceback" not in stderr, stderr
     for pid in workers:
         while not _gone(pid):  # each worker exits after removing its temporaries
             time.sleep(0.01)
@@ -361,7 +361,7 @@ def test_a_full_disk_is_one_line_not_a_bug():
         pytest.skip("no /dev/full here")
     result = run_trimouse("params", "nominal", "--radius-mm", "60", "--cpi", "400",
                           "--out", "/dev/full")
-    assert_one_line_refusal(result, "No space left on device")
+    assert_one_line_refusal(result, "/dev/full", "No space left on device")
 
 
 # -- the HIL rig's interpreter ---------------------------------------------------------------
