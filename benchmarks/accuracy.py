@@ -53,9 +53,9 @@ from families import (  # noqa: E402
     nis_bounds,
     score_drive,
 )
+from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
+from trimouse.estimator.methods import Decision, Gate, Method  # noqa: E402
 
-from devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
-from estimator.methods import Decision, Gate, Method  # noqa: E402
 from trimouse.work_pool import map_in_processes  # noqa: E402
 
 # Expensive families first, so the pool's last jobs are short ones.

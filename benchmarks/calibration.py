@@ -60,12 +60,12 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))
 
-from calibration import lsq  # noqa: E402
-from calibration.closed_form import calibrate_closed_form  # noqa: E402
-from calibration.manifest import load_manifest  # noqa: E402
-from calibration.simulated import with_wild_frames, write_calibration_set  # noqa: E402
-from calibration.umbmark import UmbRun, return_error, umbmark  # noqa: E402
-from estimator.params import RobotParams  # noqa: E402
+from trimouse.calibration import lsq  # noqa: E402
+from trimouse.calibration.closed_form import calibrate_closed_form  # noqa: E402
+from trimouse.calibration.manifest import load_manifest  # noqa: E402
+from trimouse.calibration.simulated import with_wild_frames, write_calibration_set  # noqa: E402
+from trimouse.calibration.umbmark import UmbRun, return_error, umbmark  # noqa: E402
+from trimouse.estimator.params import RobotParams  # noqa: E402
 
 KINDS = ("resolution %", "orientation deg", "position mm")
 TOL = {"resolution %": 0.3, "orientation deg": 0.1, "position mm": 0.5}
@@ -117,9 +117,9 @@ def calibrate_seed(job: tuple[int, str, bool, str]) -> dict:
 
 def umb_run(job: tuple[RobotParams, str, str, int, dict[str, RobotParams]]) -> list[tuple]:
     """One UMBmark square of the true robot, replayed with each method and parameter set."""
-    from devices import simulator as sim
-    from devices.framer import Framer
-    from estimator.methods import Method, make_estimator
+    from trimouse.devices import simulator as sim
+    from trimouse.devices.framer import Framer
+    from trimouse.estimator.methods import Method, make_estimator
 
     truth, surface, direction, seed, param_sets = job
     config = sim.SimConfig(

@@ -21,11 +21,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
-
-from devices.framer import frames_from_items
-from devices.simulator import SimConfig, SimulationResult, simulate
-from estimator.methods import Decision, Method, default_gate, make_estimator
-from estimator.params import NOMINAL_ORIENTATION_STD_RAD, NOMINAL_RES_STD_FRAC, RobotParams
+from trimouse.devices.framer import frames_from_items
+from trimouse.devices.simulator import SimConfig, SimulationResult, simulate
+from trimouse.estimator.methods import Decision, Method, default_gate, make_estimator
+from trimouse.estimator.params import NOMINAL_ORIENTATION_STD_RAD, NOMINAL_RES_STD_FRAC, RobotParams
 
 METHODS = (Method.THESIS, Method.LSQ, Method.EKF)
 NIS_EVERY = 25  # frames between NIS samples, so that they are nearly independent

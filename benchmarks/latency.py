@@ -30,11 +30,11 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.estimator.methods import Method, StepResult, default_gate
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import Report, SourceItem
 
-from devices.simulator import SimConfig, simulate
-from estimator.methods import Method, StepResult, default_gate
-from estimator.params import RobotParams
-from estimator.records import Report, SourceItem
 from trimouse.live import LivePipeline, PacedSource
 
 METHODS = (Method.THESIS, Method.EKF)  # the first is the baseline of the ratios
@@ -73,8 +73,8 @@ def simulated(rate_hz: float, frame_s: float, seconds: float) -> tuple[list, Rob
 
 
 def recorded(path: str, params_path: str, seconds: float) -> tuple[list, RobotParams]:
-    from devices.recording import RecordingSource
-    from estimator.params_toml import load_params
+    from trimouse.devices.recording import RecordingSource
+    from trimouse.estimator.params_toml import load_params
 
     items = list(RecordingSource(path))
     reports = [i for i in items if isinstance(i, Report)]

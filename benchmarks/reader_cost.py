@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from devices.evdev_reader import (
+from trimouse.devices.evdev_reader import (
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
@@ -29,7 +29,7 @@ from devices.evdev_reader import (
     EventAccumulator,
     TimeMerger,
 )
-from devices.recording import RecordingSource, RecordingWriter
+from trimouse.devices.recording import RecordingSource, RecordingWriter
 
 
 def make_reads(

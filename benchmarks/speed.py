@@ -38,17 +38,17 @@ from pathlib import Path
 
 import numpy as np
 from common import run_sim, table
+from trimouse.devices.columnar_framer import ColumnarFramer
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.devices.reports_csv_columns import read_columns
+from trimouse.devices.simulator import SimConfig
+from trimouse.devices.tum import tum_line
+from trimouse.estimator.methods import Gate, Method, default_gate, make_estimator
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.params_toml import load_params
+from trimouse.estimator.records import Frame
+from trimouse.estimator.step_batch import run_batch
 
-from devices.columnar_framer import ColumnarFramer
-from devices.reports_csv import ReportsCsvSource
-from devices.reports_csv_columns import read_columns
-from devices.simulator import SimConfig
-from devices.tum import tum_line
-from estimator.methods import Gate, Method, default_gate, make_estimator
-from estimator.params import RobotParams
-from estimator.params_toml import load_params
-from estimator.records import Frame
-from estimator.step_batch import run_batch
 from trimouse.pipeline import replay_to_files, stream_steps
 from trimouse.sidecars import write_tum_rows
 

@@ -49,16 +49,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from calibration.manifest import Manifest, Run, iter_reports
-from estimator.errors import InputError
-from estimator.params import (
+from trimouse.calibration.manifest import Manifest, Run, iter_reports
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import (
     NOMINAL_ANGLE_RAD,
     RobotParams,
     ThesisSensor,
     from_thesis_view,
 )
-from estimator.records import N_SENSORS, Report
+from trimouse.estimator.records import N_SENSORS, Report
 
 DIRECTION_MATCH_DEG = 10.0
 

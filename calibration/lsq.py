@@ -79,12 +79,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
-
-from calibration.manifest import Manifest, Run, iter_reports
-from devices.source_columns import frame_batches
-from estimator import kinematics
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS
+from trimouse.calibration.manifest import Manifest, Run, iter_reports
+from trimouse.devices.source_columns import frame_batches
+from trimouse.estimator import kinematics
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS
 
 PER_SENSOR = ("res_x", "res_y", "psi", "x", "y")
 PARAM_NAMES = tuple(f"{n}{i}" for i in range(1, N_SENSORS + 1) for n in PER_SENSOR)

@@ -42,11 +42,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from devices.source import open_reports
-from estimator.errors import InputError, parse_toml, quoted, read_text
-from estimator.params import RobotParams
-from estimator.params_toml import load_params
-from estimator.records import SourceItem
+from trimouse.devices.source import open_reports
+from trimouse.estimator.errors import InputError, parse_toml, quoted, read_text
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.params_toml import load_params
+from trimouse.estimator.records import SourceItem
 
 KINDS = ("translation", "rotation", "pose")
 _COMMON = {"file", "kind", "name"}

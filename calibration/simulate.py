@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from calibration.simulated import write_calibration_set
+from trimouse.calibration.simulated import write_calibration_set
 
 
 def simulate_calibration(out_dir: str | Path, config: object, seed: int) -> str:

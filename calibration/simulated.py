@@ -24,18 +24,17 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-
-from devices.reports_csv import write_reports_csv
-from devices.tum import write_tum
-from estimator.atomic import atomic_write
-from estimator.params import (
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.devices.tum import write_tum
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.params import (
     RobotParams,
     ThesisSensor,
     ThesisView,
     from_thesis_view,
     nominal,
 )
-from estimator.params_toml import save_params
+from trimouse.estimator.params_toml import save_params
 
 TRUTH_FILE = "truth_params.toml"
 NOMINAL_FILE = "params_nominal.toml"
@@ -62,7 +61,7 @@ def draw_hidden_truth(
     res_frac: float = 0.12,
 ) -> RobotParams:
     """True parameters off ``nom`` (thesis view) by uniform errors of the given half-widths."""
-    from estimator.params import to_thesis_view
+    from trimouse.estimator.params import to_thesis_view
 
     view = to_thesis_view(nom)
     sensors, remainders = [], []
@@ -102,7 +101,7 @@ def write_calibration_set(
     nominal_params: RobotParams | None = None,
 ) -> CalibrationSet:
     """Simulate the thesis's calibration runs from a hidden true robot; write the set."""
-    from devices import simulator as sim
+    from trimouse.devices import simulator as sim
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from estimator.atomic import atomic_write
+from trimouse.estimator.atomic import atomic_write
 
 
 @dataclass(frozen=True)

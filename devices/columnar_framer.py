@@ -16,10 +16,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-
-from devices import framer_kernels as fk
-from devices.framer import _GAP_HISTORY, DEFAULT_INTERVAL_S, checked_period, known_intervals
-from estimator.records import FrameBatch, Report, SensorStatus, SourceItem, Watermark
+from trimouse.devices import framer_kernels as fk
+from trimouse.devices.framer import (
+    _GAP_HISTORY,
+    DEFAULT_INTERVAL_S,
+    checked_period,
+    known_intervals,
+)
+from trimouse.estimator.records import FrameBatch, Report, SensorStatus, SourceItem, Watermark
 
 _MAX_ABSENCES = 1024  # per sensor at a time: absences end and are dropped as frames pass
 _MAX_PENDING = 4096  # frames touched by reports and not yet emitted (a few in practice)

@@ -28,9 +28,8 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-
-from devices.motion import Scenario, TwistSegment
-from estimator.params import RobotParams
+from trimouse.devices.motion import Scenario, TwistSegment
+from trimouse.estimator.params import RobotParams
 
 SENSOR_SPEED_LIMIT_MM_S = 950.0
 

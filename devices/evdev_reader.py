@@ -66,9 +66,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from devices.source import SourceBase
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem, Watermark
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus, SourceItem, Watermark
 
 # --- linux/input.h, linux/input-event-codes.h -------------------------------------------
 EV_SYN = 0x00

@@ -43,8 +43,7 @@ import math
 from collections.abc import Iterable, Iterator
 
 import numpy as np
-
-from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
+from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
 
 DEFAULT_INTERVAL_S = 0.008  # until measured: the slowest common USB mouse (125 Hz, xHCI)
 _MIN_GAPS = 4  # gaps needed before the measured interval replaces the default

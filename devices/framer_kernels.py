@@ -20,8 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator import load_numba_numpy_support, numba_cache_usable
+from trimouse.estimator import load_numba_numpy_support, numba_cache_usable
 
 _CACHE = numba_cache_usable()
 
@@ -30,7 +29,7 @@ from numba import njit  # noqa: E402
 load_numba_numpy_support()  # no BLAS check: half a second of every start (estimator)
 
 # the streaming framer's constants (devices.framer), one source
-from devices.framer import (  # noqa: E402
+from trimouse.devices.framer import (  # noqa: E402
     _GAP_HISTORY,
     _GAP_PERCENTILE,
     _MAX_GAP_S,

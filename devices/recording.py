@@ -54,8 +54,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
-
-from devices.evdev_reader import (
+from trimouse.devices.evdev_reader import (
     CLOCK_MONOTONIC,
     EVENT_STRUCT,
     DeviceInfo,
@@ -63,9 +62,9 @@ from devices.evdev_reader import (
     SensorStats,
     TimeMerger,
 )
-from devices.source import SourceBase
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "trimouse"
@@ -521,7 +520,7 @@ class RecordingSource(SourceBase):
 def recording_to_csv(path: str | Path, out: str | Path) -> tuple[int, RecordingSource]:
     """Convert a recording to reports CSV (INTERFACES.md section 1), written atomically;
     status changes are kept as comment lines. Returns (rows, the source with its stats)."""
-    from devices.reports_csv import write_reports_csv
+    from trimouse.devices.reports_csv import write_reports_csv
 
     source = RecordingSource(path)
     comment = f"converted from {Path(path).name} (trimouse recording)"

@@ -23,10 +23,10 @@ import math
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from devices.source import SourceBase
-from estimator.atomic import atomic_write
-from estimator.errors import InputError, quoted
-from estimator.records import Report, SensorStatus, SourceItem
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.errors import InputError, quoted
+from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
 MAX_COUNT = 32767

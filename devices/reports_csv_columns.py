@@ -27,10 +27,15 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
-
-from devices.columnar_framer import ItemColumns
-from devices.reports_csv import MAX_COUNT, MAX_LEAP_S, STATUS_PREFIX, ReportsCsvSource, RowParser
-from estimator.errors import InputError
+from trimouse.devices.columnar_framer import ItemColumns
+from trimouse.devices.reports_csv import (
+    MAX_COUNT,
+    MAX_LEAP_S,
+    STATUS_PREFIX,
+    ReportsCsvSource,
+    RowParser,
+)
+from trimouse.estimator.errors import InputError
 
 CHUNK_BYTES = 2 << 20  # ~80,000 rows: the read's speed is flat from 1 MiB on (measured up to 4)
 _STATUS_BYTES = STATUS_PREFIX.encode()

@@ -51,9 +51,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from devices.source import SourceBase
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus, SourceItem
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 PROTOCOL_VERSION = 1
 MAX_COUNT = 32767

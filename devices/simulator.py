@@ -86,9 +86,8 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
-
-from devices.drives import DRIVES
-from devices.motion import (
+from trimouse.devices.drives import DRIVES
+from trimouse.devices.motion import (
     MotionConfig,
     MotionPlan,
     Scenario,
@@ -98,8 +97,8 @@ from devices.motion import (
     spin,
     translate,
 )
-from devices.source import SourceBase
-from estimator.params import (
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.params import (
     RobotParams,
     ThesisSensor,
     ThesisView,
@@ -107,7 +106,7 @@ from estimator.params import (
     nominal,
     to_thesis_view,
 )
-from estimator.records import N_SENSORS, PoseSample, Report, SensorStatus, SourceItem
+from trimouse.estimator.records import N_SENSORS, PoseSample, Report, SensorStatus, SourceItem
 
 # ----------------------------------------------------------------------------------------
 # Configuration: mice, surfaces, mounting, faults

@@ -13,8 +13,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
-from estimator.errors import InputError
-from estimator.records import SourceItem
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import SourceItem
 
 
 @runtime_checkable
@@ -45,8 +45,8 @@ class ReportSource(Protocol):
 
 def open_reports(path: str | Path) -> ReportSource:
     """A reports CSV or a native recording as a source, told apart by content (not suffix)."""
-    from devices.recording import RecordingSource, is_recording
-    from devices.reports_csv import ReportsCsvSource
+    from trimouse.devices.recording import RecordingSource, is_recording
+    from trimouse.devices.reports_csv import ReportsCsvSource
 
     path = Path(path)
     if not path.exists():

@@ -8,11 +8,11 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterable, Iterator
 
-from devices.columnar_framer import ColumnarFramer, ItemColumns
-from devices.reports_csv import ReportsCsvSource
-from devices.reports_csv_columns import read_columns
-from devices.source import ReportSource
-from estimator.records import FrameBatch, SourceItem
+from trimouse.devices.columnar_framer import ColumnarFramer, ItemColumns
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.devices.reports_csv_columns import read_columns
+from trimouse.devices.source import ReportSource
+from trimouse.estimator.records import FrameBatch, SourceItem
 
 ITEMS_PER_CHUNK = 65536
 

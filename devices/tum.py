@@ -12,10 +12,9 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
-
-from estimator.atomic import atomic_write
-from estimator.errors import InputError
-from estimator.records import PoseSample
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import PoseSample
 
 MM_PER_M = 1000.0
 

@@ -11,8 +11,7 @@ the first frame it cannot finish (``EV_*``), for the Python path to do that one.
 from __future__ import annotations
 
 import numpy as np
-
-from estimator._ekf_kernels import (  # numba's, after its cache dir is set
+from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is set
     _CACHE,
     ACCEPTED,
     O_HEALTH,
@@ -25,9 +24,9 @@ from estimator._ekf_kernels import (  # numba's, after its cache dir is set
     pose_row,
     twist_matrix_into,
 )
-from estimator._step_detector_kernels import close_chunk
-from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
-from estimator.state import S
+from trimouse.estimator._step_detector_kernels import close_chunk
+from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from trimouse.estimator.state import S
 
 EV_DONE = 0  # every frame done
 EV_PYTHON = 1  # a deferred frame's counts pending: the whole frame on the Python path

@@ -23,13 +23,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator import load_numba_numpy_support, numba_cache_usable
-from estimator.noise import INTERPOLATED as _INTERPOLATED
-from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
-from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
-from estimator.se2 import exp_jacobian_into
-from estimator.state import S
+from trimouse.estimator import load_numba_numpy_support, numba_cache_usable
+from trimouse.estimator.noise import INTERPOLATED as _INTERPOLATED
+from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from trimouse.estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
+from trimouse.estimator.se2 import exp_jacobian_into
+from trimouse.estimator.state import S
 
 _CACHE = numba_cache_usable()  # before numba is imported: it reads NUMBA_CACHE_DIR once
 

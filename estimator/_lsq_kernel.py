@@ -14,11 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator._ekf_kernels import _CACHE, _chol_inv, njit, pose_row, se2_step
-from estimator.noise import INTERPOLATED as _INTERPOLATED
-from estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
-from estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
+from trimouse.estimator._ekf_kernels import _CACHE, _chol_inv, njit, pose_row, se2_step
+from trimouse.estimator.noise import INTERPOLATED as _INTERPOLATED
+from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
+from trimouse.estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
 
 ACCEPTED, FALLBACK = 0, 1
 EV_DONE, EV_PYTHON = 0, 1

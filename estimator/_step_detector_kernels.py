@@ -7,15 +7,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator._ekf_kernels import (  # numba's, after its cache dir is set
+from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is set
     _CACHE,
     _chol_inv,
     calibration_into,
     njit,
     twist_matrix_into,
 )
-from estimator.state import S
+from trimouse.estimator.state import S
 
 _CAL, _RIP = S.calib.start, S.ripple.start
 

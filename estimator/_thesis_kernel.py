@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from estimator._ekf_kernels import _CACHE, njit  # numba's, after its cache dir is set
+from trimouse.estimator._ekf_kernels import _CACHE, njit  # numba's, after its cache dir is set
 
 EV_DONE, EV_PYTHON = 0, 1
 _HALF_PI = 0.5 * math.pi

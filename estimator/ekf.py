@@ -143,10 +143,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator import se2
-from estimator.config import EstimatorConfig
-from estimator.gate import (
+from trimouse.estimator import se2
+from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.gate import (
     DistanceGate,
     GateOutcome,
     ParityGate,
@@ -154,22 +153,22 @@ from estimator.gate import (
     pair_directions,
     parity_matrix,
 )
-from estimator.kinematics import Geometry
-from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
-from estimator.state import S
-from estimator.step_batch import StepBatch
+from trimouse.estimator.kinematics import Geometry
+from trimouse.estimator.methods import Decision, Gate, GateRecord, StepResult
+from trimouse.estimator.noise import FLOOR_COUNT2, PHASE_UNKNOWN_COUNT2, CountNoise
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
+from trimouse.estimator.state import S
+from trimouse.estimator.step_batch import StepBatch
 
 try:  # the per-frame kernels (estimator._ekf_kernels); without numba, the numpy path
-    from estimator import _ekf_kernels as _kern
-    from estimator import _step_detector_kernels as _step_kern
+    from trimouse.estimator import _ekf_kernels as _kern
+    from trimouse.estimator import _step_detector_kernels as _step_kern
 except ImportError:  # pragma: no cover - numba missing
     _kern = _step_kern = None
 
 HAVE_NUMBA = _kern is not None
-from estimator.ekf_batch import update_batch as _update_batch  # noqa: E402 - uses _STEP_BLOCK
+from trimouse.estimator.ekf_batch import update_batch as _update_batch  # noqa: E402 - uses _STEP_BLOCK
 
 _new_tuple = tuple.__new__
 _NO_DETAIL = GateRecord._field_defaults["detail"]

@@ -13,19 +13,18 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from estimator.methods import Decision, GateRecord
-from estimator.records import N_SENSORS, FrameBatch
-from estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
+from trimouse.estimator.methods import Decision, GateRecord
+from trimouse.estimator.records import N_SENSORS, FrameBatch
+from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:
-    from estimator import _ekf_batch_kernel as _bk
-    from estimator._ekf_kernels import C_THR3
+    from trimouse.estimator import _ekf_batch_kernel as _bk
+    from trimouse.estimator._ekf_kernels import C_THR3
 except ImportError:  # pragma: no cover - numba missing
     _bk = None
 
 if TYPE_CHECKING:
-    from estimator.ekf import EkfOdometry
+    from trimouse.estimator.ekf import EkfOdometry
 
 
 def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:

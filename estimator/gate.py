@@ -54,10 +54,9 @@ import numpy as np
 # chi2's inverse survival function, from scipy.special: scipy.stats's chi2.isf to the bit,
 # and an import of 0.3 s instead of 0.9 s on every command's start
 from scipy.special import chdtri
-
-from estimator.config import EstimatorConfig
-from estimator.methods import Decision, GateRecord
-from estimator.records import N_SENSORS
+from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.methods import Decision, GateRecord
+from trimouse.estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
 PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))

@@ -28,9 +28,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
 CALIB_PER_SENSOR = ("k_x", "k_y", "psi", "p_x", "p_y")

@@ -28,19 +28,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator import se2
-from estimator.ekf import exp_jacobian
-from estimator.gate import DistanceGate, ParityGate
-from estimator.kinematics import Geometry, twist_jacobian
-from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.noise import FLOOR_COUNT2, CountNoise
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
-from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_frame_by_frame
+from trimouse.estimator import se2
+from trimouse.estimator.ekf import exp_jacobian
+from trimouse.estimator.gate import DistanceGate, ParityGate
+from trimouse.estimator.kinematics import Geometry, twist_jacobian
+from trimouse.estimator.methods import Decision, Gate, GateRecord, StepResult
+from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
+from trimouse.estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:  # the compiled common frame; without numba, the numpy path
-    from estimator import _lsq_kernel as _lk
+    from trimouse.estimator import _lsq_kernel as _lk
 except ImportError:  # pragma: no cover - numba missing
     _lk = None
 

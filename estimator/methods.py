@@ -14,9 +14,8 @@ from types import MappingProxyType
 from typing import NamedTuple, Protocol
 
 import numpy as np
-
-from estimator.params import RobotParams
-from estimator.records import Frame, PoseSample
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import Frame, PoseSample
 
 
 class Method(enum.Enum):
@@ -106,14 +105,14 @@ def make_estimator(
     if gate is None:
         gate = default_gate(method)
     if method is Method.THESIS:
-        from estimator.thesis import ThesisOdometry
+        from trimouse.estimator.thesis import ThesisOdometry
 
         return ThesisOdometry(params, gate=gate, start_time_s=start_time_s)
     if method is Method.LSQ:
-        from estimator.lsq import LeastSquaresOdometry
+        from trimouse.estimator.lsq import LeastSquaresOdometry
 
         return LeastSquaresOdometry(params, gate=gate, start_time_s=start_time_s)
-    from estimator.ekf import EkfOdometry
+    from trimouse.estimator.ekf import EkfOdometry
 
     return EkfOdometry(
         params, gate=gate, self_calibration=self_calibration, start_time_s=start_time_s

@@ -53,8 +53,7 @@ i's axis a, all counts raw.
 from __future__ import annotations
 
 import numpy as np
-
-from estimator.config import EstimatorConfig
+from trimouse.estimator.config import EstimatorConfig
 
 FLOOR_COUNT2 = 1.0e-3
 PHASE_UNKNOWN_COUNT2 = 1.0 / 12.0  # variance of a sub-count remainder nothing pins: U(0, 1)

@@ -32,9 +32,8 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-
-from estimator.config import EstimatorConfig
-from estimator.records import N_SENSORS
+from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.records import N_SENSORS
 
 NOMINAL_ANGLE_RAD: tuple[float, float, float] = tuple(
     math.radians(90.0 + k * 120.0) for k in range(N_SENSORS)

@@ -13,11 +13,11 @@ import math
 from dataclasses import fields
 from pathlib import Path
 
-from estimator.atomic import atomic_write
-from estimator.config import EstimatorConfig
-from estimator.errors import InputError, parse_toml, quoted, read_text
-from estimator.params import RobotParams, SensorParams
-from estimator.records import N_SENSORS
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.errors import InputError, parse_toml, quoted, read_text
+from trimouse.estimator.params import RobotParams, SensorParams
+from trimouse.estimator.records import N_SENSORS
 
 _SENSOR_FLOATS = ("x_mm", "y_mm", "orientation_deg", "res_x_mm", "res_y_mm")
 _SENSOR_KEYS = frozenset(

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from estimator.records import N_SENSORS
+from trimouse.estimator.records import N_SENSORS
 
 _POSE = slice(0, 3)
 _TWIST = slice(3, 6)

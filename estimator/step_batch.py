@@ -15,9 +15,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from estimator.methods import Decision, FrameEstimator, GateRecord, StepResult
-from estimator.records import Frame, FrameBatch, PoseSample
+from trimouse.estimator.methods import Decision, FrameEstimator, GateRecord, StepResult
+from trimouse.estimator.records import Frame, FrameBatch, PoseSample
 
 DECISIONS = tuple(Decision)
 # what an accepted row's record details (StepBatch.accept_detail)

@@ -147,12 +147,11 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-
-from estimator.methods import Decision, Gate, GateRecord, StepResult
-from estimator.params import NOMINAL_ANGLE_RAD, RobotParams, ThesisView, to_thesis_view
-from estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
-from estimator.step_batch import StepBatch
-from estimator.thesis_batch import update_batch as _update_batch
+from trimouse.estimator.methods import Decision, Gate, GateRecord, StepResult
+from trimouse.estimator.params import NOMINAL_ANGLE_RAD, RobotParams, ThesisView, to_thesis_view
+from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
+from trimouse.estimator.step_batch import StepBatch
+from trimouse.estimator.thesis_batch import update_batch as _update_batch
 
 DISTANCE_TOLERANCE_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
 GATE_NAME = "distance"

@@ -9,18 +9,17 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from estimator.methods import Decision, Gate
-from estimator.records import N_SENSORS, FrameBatch
-from estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
+from trimouse.estimator.methods import Decision, Gate
+from trimouse.estimator.records import N_SENSORS, FrameBatch
+from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 
 try:
-    from estimator import _thesis_kernel as _tk
+    from trimouse.estimator import _thesis_kernel as _tk
 except ImportError:  # pragma: no cover - numba missing
     _tk = None
 
 if TYPE_CHECKING:
-    from estimator.thesis import ThesisOdometry
+    from trimouse.estimator.thesis import ThesisOdometry
 
 
 def update_batch(odo: ThesisOdometry, frames: FrameBatch, gate_name: str) -> StepBatch:

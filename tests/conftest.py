@@ -12,9 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from estimator.params import nominal
-from estimator.params_toml import save_params
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import save_params
 
 
 def run_trimouse(

@@ -12,11 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from estimator import se2
-from estimator.kinematics import Geometry, twist_jacobian
-from estimator.params import RobotParams, nominal
-from estimator.records import Frame
+from trimouse.estimator import se2
+from trimouse.estimator.kinematics import Geometry, twist_jacobian
+from trimouse.estimator.params import RobotParams, nominal
+from trimouse.estimator.records import Frame
 
 # make_run quantises at the frame edge itself (no framer interpolating between reports), so
 # each edge is off by U(0, 1): a frame's count is sqrt(2/12) rms, not the framer's 0.33.
@@ -139,7 +138,7 @@ def mouse_reports(
     cumulative motion is quantised to whole counts and reported at each poll where it
     changed. Returns (reports, fine_t, cumulative_counts).
     """
-    from estimator.records import Report
+    from trimouse.estimator.records import Report
 
     g = Geometry.from_params(params)
     hv = twist_jacobian(g)

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from devices.reports_csv import ReportsCsvSource
-from estimator.errors import InputError
-from estimator.params import nominal
-from estimator.params_toml import params_to_toml
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import params_to_toml
 
 GOOD_ROWS = "t,sensor,dx,dy\n0.001,1,3,-2\n0.002,2,0,1\n0.003,3,1,1\n"
 
@@ -175,8 +174,8 @@ def test_missing_log_and_missing_params_are_bad_input(tmp_path, nominal_params_f
 
 
 def test_status_changes_round_trip_through_the_csv(tmp_path):
-    from devices.reports_csv import write_reports_csv
-    from estimator.records import Report, SensorStatus
+    from trimouse.devices.reports_csv import write_reports_csv
+    from trimouse.estimator.records import Report, SensorStatus
 
     items = [
         Report(0.001, 1, 2, -3),

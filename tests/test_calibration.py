@@ -12,13 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from calibration import lsq
-from calibration.closed_form import calibrate_closed_form
-from calibration.manifest import load_manifest
-from calibration.simulated import TRUTH_FILE, with_wild_frames, write_calibration_set
-from estimator import se2
-from estimator.params_toml import load_params
+from trimouse.calibration import lsq
+from trimouse.calibration.closed_form import calibrate_closed_form
+from trimouse.calibration.manifest import load_manifest
+from trimouse.calibration.simulated import TRUTH_FILE, with_wild_frames, write_calibration_set
+from trimouse.estimator import se2
+from trimouse.estimator.params_toml import load_params
 
 SEEDS = (0, 1, 2)
 RES = [j for j, n in enumerate(lsq.PARAM_NAMES) if n.startswith("res")]

@@ -9,17 +9,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from trimouse.devices.columnar_framer import ColumnarFramer, ItemColumns
+from trimouse.devices.framer import Framer
+from trimouse.devices.reports_csv import ReportsCsvSource, write_reports_csv
+from trimouse.devices.reports_csv_columns import read_columns
+from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig, simulate
+from trimouse.devices.source import ListSource
+from trimouse.devices.tum import tum_line
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Decision, Gate, Method, default_gate
+from trimouse.estimator.records import FrameBatch, Report, SensorStatus
 
-from devices.columnar_framer import ColumnarFramer, ItemColumns
-from devices.framer import Framer
-from devices.reports_csv import ReportsCsvSource, write_reports_csv
-from devices.reports_csv_columns import read_columns
-from devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig, simulate
-from devices.source import ListSource
-from devices.tum import tum_line
-from estimator.errors import InputError
-from estimator.methods import Decision, Gate, Method, default_gate
-from estimator.records import FrameBatch, Report, SensorStatus
 from trimouse.pipeline import replay_steps, replay_to_files, stream_steps
 from trimouse.sidecars import COVARIANCE_HEADER
 

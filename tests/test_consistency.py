@@ -13,10 +13,9 @@ from __future__ import annotations
 import numpy as np
 from estimator_frames import EDGE_QUANTISED_RMS, make_run, robot
 from scipy.stats import chi2
-
-from estimator.ekf import EkfOdometry, observable_projector
-from estimator.params import RobotParams
-from estimator.state import S
+from trimouse.estimator.ekf import EkfOdometry, observable_projector
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.state import S
 
 N_RUNS = 30
 N_FRAMES = 1000

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-
-from devices.drives import DRIVES, SENSOR_SPEED_LIMIT_MM_S, capped
-from devices.motion import Scenario, TwistSegment, plan_twist_segments
-from devices.simulator import FaultKind, SimConfig, build_scenario, simulate
-from estimator.params import nominal
+from trimouse.devices.drives import DRIVES, SENSOR_SPEED_LIMIT_MM_S, capped
+from trimouse.devices.motion import Scenario, TwistSegment, plan_twist_segments
+from trimouse.devices.simulator import FaultKind, SimConfig, build_scenario, simulate
+from trimouse.estimator.params import nominal
 
 NOMINAL = nominal(60.0, 400.0)
 

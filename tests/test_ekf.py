@@ -10,13 +10,12 @@ import numpy as np
 import pytest
 from estimator_frames import make_run, robot, smooth_twists
 from scipy.stats import chi2
-
-from estimator import se2
-from estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
-from estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
-from estimator.methods import Decision, Gate, GateRecord, Method, make_estimator
-from estimator.records import Frame, PoseSample
-from estimator.state import S
+from trimouse.estimator import se2
+from trimouse.estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
+from trimouse.estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
+from trimouse.estimator.methods import Decision, Gate, GateRecord, Method, make_estimator
+from trimouse.estimator.records import Frame, PoseSample
+from trimouse.estimator.state import S
 
 
 def _run(seed: int = 1, n: int = 1500):
@@ -252,7 +251,7 @@ def test_numba_kernel_matches_numpy_path(self_cal: bool, gate: Gate) -> None:
 
 
 def test_without_numba_the_numpy_path_runs(monkeypatch: pytest.MonkeyPatch) -> None:
-    import estimator.ekf as ekf_mod
+    import trimouse.estimator.ekf as ekf_mod
 
     monkeypatch.setattr(ekf_mod, "_kern", None)
     monkeypatch.setattr(ekf_mod, "HAVE_NUMBA", False)

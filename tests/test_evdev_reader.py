@@ -13,8 +13,7 @@ import struct
 from pathlib import Path
 
 import pytest
-
-from devices.evdev_reader import (
+from trimouse.devices.evdev_reader import (
     EV_KEY,
     EV_REL,
     EV_SYN,
@@ -31,8 +30,8 @@ from devices.evdev_reader import (
     permission_message,
     resolve_mapping,
 )
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 
 REL_WHEEL = 0x08
 BTN_LEFT = 0x110
@@ -123,7 +122,7 @@ def test_merger_releases_in_time_order_up_to_the_watermark():
 
 
 def test_an_item_older_than_one_released_keeps_order_and_is_counted():
-    from devices.evdev_reader import SensorStats
+    from trimouse.devices.evdev_reader import SensorStats
 
     stats = {1: SensorStats(), 2: SensorStats()}
     m = TimeMerger(stats)

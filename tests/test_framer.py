@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 import pytest
-
-from devices.framer import Framer
-from estimator.records import Report, SensorStatus, Watermark
+from trimouse.devices.framer import Framer
+from trimouse.estimator.records import Report, SensorStatus, Watermark
 
 RATES_HZ = (125.0, 500.0, 1000.0)
 

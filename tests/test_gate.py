@@ -7,13 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from estimator_frames import EDGE_QUANTISED_RMS, make_run, mouse_reports, robot, smooth_twists
-
-from estimator.ekf import EkfOdometry
-from estimator.gate import DistanceGate, ParityGate
-from estimator.kinematics import Geometry, twist_jacobian
-from estimator.lsq import LeastSquaresOdometry
-from estimator.methods import Decision
-from estimator.params import RobotParams, SensorParams
+from trimouse.estimator.ekf import EkfOdometry
+from trimouse.estimator.gate import DistanceGate, ParityGate
+from trimouse.estimator.kinematics import Geometry, twist_jacobian
+from trimouse.estimator.lsq import LeastSquaresOdometry
+from trimouse.estimator.methods import Decision
+from trimouse.estimator.params import RobotParams, SensorParams
 
 
 def random_params(rng: np.random.Generator) -> RobotParams:
@@ -149,7 +148,7 @@ def test_chi2_law_on_constructed_fault_free_frames() -> None:
 def test_timing_of_mixed_mice_raises_no_false_alarms() -> None:
     # GIVEN 125 Hz, 500 Hz and 1 kHz mice with jitter, framed by the framer at 8 ms,
     # THEN the parity gate's false-alarm rate stays within 2x its probability.
-    from devices.framer import Framer
+    from trimouse.devices.framer import Framer
 
     p = robot()
     rng = np.random.default_rng(11)

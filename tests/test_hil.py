@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from devices.recording import RawBatch, RecordingReader, RecordingSource
-from estimator.records import Report, SensorStatus
+from trimouse.devices.recording import RawBatch, RecordingReader, RecordingSource
+from trimouse.estimator.records import Report, SensorStatus
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hil"))
 from rig import Rig, RigUnavailable, guest_python, missing_prerequisite  # noqa: E402

@@ -72,17 +72,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from trimouse.devices.recording import RecordingSource
+from trimouse.devices.simulator import (
+    MotionConfig,
+    Scenario,
+    SimConfig,
+    SimulationResult,
+    arc,
+    simulate,
+)
+from trimouse.devices.simulator import spin as sim_spin
+from trimouse.devices.simulator import translate as sim_translate
+from trimouse.devices.source import ListSource
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.methods import Method, default_gate
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.params_toml import save_params
+from trimouse.estimator.records import Report, SensorStatus
 
-from devices.recording import RecordingSource
-from devices.simulator import MotionConfig, Scenario, SimConfig, SimulationResult, arc, simulate
-from devices.simulator import spin as sim_spin
-from devices.simulator import translate as sim_translate
-from devices.source import ListSource
-from devices.tum import read_tum
-from estimator.methods import Method, default_gate
-from estimator.params import RobotParams
-from estimator.params_toml import save_params
-from estimator.records import Report, SensorStatus
 from trimouse.pipeline import replay_steps
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "hil"))
@@ -133,8 +140,8 @@ LAUNCH = (
 WARM = """
 import os, pickle, sys
 os.environ['NUMBA_CACHE_DIR'] = sys.argv[1]
-from devices.source import SourceBase
-from estimator.methods import Method, default_gate
+from trimouse.devices.source import SourceBase
+from trimouse.estimator.methods import Method, default_gate
 from trimouse.pipeline import stream_steps
 reports, params, method = pickle.load(open(sys.argv[2], 'rb'))
 class Source(SourceBase):

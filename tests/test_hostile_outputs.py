@@ -20,9 +20,8 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from estimator.params import nominal
-from estimator.params_toml import save_params
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import save_params
 
 ROWS = "t,sensor,dx,dy\n0.001,1,3,-2\n0.002,2,0,1\n0.003,3,1,1\n"
 HIL = Path(__file__).resolve().parent / "hil"

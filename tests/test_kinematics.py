@@ -8,9 +8,8 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from estimator import se2
-from estimator.kinematics import (
+from trimouse.estimator import se2
+from trimouse.estimator.kinematics import (
     Geometry,
     calibration_jacobian,
     counts_to_sensor_mm,
@@ -18,7 +17,7 @@ from estimator.kinematics import (
     sensor_mm_to_counts,
     twist_jacobian,
 )
-from estimator.params import (
+from trimouse.estimator.params import (
     RobotParams,
     SensorParams,
     ThesisSensor,

@@ -14,13 +14,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from trimouse.devices.simulator import (
+    FaultConfig,
+    Interval,
+    Scenario,
+    SimConfig,
+    arc,
+    simulate,
+    translate,
+)
+from trimouse.devices.simulator import spin as sim_spin
+from trimouse.devices.source import ListSource
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.methods import Decision, Method, default_gate
+from trimouse.estimator.records import Report, Watermark
 
-from devices.simulator import FaultConfig, Interval, Scenario, SimConfig, arc, simulate, translate
-from devices.simulator import spin as sim_spin
-from devices.source import ListSource
-from devices.tum import read_tum
-from estimator.methods import Decision, Method, default_gate
-from estimator.records import Report, Watermark
 from trimouse.live import LivePipeline, PacedSource
 from trimouse.pipeline import replay_steps
 

@@ -6,11 +6,10 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from calibration.manifest import load_manifest
-from estimator.errors import InputError
-from estimator.params import nominal
-from estimator.params_toml import save_params
+from trimouse.calibration.manifest import load_manifest
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import save_params
 
 GOOD = """params = "nominal.toml"
 

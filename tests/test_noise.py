@@ -8,14 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from estimator_frames import make_run, robot
-
-from devices.framer import frames_from_items
-from devices.simulator import SURFACES, SimConfig, simulate
-from estimator.errors import InputError
-from estimator.kinematics import Geometry
-from estimator.methods import Method, make_estimator
-from estimator.noise import CountNoise
-from estimator.params_toml import parse_params
+from trimouse.devices.framer import frames_from_items
+from trimouse.devices.simulator import SURFACES, SimConfig, simulate
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.kinematics import Geometry
+from trimouse.estimator.methods import Method, make_estimator
+from trimouse.estimator.noise import CountNoise
+from trimouse.estimator.params_toml import parse_params
 
 _NO_FLOOR = replace(SURFACES["flat"], height_std_frac=0.0, noise_mm2_per_mm=0.0)
 

@@ -8,11 +8,10 @@ from pathlib import Path
 import nbformat
 import pytest
 from nbclient import NotebookClient
-
-from devices.reports_csv import write_reports_csv
-from devices.simulator import SimConfig, simulate
-from devices.tum import write_tum
-from estimator.params_toml import save_params
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.devices.tum import write_tum
+from trimouse.estimator.params_toml import save_params
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 

@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from estimator import numba_cache_usable
+from trimouse.estimator import numba_cache_usable
 
 
 def test_read_only_package_and_home_fall_back_to_a_temporary_cache(tmp_path, monkeypatch):
@@ -49,8 +49,8 @@ def test_the_ekf_runs_with_a_read_only_home_and_cache_dir_unset(tmp_path):
     env["HOME"] = str(home)
     code = (
         "import numpy as np\n"
-        "from estimator.params import nominal\nfrom estimator.ekf import EkfOdometry\n"
-        "from estimator.records import Frame\n"
+        "from trimouse.estimator.params import nominal\nfrom estimator.ekf import EkfOdometry\n"
+        "from trimouse.estimator.records import Frame\n"
         "e = EkfOdometry(nominal(60, 400))\n"
         "r = e.update(Frame(0.0, 0.008, np.array([[3.0, 0], [1, 2], [0, 1]]), np.ones(3, bool)))\n"
         "print(r.pose.t_s)\n"

@@ -5,10 +5,13 @@ from __future__ import annotations
 import numpy as np
 from estimator_frames import make_run, robot, smooth_twists
 from scipy.linalg import subspace_angles
-
-from estimator.ekf import EkfOdometry, observable_projector, unobservable_calibration_directions
-from estimator.kinematics import Geometry, J, calibration_jacobian, twist_jacobian
-from estimator.state import S
+from trimouse.estimator.ekf import (
+    EkfOdometry,
+    observable_projector,
+    unobservable_calibration_directions,
+)
+from trimouse.estimator.kinematics import Geometry, J, calibration_jacobian, twist_jacobian
+from trimouse.estimator.state import S
 
 N_FRAMES = 40
 

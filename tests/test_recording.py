@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from devices.evdev_reader import (
+from trimouse.devices.evdev_reader import (
     EV_REL,
     EV_SYN,
     REL_X,
@@ -29,16 +28,16 @@ from devices.evdev_reader import (
     EventAccumulator,
     TimeMerger,
 )
-from devices.recording import (
+from trimouse.devices.recording import (
     RECORDED_EVENT,
     RecordingReader,
     RecordingSource,
     RecordingWriter,
     is_recording,
 )
-from devices.reports_csv import ReportsCsvSource
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
+from trimouse.devices.reports_csv import ReportsCsvSource
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 
 MAPPING = {1: "M3", 2: "M1", 3: "usb-0000:00:14.0-2/input0"}
 
@@ -191,7 +190,7 @@ def test_kill_9_of_a_writer_loses_at_most_0_2_s(tmp_path: Path):
     path = tmp_path / "killed.mcap"
     script = textwrap.dedent(f"""
         import struct, sys, time
-        from devices.recording import RecordingWriter, RECORDED_EVENT
+        from trimouse.devices.recording import RecordingWriter, RECORDED_EVENT
         w = RecordingWriter({str(path)!r})
         w.start({{1: "M1"}})
         print("ready", flush=True)

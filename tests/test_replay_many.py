@@ -7,10 +7,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from conftest import run_trimouse
-
-from devices.reports_csv import write_reports_csv
-from devices.simulator import SimConfig, simulate
-from estimator.params_toml import save_params
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.estimator.params_toml import save_params
 
 
 def _logs(tmp_path: Path, n: int) -> tuple[list[Path], Path]:

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from devices.simulator import FaultConfig, ResolutionStep, SimConfig
-from estimator.methods import Method
-from estimator.state import S
+from trimouse.devices.simulator import FaultConfig, ResolutionStep, SimConfig
+from trimouse.estimator.methods import Method
+from trimouse.estimator.state import S
 
 # the benchmarks' helpers, loaded by path (benchmarks/ on sys.path would shadow packages)
 _spec = importlib.util.spec_from_file_location(

@@ -7,10 +7,9 @@ import threading
 import time
 
 import pytest
-
-from devices.serial_source import SerialSource, checksum, format_line
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
+from trimouse.devices.serial_source import SerialSource, checksum, format_line
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 
 
 @pytest.fixture()

@@ -12,8 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from devices.simulator import (
+from trimouse.devices.simulator import (
     MOUNT_TYPICAL,
     SURFACES,
     FaultConfig,
@@ -34,10 +33,10 @@ from devices.simulator import (
     spin,
     translate,
 )
-from devices.source import ReportSource
-from estimator import kinematics
-from estimator.params import to_thesis_view
-from estimator.records import Report, SensorStatus
+from trimouse.devices.source import ReportSource
+from trimouse.estimator import kinematics
+from trimouse.estimator.params import to_thesis_view
+from trimouse.estimator.records import Report, SensorStatus
 
 MIXED = (125.0, 500.0, 1000.0)
 
@@ -478,9 +477,10 @@ def test_simulator_source_is_a_report_source() -> None:
 
 
 def test_simulate_command_writes_the_run_and_its_truth(tmp_path, capsys) -> None:
-    from devices.reports_csv import ReportsCsvSource
-    from devices.tum import read_tum
-    from estimator.params_toml import load_params
+    from trimouse.devices.reports_csv import ReportsCsvSource
+    from trimouse.devices.tum import read_tum
+    from trimouse.estimator.params_toml import load_params
+
     from trimouse.cli import main
 
     # GIVEN the command for sensor 1's calibration run, mixed mice on carpet, a burst

@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from estimator import se2
-from estimator.kinematics import Geometry, predicted_counts
-from estimator.methods import Decision, Gate, Method, make_estimator
-from estimator.params import (
+from trimouse.estimator import se2
+from trimouse.estimator.kinematics import Geometry, predicted_counts
+from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.params import (
     RobotParams,
     SensorParams,
     ThesisSensor,
@@ -25,8 +24,8 @@ from estimator.params import (
     nominal,
     to_thesis_view,
 )
-from estimator.records import Frame
-from estimator.thesis import (
+from trimouse.estimator.records import Frame
+from trimouse.estimator.thesis import (
     DISTANCE_PAIRS,
     ResolutionAxes,
     ThesisOdometry,

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-
-from calibration.umbmark import plot_umbmark, return_error, umbmark_from_errors
+from trimouse.calibration.umbmark import plot_umbmark, return_error, umbmark_from_errors
 
 
 def test_e_max_against_hand_calculation() -> None:
@@ -41,10 +40,10 @@ def test_plot_written(tmp_path: Path) -> None:
 
 
 def _small_square(out: Path, direction: int, seed: int) -> None:
-    from devices import simulator as sim
-    from devices.reports_csv import write_reports_csv
-    from devices.tum import write_tum
-    from estimator.params_toml import save_params
+    from trimouse.devices import simulator as sim
+    from trimouse.devices.reports_csv import write_reports_csv
+    from trimouse.devices.tum import write_tum
+    from trimouse.estimator.params_toml import save_params
 
     moves = []
     for _ in range(4):

@@ -21,10 +21,10 @@ from test_hil_motion import (
     slowed_params,
     slowed_reports,
 )
+from trimouse.devices.source import ListSource
+from trimouse.estimator.methods import default_gate
+from trimouse.estimator.records import Report, SensorStatus
 
-from devices.source import ListSource
-from estimator.methods import default_gate
-from estimator.records import Report, SensorStatus
 from trimouse.pipeline import replay_steps
 
 POLL_S = 0.008

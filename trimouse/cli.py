@@ -19,7 +19,7 @@ import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
-from estimator.errors import InputError, quoted
+from trimouse.estimator.errors import InputError, quoted
 from trimouse.interruption import exit_status, interrupted_status, raise_on_sigterm
 
 # Order is the order of `trimouse --help`.

@@ -15,9 +15,9 @@ import math
 import sys
 from pathlib import Path
 
-from estimator.atomic import atomic_write
-from estimator.params import RobotParams, to_thesis_view
-from estimator.params_toml import save_params
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.params import RobotParams, to_thesis_view
+from trimouse.estimator.params_toml import save_params
 from trimouse.output import check_output_directory, check_outputs
 
 NAME = "calibrate"
@@ -114,7 +114,7 @@ def _plot_residuals(result: object, path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calibration.manifest import load_manifest
+    from trimouse.calibration.manifest import load_manifest
 
     manifest = load_manifest(args.manifest)
     outputs = [("--out", args.out)]
@@ -127,14 +127,14 @@ def run(args: argparse.Namespace) -> int:
     _progress(f"{len(manifest.runs)} runs from {manifest.path}; method {args.method}")
     warnings: tuple[str, ...]
     if args.method == "thesis":
-        from calibration.closed_form import calibrate_closed_form
+        from trimouse.calibration.closed_form import calibrate_closed_form
 
         result = calibrate_closed_form(manifest)
         params = result.params
         warnings = result.warnings
         summary = "method: thesis closed form (eqs. 1-10); +- is the standard error over runs"
     else:
-        from calibration.lsq import calibrate_lsq
+        from trimouse.calibration.lsq import calibrate_lsq
 
         result = calibrate_lsq(
             manifest, loss=args.loss, frame_period_s=args.frame_period_s, progress=_progress

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from devices.recording import RecordingSource, is_recording
-from devices.reports_csv import write_reports_csv
-from estimator.errors import InputError
+from trimouse.devices.recording import RecordingSource, is_recording
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.estimator.errors import InputError
 from trimouse.output import check_outputs
 
 NAME = "convert"

@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.reports_csv import write_reports_csv
-from devices.simulator import SimConfig, simulate
-from devices.tum import read_tum, write_tum
-from estimator.atomic import atomic_write
-from estimator.methods import Method, default_gate
-from estimator.params_toml import save_params
+from trimouse.devices.reports_csv import write_reports_csv
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.devices.tum import read_tum, write_tum
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.methods import Method, default_gate
+from trimouse.estimator.params_toml import save_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import replay_to_files
 

@@ -19,9 +19,9 @@ import argparse
 import sys
 import threading
 
-from devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
-from estimator.errors import InputError
-from estimator.records import Report
+from trimouse.devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report
 from trimouse.output import atomic_write, check_outputs
 
 NAME = "identify"

@@ -20,11 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-from devices.evdev_reader import EvdevReader, list_mice, load_mapping
-from estimator.errors import InputError
-from estimator.methods import Gate, Method, StepResult, default_gate
-from estimator.params import nominal
-from estimator.params_toml import load_params
+from trimouse.devices.evdev_reader import EvdevReader, list_mice, load_mapping
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
+from trimouse.estimator.params import nominal
+from trimouse.estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource
 from trimouse.output import check_outputs
 
@@ -136,14 +136,14 @@ class _Plotter:
         if self.interactive:
             self.plt.pause(0.001)
         else:
-            from estimator.atomic import atomic_write
+            from trimouse.estimator.atomic import atomic_write
 
             with atomic_write(self.target, "wb") as handle:
                 self.fig.savefig(handle, format="png", dpi=90)
 
 
 def _simulated_source(scenario: str):
-    from devices.simulator import SimConfig, simulate
+    from trimouse.devices.simulator import SimConfig, simulate
 
     result = simulate(scenario, SimConfig.for_surface("flat"), seed=1)
     return PacedSource(result.reports), result.true_params
@@ -184,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     else:
-        from devices.recording import RecordingWriter
+        from trimouse.devices.recording import RecordingWriter
 
         params = params or nominal(60.0, 400.0)
         mapping = load_mapping(args.mapping) if args.mapping else None

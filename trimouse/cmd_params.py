@@ -6,9 +6,9 @@ import argparse
 import math
 import sys
 
-from estimator.config import describe_settings
-from estimator.params import nominal, to_thesis_view
-from estimator.params_toml import load_params, params_to_toml, save_params
+from trimouse.estimator.config import describe_settings
+from trimouse.estimator.params import nominal, to_thesis_view
+from trimouse.estimator.params_toml import load_params, params_to_toml, save_params
 from trimouse.output import check_outputs
 
 NAME = "params"

@@ -16,10 +16,10 @@ import signal
 import sys
 from types import FrameType
 
-from devices.evdev_reader import EvdevReader, load_mapping
-from devices.recording import RecordingWriter
-from estimator.errors import InputError
-from estimator.records import Report, SensorStatus
+from trimouse.devices.evdev_reader import EvdevReader, load_mapping
+from trimouse.devices.recording import RecordingWriter
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.records import Report, SensorStatus
 from trimouse.output import check_outputs
 
 NAME = "record"

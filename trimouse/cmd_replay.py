@@ -13,9 +13,9 @@ import math
 import sys
 from pathlib import Path
 
-from estimator.methods import Gate, Method, default_gate
-from estimator.params import RobotParams
-from estimator.params_toml import load_params
+from trimouse.estimator.methods import Gate, Method, default_gate
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.params_toml import load_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.work_pool import map_in_processes

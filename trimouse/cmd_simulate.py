@@ -22,7 +22,7 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-from devices.simulator import (
+from trimouse.devices.simulator import (
     SURFACES,
     FaultConfig,
     Interval,
@@ -32,7 +32,7 @@ from devices.simulator import (
     scenario_names,
     simulate,
 )
-from estimator.errors import InputError
+from trimouse.estimator.errors import InputError
 from trimouse.output import check_output_directory, check_outputs
 
 NAME = "simulate"
@@ -136,7 +136,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     """The :class:`SimConfig` the flags describe (flag > default)."""
     config = SimConfig.for_surface(args.surface, robot_seed=args.robot_seed)
     if args.params is not None:
-        from estimator.params_toml import load_params
+        from trimouse.estimator.params_toml import load_params
 
         config = replace(config, nominal=load_params(args.params))
     motion = config.motion
@@ -182,9 +182,9 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def write_result(out_dir: Path, result: SimulationResult) -> None:
     """Write the run's files into ``out_dir`` (each whole or not at all)."""
-    from devices.reports_csv import write_reports_csv
-    from devices.tum import write_tum
-    from estimator.params_toml import save_params
+    from trimouse.devices.reports_csv import write_reports_csv
+    from trimouse.devices.tum import write_tum
+    from trimouse.estimator.params_toml import save_params
     from trimouse.output import atomic_write
 
     header = (f"trimouse simulate {result.scenario.name} surface={result.config.surface.name} "
@@ -232,7 +232,7 @@ RESULT_FILES = ("reports.csv", "truth.tum", "params.toml", "params_nominal.toml"
 def _check_files(args: argparse.Namespace) -> None:
     check_output_directory("--out", args.out)
     if args.scenario == CALIBRATION:
-        from calibration.simulated import MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE
+        from trimouse.calibration.simulated import MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE
 
         names: tuple[str, ...] = (MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE)
     else:
@@ -247,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario == CALIBRATION:
         # Hook for the calibration-set simulation (owned by calibration/).
         try:
-            module = importlib.import_module("calibration.simulate")
+            module = importlib.import_module("trimouse.calibration.simulate")
         except ModuleNotFoundError as err:
             if err.name not in ("calibration.simulate", "calibration"):
                 raise

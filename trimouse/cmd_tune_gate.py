@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.source import open_reports
-from devices.tum import read_tum
-from estimator.atomic import atomic_write
-from estimator.errors import InputError
-from estimator.methods import Decision, Gate, Method
-from estimator.params_toml import load_params
+from trimouse.devices.source import open_reports
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Decision, Gate, Method
+from trimouse.estimator.params_toml import load_params
 from trimouse.output import check_outputs
 from trimouse.pipeline import replay_steps
 

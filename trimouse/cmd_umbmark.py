@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.umbmark import UmbRun, format_umbmark, plot_umbmark, return_error, umbmark
-from devices.tum import read_tum
-from estimator.errors import InputError
-from estimator.methods import Gate, Method
-from estimator.params_toml import load_params
-from estimator.se2 import between
+from trimouse.calibration.umbmark import UmbRun, format_umbmark, plot_umbmark, return_error, umbmark
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.errors import InputError
+from trimouse.estimator.methods import Gate, Method
+from trimouse.estimator.params_toml import load_params
+from trimouse.estimator.se2 import between
 from trimouse.output import check_outputs
 
 NAME = "umbmark"
@@ -55,7 +55,7 @@ def _locate(run: str) -> tuple[Path, Path | None]:
 
 
 def _end_pose(reports: Path, params: object, method: Method, gate: Gate) -> np.ndarray:
-    from devices.source import open_reports
+    from trimouse.devices.source import open_reports
     from trimouse.pipeline import replay_steps
 
     last = None

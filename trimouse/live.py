@@ -27,12 +27,12 @@ from typing import IO
 
 import numpy as np
 
-from devices.source import ReportSource, SourceBase
-from devices.tum import tum_line
-from estimator.atomic import atomic_write
-from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
-from estimator.params import RobotParams
-from estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
+from trimouse.devices.source import ReportSource, SourceBase
+from trimouse.devices.tum import tum_line
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
 from trimouse.pipeline import make_framer
 
 _END = object()

@@ -22,8 +22,8 @@ import stat
 from collections.abc import Sequence
 from pathlib import Path
 
-from estimator.atomic import atomic_write
-from estimator.errors import InputError, quoted
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.errors import InputError, quoted
 
 __all__ = ["atomic_write", "check_output_directory", "check_outputs"]
 

@@ -17,15 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.columnar_framer import ColumnarFramer
-from devices.framer import Framer
-from devices.source import ReportSource, open_reports
-from devices.source_columns import frame_batches
-from estimator.atomic import atomic_write
-from estimator.methods import Decision, Gate, Method, StepResult, make_estimator
-from estimator.params import RobotParams
-from estimator.records import FrameBatch, PoseSample
-from estimator.step_batch import DECISION_CODE, DECISIONS, StepBatch, run_batch
+from trimouse.devices.columnar_framer import ColumnarFramer
+from trimouse.devices.framer import Framer
+from trimouse.devices.source import ReportSource, open_reports
+from trimouse.devices.source_columns import frame_batches
+from trimouse.estimator.atomic import atomic_write
+from trimouse.estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import FrameBatch, PoseSample
+from trimouse.estimator.step_batch import DECISION_CODE, DECISIONS, StepBatch, run_batch
 from trimouse.sidecars import (
     COVARIANCE_HEADER,
     write_covariance_rows,

@@ -8,9 +8,9 @@ from typing import TextIO
 
 import numpy as np
 
-from devices.tum import tum_rows
-from estimator.methods import Decision
-from estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch
+from trimouse.devices.tum import tum_rows
+from trimouse.estimator.methods import Decision
+from trimouse.estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch
 
 COVARIANCE_HEADER = "t,xx_mm2,xy_mm2,xphi_mm_rad,yy_mm2,yphi_mm_rad,phiphi_rad2\n"
 _COVARIANCE_ROW = "%.9f," + ",".join(["%.9g"] * 6) + "\n"

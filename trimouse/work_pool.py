@@ -15,7 +15,7 @@ from typing import TypeVar
 
 from tqdm import tqdm
 
-from estimator.atomic import interruptions_deferred
+from trimouse.estimator.atomic import interruptions_deferred
 from trimouse.interruption import Terminated, exit_status
 
 T = TypeVar("T")

@@ -34,7 +34,7 @@ import tty
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from devices.evdev_reader import (  # noqa: E402
+from trimouse.devices.evdev_reader import (  # noqa: E402
     EV_REL,
     EVENT_STRUCT,
     can_grab_all,
