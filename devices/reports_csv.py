@@ -29,7 +29,7 @@ from pathlib import Path
 
 from trimouse.devices.source import SourceBase
 from trimouse.estimator.atomic import atomic_write
-from trimouse.estimator.errors import InputError
+from trimouse.estimator.errors import InputError, quoted
 from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
@@ -39,19 +39,11 @@ _INTEGER = re.compile(r"[+-]?[0-9]+", re.ASCII)
 # Python's float syntax without its underscores, its words and other scripts' digits
 _DECIMAL = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?", re.ASCII)
 _NOT_FINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.ASCII | re.IGNORECASE)
-_QUOTED = 80  # characters of a bad field quoted in a message
-
-
-def _quoted(text: str) -> str:
-    shown = repr(text)
-    return shown if len(shown) <= _QUOTED else shown[: _QUOTED - 3] + "..."
-
-
 def _parse_int(text: str, path: Path, line: int, field: str) -> int:
     stripped = text.strip()
     if not _INTEGER.fullmatch(stripped):
         raise InputError(
-            path, f"not an integer count: {_quoted(stripped)}", line=line, field=field
+            path, f"not an integer count: {quoted(stripped)}", line=line, field=field
         )
     value = int(stripped)
     if abs(value) > MAX_COUNT:
@@ -65,7 +57,7 @@ def parse_time(text: str, path: Path, line: int) -> float:
     if _NOT_FINITE.fullmatch(stripped):
         raise InputError(path, f"time must be finite, got {stripped}", line=line, field="t")
     if not _DECIMAL.fullmatch(stripped):
-        raise InputError(path, f"not a number: {_quoted(stripped)}", line=line, field="t")
+        raise InputError(path, f"not a number: {quoted(stripped)}", line=line, field="t")
     t = float(stripped)
     if not abs(t) <= MAX_TIME_S:
         raise InputError(
@@ -113,7 +105,7 @@ def _parse_status(line: str, path: Path, line_number: int) -> SensorStatus:
         or not _INTEGER.fullmatch(dropped_text)
     ):
         raise InputError(
-            path, f"bad status comment {_quoted(line)}", line=line_number, field="status"
+            path, f"bad status comment {quoted(line)}", line=line_number, field="status"
         )
     t, sensor, dropped = float(t_text), int(fields["sensor"]), int(dropped_text)
     connected = fields["connected"] == "1"
@@ -175,7 +167,7 @@ class RowParser:
         if missing:
             raise InputError(
                 self.path,
-                f"header lacks column(s) {', '.join(missing)} (found: {line!r})",
+                f"header lacks column(s) {', '.join(missing)} (found: {quoted(line)})",
                 line=line_number,
                 field="header",
             )
@@ -216,7 +208,7 @@ class RowParser:
         if sensor_text not in ("1", "2", "3"):
             raise InputError(
                 path,
-                f"sensor must be 1, 2 or 3, got {sensor_text!r}",
+                f"sensor must be 1, 2 or 3, got {quoted(sensor_text)}",
                 line=line_number,
                 field="sensor",
             )

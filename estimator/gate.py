@@ -50,6 +50,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+# chi2's inverse survival function, from scipy.special: scipy.stats's chi2.isf to the bit,
+# and an import of 0.3 s instead of 0.9 s on every command's start
 from trimouse.estimator.chi2 import chi2_upper_quantile
 from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.methods import Decision, GateRecord

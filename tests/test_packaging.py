@@ -73,9 +73,16 @@ def test_the_application_imports_the_library_by_its_installed_names() -> None:
 def installed_wheel(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(the wheel pip builds from this checkout, a folder it is installed into, no deps)."""
     out = tmp_path_factory.mktemp("wheel")
+    source = out / "source"  # a copy: pip builds in the tree it is given (build/, egg-info)
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, source / name)
+    for folder in ("estimator", "devices", "calibration", "trimouse"):
+        shutil.copytree(REPO / folder, source / folder,
+                        ignore=shutil.ignore_patterns("__pycache__"))
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(out),
-         str(REPO)],
+         str(source)],
         check=True,
         capture_output=True,
     )

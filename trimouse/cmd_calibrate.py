@@ -22,6 +22,7 @@ from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.params import RobotParams, to_thesis_view
 from trimouse.estimator.params_toml import params_to_toml, parse_params, save_params
+from trimouse.output import check_output_directory, check_outputs
 from trimouse.progress import bar
 
 NAME = "calibrate"
@@ -124,6 +125,13 @@ def run(args: argparse.Namespace) -> int:
     from trimouse.calibration.manifest import load_manifest
 
     manifest = load_manifest(args.manifest)
+    outputs = [("--out", args.out)]
+    if args.report:
+        check_output_directory("--report", args.report)
+        outputs += [("--report", Path(args.report) / n) for n in ("report.txt", "residuals.png")]
+    inputs = [("MANIFEST", args.manifest), ("the manifest's params", manifest.params_path)]
+    inputs += [(f"run {run.name}", run.file) for run in manifest.runs]
+    check_outputs(outputs, inputs)
     _progress(f"{len(manifest.runs)} runs from {manifest.path}; method {args.method}")
     warnings: tuple[str, ...]
     if args.method == "thesis":

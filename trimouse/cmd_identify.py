@@ -23,7 +23,7 @@ from trimouse import options
 from trimouse.devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report
-from trimouse.output import atomic_write
+from trimouse.output import atomic_write, check_outputs
 
 NAME = "identify"
 HELP = "move each mouse in turn to assign sensors 1-3; writes a mapping TOML"
@@ -54,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs([("--out", args.out)])
     mice = list_mice()
     if len(mice) < args.sensors:
         raise InputError(

@@ -32,6 +32,7 @@ from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
 from trimouse.estimator.params import nominal
 from trimouse.estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource, SimulatedMice
+from trimouse.output import check_outputs
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
@@ -164,6 +165,11 @@ def _simulated_source(scenario: str, tap: object | None):
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs(
+        [("--out", args.out), ("--record", args.record), ("--plot", args.plot),
+         ("--bag", args.bag)],
+        [("--params", args.params), ("--mapping", args.mapping)],
+    )
     params = load_params(args.params) if args.params else None
     method = Method(args.method)
     gate = Gate(args.gate) if args.gate else default_gate(method)

@@ -10,6 +10,7 @@ from trimouse import options
 from trimouse.estimator.config import describe_settings, setting_range
 from trimouse.estimator.params import nominal, to_thesis_view
 from trimouse.estimator.params_toml import load_params, params_to_toml, save_params
+from trimouse.output import check_outputs
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"
@@ -47,6 +48,7 @@ def settings_markdown() -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.params_command == "nominal":
+        check_outputs([("--out", args.out)])
         params = nominal(args.radius_mm, args.cpi, flip_y=not args.no_flip_y, name=args.name,
                          with_std=not args.no_std)
         comment = f"nominal: radius {args.radius_mm} mm, {args.cpi} CPI (trimouse params nominal)"

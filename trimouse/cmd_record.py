@@ -20,6 +20,7 @@ from trimouse.devices.evdev_reader import EvdevReader, load_mapping
 from trimouse.devices.recording import RecordingWriter
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report, SensorStatus
+from trimouse.output import check_outputs
 
 NAME = "record"
 HELP = "record the mice to a native recording (MCAP), every raw event"
@@ -55,6 +56,7 @@ def _stop_on_signals(reader: EvdevReader) -> dict[int, object]:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs([("--out", args.out)], [("--mapping", args.mapping)])
     mapping = load_mapping(args.mapping) if args.mapping else None
     if mapping is not None and args.device:
         raise InputError(None, "give either --mapping or --device, not both", field="--device")

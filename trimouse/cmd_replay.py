@@ -19,6 +19,7 @@ from trimouse.estimator.config import format_range
 from trimouse.estimator.methods import Gate, Method, default_gate
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
+from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.progress import LogTimeBar
 from trimouse.trajectory_plot import plot_format, plot_paths
@@ -108,6 +109,10 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(plan, str):
         print(f"trimouse replay: {plan}", file=sys.stderr)
         return 2
+    _check_files(args, plan)
+    for d in (args.out, args.gate_log, args.covariance) if len(plan) > 1 else ():
+        if d is not None:
+            Path(d).mkdir(parents=True, exist_ok=True)
     job = _Job(params, method, gate, not args.no_self_calibration)
     if len(plan) == 1:  # one log: a bar over its seconds
         with LogTimeBar("replay", plan[0][0]) as bar:
@@ -119,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
     limit = params.estimator.max_sensor_speed_mm_s
     for (log, *_), summary in zip(plan, summaries, strict=True):
         prefix = f"{log}: " if len(plan) > 1 else ""
+        if summary.truncated:
+            print(f"trimouse replay: warning: {log}: recording cut short (no footer); "
+                  "replayed up to its last complete record", file=sys.stderr)
         print(prefix + _describe(summary), file=sys.stderr)
         for line in implausible_lines(summary, limit):
             print(f"trimouse replay: {prefix}{line}", file=sys.stderr)
@@ -135,6 +143,22 @@ def run(args: argparse.Namespace) -> int:
 # A log whose motion falls in this many frames or fewer (a frame period as long as the
 # log) gives a path of one or two poses: said on stderr, not refused (a short log is valid)
 FEW_FRAMES = 2
+def _check_files(args: argparse.Namespace, plan: list[Files]) -> None:
+    """No output may name an input or another output (see trimouse.output)."""
+    inputs = [("LOG", log) for log in args.log] + [("--params", args.params)]
+    if len(plan) > 1:
+        for flag in ("--out", "--gate-log", "--covariance"):
+            d = getattr(args, flag[2:].replace("-", "_"))
+            if d is not None:
+                check_output_directory(flag, d)
+    outputs = [
+        (flag, path)
+        for _, *files in plan
+        for flag, path in zip(("--out", "--gate-log", "--covariance"), files, strict=True)
+    ]
+    if args.plot is not None:
+        outputs.append(("--plot", args.plot))
+    check_outputs(outputs, inputs)
 
 
 Files = tuple[str, str, str | None, str | None]  # log, TUM, gate log, covariance
@@ -148,13 +172,9 @@ def _plan(args: argparse.Namespace) -> list[Files] | str:
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         return f"several logs named {', '.join(twice)}: their outputs would collide"
-    dirs = [args.out, args.gate_log, args.covariance]
-    for d in dirs:
+    for d in (args.out, args.gate_log, args.covariance):
         if d is not None and Path(d).exists() and not Path(d).is_dir():
             return f"{d}: not a directory (several logs write one file each into it)"
-    for d in dirs:
-        if d is not None:
-            Path(d).mkdir(parents=True, exist_ok=True)
     return [
         (
             log,

@@ -35,6 +35,7 @@ from trimouse.devices.simulator import (
     simulate,
 )
 from trimouse.estimator.errors import InputError
+from trimouse.output import check_output_directory, check_outputs
 
 NAME = "simulate"
 HELP = "simulate a three-mouse robot run: reports.csv, truth.tum, params.toml"
@@ -204,11 +205,25 @@ def write_result(out_dir: Path, result: SimulationResult) -> None:
         handle.write("\n")
 
 
+RESULT_FILES = ("reports.csv", "truth.tum", "params.toml", "params_nominal.toml",
+                "simulation.json")
+
+
+def _check_files(args: argparse.Namespace) -> None:
+    check_output_directory("--out", args.out)
+    if args.scenario == CALIBRATION:
+        from trimouse.calibration.simulated import MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE
+
+        names: tuple[str, ...] = (MANIFEST_FILE, NOMINAL_FILE, TRUTH_FILE)
+    else:
+        names = RESULT_FILES
+    check_outputs([("--out", Path(args.out) / n) for n in names], [("--params", args.params)])
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_files(args)
     config = config_from_args(args)
     out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise _bad("--out", f"{out_dir} exists and is not a directory")
     if args.scenario == CALIBRATION:
         from trimouse.calibration.simulate import simulate_calibration
 

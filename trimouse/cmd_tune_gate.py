@@ -29,6 +29,7 @@ from trimouse.estimator.config import setting_range
 from trimouse.estimator.errors import InputError, read_text
 from trimouse.estimator.methods import Decision, Gate, Method
 from trimouse.estimator.params_toml import load_params
+from trimouse.output import check_outputs
 from trimouse.pipeline import replay_steps
 from trimouse.progress import bar
 
@@ -134,6 +135,11 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     probabilities = sorted(args.pfa)
     truth_path = Path(args.truth) if args.truth else log.parent / "truth.tum"
+    check_outputs(
+        [("--csv", args.csv)],
+        [("LOG", log), ("--params", args.params), ("--truth", truth_path),
+         ("simulation.json beside LOG", log.parent / "simulation.json")],
+    )
     truth = read_tum(truth_path) if truth_path.exists() else None
     rows = []
     with bar("tune-gate", total=len(probabilities), unit="setting") as progress:

@@ -23,6 +23,7 @@ from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.se2 import between
+from trimouse.output import check_outputs
 from trimouse.progress import bar
 
 NAME = "umbmark"
@@ -73,10 +74,15 @@ def run(args: argparse.Namespace) -> int:
         gate = Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
     else:
         gate = Gate(args.gate)
+    located = [_locate(run_arg) for run_arg in args.runs]
+    inputs = [("--params", args.params)]
+    for run_arg, (reports, truth_path) in zip(args.runs, located, strict=True):
+        inputs += [(f"RUN {run_arg}", reports), (f"RUN {run_arg}'s truth", truth_path)]
+    check_outputs([("--plot", args.plot)], inputs)
     runs = []
     progress = bar("umbmark", total=len(args.runs), unit="run")
     for k, run_arg in enumerate(args.runs, 1):
-        reports, truth_path = _locate(run_arg)
+        reports, truth_path = located[k - 1]
         progress.write(f"trimouse umbmark: run {k}/{len(args.runs)}: {reports}", file=sys.stderr)
         try:
             est = _end_pose(reports, params, method, gate)

@@ -17,12 +17,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 from trimouse.estimator.config import format_range, setting_error
+from trimouse.estimator.errors import quoted
 
 # what a user types for a number: sign, digits, one point, an exponent (Python's float
 # syntax without its underscores, "inf" and "nan")
 _DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?", re.ASCII)
 _INTEGER = re.compile(r"[+-]?\d+", re.ASCII)
-MAX_QUOTED = 80  # characters of a bad value quoted in a message
 
 # Ranges shared by several commands (low, high, unit)
 RATE_HZ = (1.0, 20000.0, "Hz")  # a mouse's poll rate: USB's 1 kHz, 8 kHz gaming mice x 2.5
@@ -32,12 +32,6 @@ SEED = (0, 2**32 - 1, "")
 # cost grows with the frames (16 runs of the simulated set: 8 s and 0.2 GB at 0.1 s frames,
 # 15 s and 0.4 GB at 0.01 s, over 4 minutes and 1 GB at 0.001 s); its default is 0.1 s
 CALIBRATION_FRAME_S = (0.01, 1.0, "s")
-
-
-def quoted(text: str) -> str:
-    """``text`` as a message quotes it: repr, cut to about :data:`MAX_QUOTED` characters."""
-    shown = repr(text)
-    return shown if len(shown) <= MAX_QUOTED else shown[: MAX_QUOTED - 3] + "..."
 
 
 def _range_text(low: float, high: float, unit: str) -> str:

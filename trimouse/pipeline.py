@@ -65,6 +65,7 @@ class ReplaySummary:
     implausible_frames: int = 0
     implausible_by_sensor: list[int] = field(default_factory=lambda: [0, 0, 0])
     implausible_coasted: int = 0
+    truncated: bool = False  # a recording cut short (no footer): read to its last record
 
 
 def stream_steps(
@@ -229,8 +230,9 @@ def _replay_to_files(
         covs = stack.enter_context(atomic_write(covariance_out)) if covariance_out else None
         if covs is not None:
             covs.write(COVARIANCE_HEADER)
+        source = open_reports(log)
         batches = replay_batches(
-            open_reports(log),
+            source,
             params,
             method,
             gate,
@@ -245,3 +247,4 @@ def _replay_to_files(
                 write_covariance_rows(covs, steps.t_s, steps.cov)
             if on_chunk is not None and len(steps):
                 on_chunk(float(steps.t_s[-1]))
+        summary.truncated = bool(getattr(source, "truncated", False))

@@ -4,13 +4,19 @@ the benchmarks' drives. One job runs in this process, without a pool."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from types import FrameType
 from typing import TypeVar
 
 from tqdm import tqdm
+
+from trimouse.estimator.atomic import interruptions_deferred
+from trimouse.interruption import Terminated, exit_status
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -45,15 +51,71 @@ def map_in_processes(
                 out.append(fn(job))
                 bar.update()
             return out
-        with ProcessPoolExecutor(workers) as pool:
-            futures = [pool.submit(fn, job) for job in jobs]
-            pending = set(futures)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                bar.update(len(done))
-                for future in done:
-                    if future.exception() is not None:
-                        for other in pending:
-                            other.cancel()
-                        raise future.exception()  # type: ignore[misc]
+        with ProcessPoolExecutor(workers, initializer=_worker_signals) as pool:
+            futures: list = []
+            pending: set = set()
+            try:
+                with interruptions_deferred():  # the workers start with them held
+                    futures = [pool.submit(_Interruptible(fn), job) for job in jobs]
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                    bar.update(len(done))
+                    for future in done:
+                        if future.exception() is not None:
+                            for other in pending:
+                                other.cancel()
+                            raise future.exception()  # type: ignore[misc]
+            except KeyboardInterrupt:
+                # the workers may not have had the signal (SIGTERM to this process
+                # alone): each removes its temporaries and exits
+                for other in futures:
+                    other.cancel()
+                for child in multiprocessing.active_children():
+                    child.terminate()
+                raise
             return [f.result() for f in futures]
+
+
+_job_running = False
+_worker_received: list[int] = []
+
+
+def _worker_signals() -> None:
+    """A worker's handlers, set before the signals held since its fork are let through
+    (the parent's handler it inherited would print a traceback)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _worker_interrupted)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _worker_interrupted(signum: int, frame: FrameType | None) -> None:
+    """In a job: an exception, so its writers clean up; between jobs: exit at once."""
+    if not _job_running:
+        os._exit(128 + signum)
+    _worker_received.append(signum)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+class _Interruptible:
+    """A job in a worker process: interrupted, it cleans up and the worker exits with
+    the signal's status (the pool's loop would otherwise report the exception as the
+    job's result and take the next job)."""
+
+    def __init__(self, fn: Callable) -> None:
+        self.fn = fn
+
+    def __call__(self, job: object) -> object:
+        global _job_running
+        _job_running = True
+        try:
+            return self.fn(job)
+        except KeyboardInterrupt as err:
+            os._exit(exit_status(err))
+        except BaseException:
+            if _worker_received:  # an interruption turned into another error
+                os._exit(128 + _worker_received[0])
+            raise
+        finally:
+            _job_running = False
+_worker_received: list[int] = []
