@@ -119,7 +119,7 @@ def test_recording_converted_onto_itself_is_kept(tmp_path):
 
 def test_dev_null_is_a_sink_and_stays_a_device(files):
     result = run_trimouse("replay", files["log"], "--params", files["params"], "--method",
-                          "thesis", "--out", "/dev/null", "--gate-log", "/dev/null",
+                          "ekf", "--out", "/dev/null", "--gate-log", "/dev/null",
                           "--covariance", "/dev/null")
     assert result.returncode == 0, result.stderr
     assert stat.S_ISCHR(os.stat("/dev/null").st_mode)

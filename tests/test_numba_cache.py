@@ -10,7 +10,8 @@ from trimouse.estimator import numba_cache_usable
 
 
 def test_read_only_package_and_home_fall_back_to_a_temporary_cache(tmp_path, monkeypatch):
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "")  # restored at the end: the function sets it
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
     package = tmp_path / "site" / "estimator"
     home = tmp_path / "home"
     package.mkdir(parents=True)
@@ -28,13 +29,15 @@ def test_read_only_package_and_home_fall_back_to_a_temporary_cache(tmp_path, mon
 
 
 def test_writable_package_needs_no_fallback(tmp_path, monkeypatch):
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "")  # restored at the end: the function sets it
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
     assert numba_cache_usable(str(tmp_path), str(tmp_path))
     assert "NUMBA_CACHE_DIR" not in os.environ
 
 
 def test_nothing_writable_says_so(tmp_path, monkeypatch):
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "")  # restored at the end: the function sets it
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
     monkeypatch.setattr(os, "access", lambda path, mode: False)
     monkeypatch.setattr("tempfile.gettempdir", lambda: str(tmp_path / "missing" / "deeper"))
     (tmp_path / "missing").write_text("a file, not a folder")
