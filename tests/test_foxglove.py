@@ -146,7 +146,8 @@ def test_the_recording_replays_to_the_live_estimate(recorded: Path) -> None:
 
 
 def test_the_shipped_layout_plots_fields_the_recording_has(contents: tuple) -> None:
-    layout = json.loads((files("trimouse.devices") / "foxglove" / "trimouse-layout.json").read_text())
+    layout_file = files("trimouse.devices") / "foxglove" / "trimouse-layout.json"
+    layout = json.loads(layout_file.read_text())
     _, channels, decoded = contents
     panels = layout["configById"]
 
