@@ -1,10 +1,18 @@
-"""``trimouse tune-gate LOG --params P``: choose the parity gate's false-alarm probability.
+"""``trimouse tune-gate LOG... --params P``: choose the parity gate's false-alarm probability.
 
-Replays the log once per candidate probability and prints, for each: the alarm rate per
-moving frame, isolations per sensor, coasting frames, and, when the truth is known, the
-end error and the ATE. Truth is known when ``--truth TRAJ.tum`` is given or a ``truth.tum``
-stands beside the log; fault intervals (to score detection and false alarms separately)
-come from a ``simulation.json`` beside the log (written by ``trimouse simulate``).
+Sweeps the probabilities over the logs and prints, for each (summed over the logs): the
+alarm rate per moving frame, isolations per sensor, coasting frames, and, where the logs
+are labelled, the detection rate on faulty frames, the isolation accuracy (the right
+sensor named), the false-alarm rate on fault-free frames, and, where the truth is known,
+the ATE and the mean end error; then the thesis's +-0.5 mm distance rule on the same logs,
+and the recommended probability with the rule that chose it.
+
+Truth is known when ``--truth TRAJ.tum`` is given (one log) or a ``truth.tum`` stands
+beside each log; fault intervals come from a ``simulation.json`` beside the log (written
+by ``trimouse simulate``). The replays are shared between probabilities where that is
+exact (:mod:`trimouse.gate_sweep`); the ``replayed`` column says on how many logs a
+probability needed its own replay. The logs are spread over the cores (``--jobs``) or a
+Dask cluster (``--scheduler``).
 
 On fault-free data the alarm rate should match the probability asked for (the statistic
 is chi-squared with 3 degrees of freedom); a rate far above it says the noise model is too
@@ -14,37 +22,31 @@ optimistic for this floor (raise ``proportional_noise``-like settings) or timing
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from dataclasses import replace
+import sys
 from pathlib import Path
 
-import numpy as np
-
 from trimouse import options
-from trimouse.devices.source import open_reports
-from trimouse.devices.tum import read_tum
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.config import setting_range
-from trimouse.estimator.errors import InputError, read_text
-from trimouse.estimator.methods import Decision, Gate, Method
+from trimouse.estimator.methods import Gate
 from trimouse.estimator.params_toml import load_params
-from trimouse.pipeline import replay_steps
-from trimouse.progress import bar
+from trimouse.gate_sweep import COUNTS, ReplayJob, Score, distance_gate, recommend, sweep
+from trimouse.work_pool import SchedulerError, open_pool
 
 NAME = "tune-gate"
-HELP = "sweep the parity gate's false-alarm probability over a log and score each setting"
+HELP = "sweep the parity gate's false-alarm probability over labelled logs and score each"
 DEFAULT_PROBABILITIES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("log", metavar="LOG", help="reports CSV or recording")
+    parser.add_argument("logs", nargs="+", metavar="LOG", help="reports CSVs or recordings")
     parser.add_argument("--params", required=True, metavar="P.toml")
     parser.add_argument(
         "--truth",
         type=options.existing_file,
         metavar="TRAJ.tum",
-        help="true trajectory (default: truth.tum beside LOG)",
+        help="true trajectory of a single LOG (default: truth.tum beside each LOG)",
     )
     low, high = setting_range("gate_false_alarm_prob")
     parser.add_argument(
@@ -56,119 +58,107 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--method", choices=["ekf", "lsq"], default="ekf")
     parser.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+    parser.add_argument("--plot", type=options.one_line_text(), metavar="PREFIX",
+                        help="write the ROC curve and the error against the probability: "
+                             "PREFIX_roc.png/.svg, PREFIX_error.png/.svg")  # fmt: skip
+    choose = parser.add_argument_group("recommendation")
+    choose.add_argument("--min-detection", type=options.number(0.0, 1.0), default=0.99,
+                        metavar="FRACTION",
+                        help="detection rate on faulty frames to keep (default 0.99)")
+    choose.add_argument("--fa-margin", type=options.number(1.0, 1000.0), default=1.5,
+                        metavar="X",
+                        help="false-alarm rate allowed, in times the probability "
+                             "(default 1.5)")
+    where = parser.add_argument_group("where the replays run")
+    where.add_argument("--jobs", type=options.integer(1, 1024), metavar="N",
+                       help="processes (default: the cores)")
+    where.add_argument("--scheduler", type=options.one_line_text(), metavar="ADDRESS",
+                       help="a Dask scheduler (tcp://host:8786) to run the replays on "
+                            "(pip install 'trimouse[dask]'); the logs and parameters "
+                            "must be at the same paths on its workers")  # fmt: skip
 
 
-def _faulty_mask_fn(log: Path):
-    meta_path = log.parent / "simulation.json"
-    if not meta_path.exists():
-        return None
-    text = read_text(meta_path)
-    try:
-        faults = [
-            (int(f["sensor"]), float(f["t_start_s"]), float(f["t_end_s"]))
-            for f in json.loads(text)["faults"]
-            if f["kind"] != "resolution_step"
-        ]
-    except (ValueError, TypeError, KeyError, AttributeError) as err:
-        raise InputError(meta_path, f"not a simulation.json's faults ({type(err).__name__})",
-                         field="faults") from None  # fmt: skip
-
-    def faulty(t0: float, t1: float) -> int | None:
-        for sensor, a, b in faults:
-            if a < t1 and t0 < b:
-                return sensor
-        return None
-
-    return faulty
-
-
-def score(log: Path, params, method: Method, pfa: float, truth: np.ndarray | None) -> dict:
-    tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=pfa))
-    faulty = _faulty_mask_fn(log)
-    row = {
-        "pfa": pfa,
-        "moving": 0,
-        "alarms": 0,
-        "isolated": [0, 0, 0],
-        "coast": 0,
-        "fault_frames": 0,
-        "detected": 0,
-        "named": 0,
-        "clean_frames": 0,
-        "false_alarms": 0,
-    }
-    poses = []
-    for step in replay_steps(open_reports(log), tuned, method, Gate.PARITY):
-        poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
-        record = step.gate
-        if record is None or record.decision is Decision.IDLE:
-            continue
-        row["moving"] += 1
-        alarm = record.decision in (Decision.ISOLATE, Decision.COAST)
-        row["alarms"] += alarm
-        if record.decision is Decision.ISOLATE and record.sensor:
-            row["isolated"][record.sensor - 1] += 1
-        row["coast"] += record.decision is Decision.COAST
-        if faulty is not None:
-            frame_t1 = record.t_s
-            bad = faulty(frame_t1 - tuned.estimator.frame_period_s, frame_t1)
-            if bad is None:
-                row["clean_frames"] += 1
-                row["false_alarms"] += alarm
-            else:
-                row["fault_frames"] += 1
-                row["detected"] += alarm
-                row["named"] += record.sensor == bad
-    if truth is not None and poses:
-        est = np.array(poses)
-        x = np.interp(est[:, 0], truth[:, 0], truth[:, 1])
-        y = np.interp(est[:, 0], truth[:, 0], truth[:, 2])
-        err = np.hypot(est[:, 1] - x, est[:, 2] - y)
-        row["ate_mm"] = float(np.sqrt(np.mean(err**2)))
-        row["end_error_mm"] = float(err[-1])
-    return row
+def _refuse(message: str) -> int:
+    print(f"trimouse tune-gate: {message}", file=sys.stderr)
+    return 2
 
 
 def run(args: argparse.Namespace) -> int:
-    log = Path(args.log)
-    params = load_params(args.params)
-    probabilities = sorted(args.pfa)
-    truth_path = Path(args.truth) if args.truth else log.parent / "truth.tum"
-    truth = read_tum(truth_path) if truth_path.exists() else None
-    rows = []
-    with bar("tune-gate", total=len(probabilities), unit="setting") as progress:
-        for p in probabilities:
-            rows.append(score(log, params, Method(args.method), p, truth))
-            progress.update()
-    has_faults = any(r["fault_frames"] for r in rows) or any(r["clean_frames"] for r in rows)
-    header = f"{'pfa':>8} {'alarm rate':>10} {'isolated 1/2/3':>16} {'coast':>6}"
-    if has_faults:
-        header += f" {'detected':>9} {'named':>7} {'false alarm':>11}"
-    if truth is not None:
-        header += f" {'ATE mm':>8} {'end mm':>8}"
-    print(header)
-    for r in rows:
-        line = (
-            f"{r['pfa']:8.0e} {r['alarms'] / max(r['moving'], 1):10.2e} "
-            f"{'/'.join(map(str, r['isolated'])):>16} {r['coast']:6d}"
-        )
-        if has_faults:
-            det = r["detected"] / r["fault_frames"] if r["fault_frames"] else math.nan
-            named = r["named"] / r["detected"] if r["detected"] else math.nan
-            fa = r["false_alarms"] / r["clean_frames"] if r["clean_frames"] else math.nan
-            line += f" {det:9.3f} {named:7.3f} {fa:11.2e}"
-        if truth is not None:
-            line += f" {r['ate_mm']:8.2f} {r['end_error_mm']:8.2f}"
-        print(line)
+    logs = [Path(log) for log in args.logs]
+    for log in logs:
+        if not log.is_file():
+            return _refuse(f"{log}: no such file")
+    if args.truth and len(logs) > 1:
+        return _refuse("--truth: one trajectory for several logs (put a truth.tum beside each)")
+    # refused here, once, rather than in every worker; its own probability: the distance rule's
+    own_pfa = load_params(args.params).estimator.gate_false_alarm_prob
+    params = str(Path(args.params).resolve())
+    jobs = []
+    for log in logs:
+        truth = Path(args.truth) if args.truth else log.parent / "truth.tum"
+        jobs.append(ReplayJob(str(log.resolve()), params, args.method, Gate.PARITY.value, own_pfa,
+                              str(truth.resolve()) if truth.exists() else None))  # fmt: skip
+    try:
+        with open_pool(args.jobs, args.scheduler) as pool:
+            result = sweep(jobs, args.pfa, pool)
+            distance = distance_gate(jobs, pool)
+    except SchedulerError as err:
+        return _refuse(f"--scheduler: {err}")
+    rows = result.rows
+    best, reason = recommend(rows, args.fa_margin, args.min_detection)
+    labelled = any(r.counts["fault_frames"] or r.counts["clean_frames"] for r in rows)
+    has_truth = any(r.has_truth for r in rows)
+    _print_table(rows, distance, labelled, has_truth, len(jobs))
+    print(f"replays: {result.replays} of {len(rows) * len(jobs)} (probabilities x logs) for "
+          f"the parity gate, the others exact from one of them; {len(jobs)} for the distance "
+          "rule")  # fmt: skip
+    for p, where in sorted(result.disagreements.items()):
+        first = ", ".join(f"{log} at tested frame {frame}" for log, frame in where)
+        print(f"  {p:g}: re-run, its decisions differ from the shared replays ({first})")
+    print(f"recommended: gate_false_alarm_prob = {best.pfa:g}: {reason}")
     if args.csv:
-        keys = [k for k in rows[0] if k != "isolated"]
-        with atomic_write(args.csv) as handle:
-            handle.write(",".join(keys + ["isolated_1", "isolated_2", "isolated_3"]) + "\n")
-            for r in rows:
-                handle.write(
-                    ",".join(str(r[k]) for k in keys)
-                    + ","
-                    + ",".join(map(str, r["isolated"]))
-                    + "\n"
-                )
+        _write_csv(args.csv, rows, has_truth)
+    if args.plot:
+        from trimouse.gate_sweep_plot import plot_sweep
+
+        plot_sweep(args.plot, rows, distance, best)
     return 0
+
+
+def _line(label: str, r: Score, labelled: bool, has_truth: bool, n_logs: int) -> str:
+    line = (
+        f"{label:>8} {r.rate('alarms', 'moving'):10.2e} "
+        f"{'/'.join(map(str, r.isolated)):>16} {r.counts['coast']:6d}"
+    )
+    if labelled:
+        line += f" {r.detection:9.3f} {r.isolation:7.3f} {r.false_alarm:11.2e}"
+    if has_truth:
+        line += f" {r.ate_mm:8.2f} {r.end_error_mm:8.2f}"
+    return line + f" {r.replayed_logs:>4d}/{n_logs}"
+
+
+def _print_table(rows: list[Score], distance: Score, labelled: bool, has_truth: bool,
+                 n_logs: int) -> None:  # fmt: skip
+    header = f"{'pfa':>8} {'alarm rate':>10} {'isolated 1/2/3':>16} {'coast':>6}"
+    if labelled:
+        header += f" {'detected':>9} {'named':>7} {'false alarm':>11}"
+    if has_truth:
+        header += f" {'ATE mm':>8} {'end mm':>8}"
+    print(header + "  replayed")
+    for r in rows:
+        print(_line(f"{r.pfa:8.0e}", r, labelled, has_truth, n_logs))
+    print(_line("±0.5 mm", distance, labelled, has_truth, n_logs) + "  (the thesis's rule)")
+
+
+def _write_csv(path: str, rows: list[Score], has_truth: bool) -> None:
+    """One row per probability (the distance rule is on the table and the plot only)."""
+    keys = ["pfa", *COUNTS] + (["ate_mm", "end_error_mm"] if has_truth else [])
+    extra = ["isolated_1", "isolated_2", "isolated_3", "replayed_logs"]
+    with atomic_write(path) as handle:
+        handle.write(",".join(keys + extra) + "\n")
+        for r in rows:
+            cells = [str(r.pfa)] + [str(r.counts[k]) for k in COUNTS]
+            if has_truth:
+                cells += ["" if math.isnan(v) else repr(v) for v in (r.ate_mm, r.end_error_mm)]
+            cells += [str(n) for n in r.isolated] + [str(r.replayed_logs)]
+            handle.write(",".join(cells) + "\n")

@@ -1,14 +1,19 @@
 """Independent jobs (one log each, one simulated drive each) spread over the machine's
 cores in processes, with a progress bar: several logs in one ``trimouse replay``, and
-the benchmarks' drives. One job runs in this process, without a pool."""
+the benchmarks' drives. One job runs in this process, without a pool.
+
+:func:`open_pool` gives the same ``map`` either on this machine's cores or on a Dask
+cluster (``dask.distributed``, the optional ``dask`` extra) at a scheduler's address, so
+a command's jobs take one code path wherever they run."""
 
 from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
-from typing import TypeVar
+from contextlib import contextmanager
+from typing import Protocol, TypeVar
 
 from tqdm import tqdm
 
@@ -57,3 +62,74 @@ def map_in_processes(
                             other.cancel()
                         raise future.exception()  # type: ignore[misc]
             return [f.result() for f in futures]
+
+
+class Pool(Protocol):
+    """Where a command's jobs run: ``map`` is ``[fn(job) for job in jobs]`` in order."""
+
+    def map(self, fn: Callable[[T], R], jobs: Sequence[T], *, desc: str = "",
+            unit: str = "job") -> list[R]: ...  # fmt: skip
+
+
+class LocalPool:
+    """Up to ``workers`` processes on this machine (default: the available cores)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers
+
+    def map(self, fn: Callable[[T], R], jobs: Sequence[T], *, desc: str = "",
+            unit: str = "job") -> list[R]:  # fmt: skip
+        return map_in_processes(fn, jobs, workers=self.workers, desc=desc, unit=unit)
+
+
+class DaskPool:
+    """The workers of a Dask cluster through a ``dask.distributed.Client``. ``fn`` and the
+    jobs are pickled to the workers, so they need trimouse installed (the same version)
+    and the logs at the same paths (a shared file system)."""
+
+    def __init__(self, client: object) -> None:
+        self.client = client
+
+    def map(self, fn: Callable[[T], R], jobs: Sequence[T], *, desc: str = "",
+            unit: str = "job") -> list[R]:  # fmt: skip
+        from dask.distributed import as_completed
+
+        if not jobs:
+            return []
+        # pure=False: a job is run even when an equal one ran before (the logs may change)
+        futures = self.client.map(fn, list(jobs), pure=False)  # type: ignore[attr-defined]
+        with tqdm(total=len(jobs), desc=desc, unit=unit, disable=None, file=sys.stderr) as bar:
+            for future in as_completed(futures):
+                if future.status == "error":
+                    for other in futures:
+                        other.cancel()
+                    raise future.exception()
+                bar.update()
+        return self.client.gather(futures)  # type: ignore[attr-defined]
+
+
+class SchedulerError(Exception):
+    """The Dask scheduler cannot be used (dask missing, or no scheduler at the address)."""
+
+
+@contextmanager
+def open_pool(workers: int | None = None, scheduler: str | None = None) -> Iterator[Pool]:
+    """A :class:`LocalPool` of ``workers``, or with ``scheduler`` (an address such as
+    ``tcp://host:8786``) a :class:`DaskPool` on that cluster, closed on exit."""
+    if scheduler is None:
+        yield LocalPool(workers)
+        return
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise SchedulerError(
+            "dask.distributed is not installed (pip install 'trimouse[dask]')"
+        ) from None
+    try:
+        client = Client(scheduler, timeout=5)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise SchedulerError(f"no Dask scheduler at {scheduler} ({err})") from None
+    try:
+        yield DaskPool(client)
+    finally:
+        client.close()

@@ -1,0 +1,301 @@
+"""The parity gate's false-alarm probability swept over labelled logs, with as few
+replays as the exact answer allows.
+
+A frame's parity statistic depends on the estimate before it, so on the gate's earlier
+decisions, but not on the threshold itself: two probabilities give the same replay up to
+the first frame whose statistic falls between their two thresholds. So one replay (the
+reference, at the smallest probability: the highest threshold) records every tested
+frame's statistic, and every probability whose accept/alarm decision agrees with it on
+every frame has exactly that replay's results. A probability that disagrees somewhere is
+replayed (the smallest such one per log and round), and its replay is then a reference
+for the others in turn. Only the pass/alarm test depends on the probability: what an
+alarm does (isolate a sensor or coast) depends on ``gate_isolation_prob``, not swept.
+
+Scores per frame (a moving frame: one the gate tested or screened): an alarm is an
+isolation or a coast; a frame is faulty when it overlaps a fault interval of the
+``simulation.json`` beside the log (its resolution steps excepted: not a gate fault).
+Pose error against ``truth.tum`` beside the log (or the truth given for a single log).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from trimouse.devices.source import open_reports
+from trimouse.devices.tum import read_tum
+from trimouse.estimator.chi2 import chi2_upper_quantile
+from trimouse.estimator.errors import InputError, read_text
+from trimouse.estimator.methods import Decision, Gate, Method
+from trimouse.estimator.params_toml import load_params
+from trimouse.pipeline import replay_steps
+from trimouse.work_pool import Pool
+
+COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
+          "false_alarms")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ReplayJob:
+    """One replay of one log with one gate setting (picklable: runs in a worker)."""
+
+    log: str
+    params: str
+    method: str
+    gate: str
+    pfa: float
+    truth: str | None
+
+
+@dataclass
+class Score:
+    """What one setting gave on one log, or summed over logs."""
+
+    pfa: float
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COUNTS, 0))
+    isolated: list[int] = field(default_factory=lambda: [0, 0, 0])
+    squared_error_mm2: float = 0.0  # sum over the poses
+    poses: int = 0
+    end_errors_mm: list[float] = field(default_factory=list)
+    replayed_logs: int = 0  # logs this setting was replayed on (the others: exact from another)
+    has_truth: bool = False
+
+    def add(self, other: Score) -> None:
+        for key in COUNTS:
+            self.counts[key] += other.counts[key]
+        self.isolated = [a + b for a, b in zip(self.isolated, other.isolated, strict=True)]
+        self.squared_error_mm2 += other.squared_error_mm2
+        self.poses += other.poses
+        self.end_errors_mm += other.end_errors_mm
+        self.replayed_logs += other.replayed_logs
+        self.has_truth = self.has_truth or other.has_truth
+
+    def rate(self, numerator: str, denominator: str) -> float:
+        d = self.counts[denominator]
+        return self.counts[numerator] / d if d else math.nan
+
+    @property
+    def detection(self) -> float:
+        return self.rate("detected", "fault_frames")
+
+    @property
+    def false_alarm(self) -> float:
+        """Alarms per fault-free moving frame (per moving frame when nothing is labelled)."""
+        if self.counts["fault_frames"] or self.counts["clean_frames"]:
+            return self.rate("false_alarms", "clean_frames")
+        return self.rate("alarms", "moving")
+
+    @property
+    def isolation(self) -> float:
+        return self.rate("named", "detected")
+
+    @property
+    def ate_mm(self) -> float:
+        return math.sqrt(self.squared_error_mm2 / self.poses) if self.poses else math.nan
+
+    @property
+    def end_error_mm(self) -> float:
+        return float(np.mean(self.end_errors_mm)) if self.end_errors_mm else math.nan
+
+
+@dataclass
+class Replay:
+    """One replay's score and, per tested frame, the statistic and threshold it met."""
+
+    job: ReplayJob
+    score: Score
+    statistic: np.ndarray
+    threshold: np.ndarray
+
+
+def fault_labels(log: Path) -> Callable[[float, float], int | None] | None:
+    """The sensor at fault over (t0, t1) s per the ``simulation.json`` beside ``log``
+    (None when there is none)."""
+    meta_path = log.parent / "simulation.json"
+    if not meta_path.exists():
+        return None
+    text = read_text(meta_path)
+    try:
+        faults = [
+            (int(f["sensor"]), float(f["t_start_s"]), float(f["t_end_s"]))
+            for f in json.loads(text)["faults"]
+            if f["kind"] != "resolution_step"
+        ]
+    except (ValueError, TypeError, KeyError, AttributeError) as err:
+        raise InputError(meta_path, f"not a simulation.json's faults ({type(err).__name__})",
+                         field="faults") from None  # fmt: skip
+
+    def faulty(t0: float, t1: float) -> int | None:
+        for sensor, a, b in faults:
+            if a < t1 and t0 < b:
+                return sensor
+        return None
+
+    return faulty
+
+
+def replay(job: ReplayJob) -> Replay:
+    """Replay ``job.log`` with the job's setting and score it (a worker's job)."""
+    log = Path(job.log)
+    params = load_params(job.params)
+    tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=job.pfa))
+    faulty = fault_labels(log)
+    truth = read_tum(job.truth) if job.truth is not None else None
+    score = Score(job.pfa, replayed_logs=1, has_truth=truth is not None)
+    counts = score.counts
+    poses, statistics, thresholds = [], [], []
+    period = tuned.estimator.frame_period_s
+    for step in replay_steps(open_reports(log), tuned, Method(job.method), Gate(job.gate)):
+        poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
+        record = step.gate
+        if record is None or record.decision is Decision.IDLE:
+            continue
+        counts["moving"] += 1
+        statistics.append(record.statistic)
+        thresholds.append(record.threshold)
+        alarm = record.decision in (Decision.ISOLATE, Decision.COAST)
+        counts["alarms"] += alarm
+        if record.decision is Decision.ISOLATE and record.sensor:
+            score.isolated[record.sensor - 1] += 1
+        counts["coast"] += record.decision is Decision.COAST
+        if faulty is not None:
+            bad = faulty(record.t_s - period, record.t_s)
+            if bad is None:
+                counts["clean_frames"] += 1
+                counts["false_alarms"] += alarm
+            else:
+                counts["fault_frames"] += 1
+                counts["detected"] += alarm
+                counts["named"] += record.sensor == bad
+    if truth is not None and poses:
+        est = np.array(poses)
+        x = np.interp(est[:, 0], truth[:, 0], truth[:, 1])
+        y = np.interp(est[:, 0], truth[:, 0], truth[:, 2])
+        err = np.hypot(est[:, 1] - x, est[:, 2] - y)
+        score.squared_error_mm2 = float(np.sum(err**2))
+        score.poses = len(err)
+        score.end_errors_mm = [float(err[-1])]
+    return Replay(job, score, np.array(statistics, float), np.array(thresholds, float))
+
+
+def first_disagreement(run: Replay, pfa: float) -> int | None:
+    """The first tested frame (0-based) of ``run`` where a gate at ``pfa`` decides
+    otherwise (pass against alarm), or None: then ``pfa``'s replay is ``run`` exactly.
+    A frame's threshold is the chi-squared quantile of 3 degrees of freedom (three
+    sensors) or 1 (two); which one is read from the threshold the frame met."""
+    thr = run.threshold
+    tested = np.isfinite(thr) & np.isfinite(run.statistic)
+    three = np.isclose(thr, chi2_upper_quantile(3, run.job.pfa), rtol=1e-12, atol=0.0)
+    one = np.isclose(thr, chi2_upper_quantile(1, run.job.pfa), rtol=1e-12, atol=0.0)
+    if np.any(tested & ~three & ~one):
+        raise ValueError(f"{run.job.log}: a threshold of no known test")
+    own = np.where(three, chi2_upper_quantile(3, pfa), chi2_upper_quantile(1, pfa))
+    differs = tested & ((run.statistic > thr) != (run.statistic > own))
+    hits = np.flatnonzero(differs)
+    return int(hits[0]) if hits.size else None
+
+
+@dataclass
+class Sweep:
+    """The sweep's scores summed over the logs, in the probabilities' order."""
+
+    rows: list[Score]
+    replays: int  # parity replays run, over all logs and settings
+    disagreements: dict[float, list[tuple[str, int]]]  # pfa: (log, first frame) re-run
+
+
+def sweep(jobs: Sequence[ReplayJob], probabilities: Sequence[float], pool: Pool,
+          desc: str = "tune-gate") -> Sweep:  # fmt: skip
+    """Score every probability on every log of ``jobs`` (their ``pfa`` unused), replaying
+    only where no earlier replay is exactly that probability's."""
+    probabilities = sorted(probabilities)
+    runs: list[list[Replay]] = [[] for _ in jobs]
+    found: list[dict[float, Score]] = [{} for _ in jobs]
+    disagreements: dict[float, list[tuple[str, int]]] = {}
+    pending = [(i, probabilities[0]) for i in range(len(jobs))]
+    replays = 0
+    label = desc
+    while pending:
+        results = pool.map(replay, [replace(jobs[i], pfa=p) for i, p in pending],
+                           desc=label, unit="log")  # fmt: skip
+        replays += len(results)
+        label = f"{desc} (re-runs)"
+        for (index, _), result in zip(pending, results, strict=True):
+            runs[index].append(result)
+            found[index][result.job.pfa] = result.score
+        pending = []
+        for index, job in enumerate(jobs):
+            for p in probabilities:
+                if p in found[index]:
+                    continue
+                first = None
+                for run in runs[index]:
+                    frame = first_disagreement(run, p)
+                    if frame is None:
+                        exact = replace(run.score, pfa=p, replayed_logs=0)
+                        found[index][p] = exact
+                        break
+                    first = frame if first is None else max(first, frame)
+                else:
+                    disagreements.setdefault(p, []).append((job.log, first))
+                    pending.append((index, p))
+                    break  # one re-run per log and round: it may be the next ones' reference
+    rows = []
+    for p in probabilities:
+        total = Score(p)
+        for index in range(len(jobs)):
+            total.add(found[index][p])
+        rows.append(total)
+    return Sweep(rows, replays, disagreements)
+
+
+def distance_gate(jobs: Sequence[ReplayJob], pool: Pool, desc: str = "tune-gate") -> Score:
+    """The thesis's +-0.5 mm distance rule in place of the parity gate, summed over logs."""
+    results = pool.map(replay, [replace(job, gate=Gate.DISTANCE.value) for job in jobs],
+                       desc=f"{desc} (distance gate)", unit="log")  # fmt: skip
+    total = Score(math.nan)
+    for result in results:
+        total.add(result.score)
+    return total
+
+
+def recommend(rows: Sequence[Score], margin: float, min_detection: float
+              ) -> tuple[Score, str]:  # fmt: skip
+    """The recommended setting and why. The rule: the largest probability whose
+    false-alarm rate on fault-free frames is at most ``margin`` times the probability (the
+    chi-squared model holds there) and whose detection rate is at least
+    ``min_detection``; else the calibrated one that detects most; else, when none is
+    calibrated, the one with the fewest false alarms."""
+    calibrated = [r for r in rows if not (r.false_alarm > margin * r.pfa)]
+    labelled = any(r.counts["fault_frames"] for r in rows)
+    if calibrated and labelled:
+        detecting = [r for r in calibrated if r.detection >= min_detection]
+        if detecting:
+            best = max(detecting, key=lambda r: r.pfa)
+            return best, (
+                f"the largest probability whose false-alarm rate ({best.false_alarm:.2e}) "
+                f"is within {margin:g}x its target while detection ({best.detection:.3f}) "
+                f"stays >= {min_detection:g}"
+            )
+        best = max(calibrated, key=lambda r: (r.detection, -r.pfa))
+        return best, (
+            f"no setting detects >= {min_detection:g} of the faulty frames within its "
+            f"false-alarm target; this one detects most ({best.detection:.3f}) with a "
+            f"false-alarm rate ({best.false_alarm:.2e}) within {margin:g}x its target"
+        )
+    if calibrated:
+        best = max(calibrated, key=lambda r: r.pfa)
+        return best, (
+            f"no fault labels: the largest probability whose alarm rate "
+            f"({best.false_alarm:.2e}) is within {margin:g}x its target"
+        )
+    best = min(rows, key=lambda r: (r.false_alarm, r.pfa))
+    return best, (
+        f"no setting's false-alarm rate is within {margin:g}x its target (the noise model "
+        f"is too optimistic for these logs); this one has the fewest ({best.false_alarm:.2e})"
+    )
