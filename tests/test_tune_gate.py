@@ -64,7 +64,9 @@ def test_sweep_scores_the_labelled_frames_and_recommends_by_its_stated_rule(
     labelled = (BURST[2] - BURST[1] + LIFTOFF[2] - LIFTOFF[1]) / period
     for row in rows:
         assert abs(int(row["fault_frames"]) - labelled) <= 4, row
-        assert int(row["fault_frames"]) + int(row["clean_frames"]) == int(row["moving"])
+        guard = int(row["guard_frames"])
+        assert 4 <= guard <= 6  # 20 ms after each of the two faults: 2 or 3 frames of 8 ms
+        assert int(row["fault_frames"]) + int(row["clean_frames"]) + guard == int(row["moving"])
         assert int(row["detected"]) <= int(row["fault_frames"])
         assert float(row["ate_mm"]) > 0.0  # truth.tum beside each log
     # a lower threshold alarms at least as often on the fault-free frames

@@ -69,6 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="X",
                         help="false-alarm rate allowed, in times the probability "
                              "(default 1.5)")
+    choose.add_argument("--guard-s", type=options.number(0.0, 10.0, "s"), default=0.02,
+                        metavar="S",
+                        help="frames this long after a labelled fault count neither as "
+                             "faulty nor as fault-free (default 0.02)")  # fmt: skip
     where = parser.add_argument_group("where the replays run")
     where.add_argument("--jobs", type=options.integer(1, 1024), metavar="N",
                        help="processes (default: the cores)")
@@ -97,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     for log in logs:
         truth = Path(args.truth) if args.truth else log.parent / "truth.tum"
         jobs.append(ReplayJob(str(log.resolve()), params, args.method, Gate.PARITY.value, own_pfa,
-                              str(truth.resolve()) if truth.exists() else None))  # fmt: skip
+                              str(truth.resolve()) if truth.exists() else None,
+                              args.guard_s))  # fmt: skip
     try:
         with open_pool(args.jobs, args.scheduler) as pool:
             result = sweep(jobs, args.pfa, pool)

@@ -37,7 +37,8 @@ from trimouse.pipeline import replay_steps
 from trimouse.work_pool import Pool
 
 COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
-          "false_alarms")  # fmt: skip
+          "false_alarms", "guard_frames")  # fmt: skip
+AFTER_FAULT = 0  # fault_labels' answer for a frame in the guard after a fault
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,7 @@ class ReplayJob:
     gate: str
     pfa: float
     truth: str | None
+    guard_s: float = 0.0
 
 
 @dataclass
@@ -113,9 +115,12 @@ class Replay:
     threshold: np.ndarray
 
 
-def fault_labels(log: Path) -> Callable[[float, float], int | None] | None:
+def fault_labels(log: Path, guard_s: float = 0.0) -> Callable[[float, float], int | None] | None:
     """The sensor at fault over (t0, t1) s per the ``simulation.json`` beside ``log``
-    (None when there is none)."""
+    (None when there is none): its number, ``AFTER_FAULT`` within ``guard_s`` after a
+    fault's end, None when fault-free. The guard: the frame that ends a burst may hold a
+    faulty report the interval's end falls after (reports at 1 kHz, frames of 8 ms), and
+    the estimate the fault moved is not yet back; neither is a false alarm of the gate."""
     meta_path = log.parent / "simulation.json"
     if not meta_path.exists():
         return None
@@ -134,6 +139,9 @@ def fault_labels(log: Path) -> Callable[[float, float], int | None] | None:
         for sensor, a, b in faults:
             if a < t1 and t0 < b:
                 return sensor
+        for _, _, b in faults:
+            if b < t1 and t0 < b + guard_s:
+                return AFTER_FAULT
         return None
 
     return faulty
@@ -144,7 +152,7 @@ def replay(job: ReplayJob) -> Replay:
     log = Path(job.log)
     params = load_params(job.params)
     tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=job.pfa))
-    faulty = fault_labels(log)
+    faulty = fault_labels(log, job.guard_s)
     truth = read_tum(job.truth) if job.truth is not None else None
     score = Score(job.pfa, replayed_logs=1, has_truth=truth is not None)
     counts = score.counts
@@ -168,6 +176,8 @@ def replay(job: ReplayJob) -> Replay:
             if bad is None:
                 counts["clean_frames"] += 1
                 counts["false_alarms"] += alarm
+            elif bad == AFTER_FAULT:
+                counts["guard_frames"] += 1
             else:
                 counts["fault_frames"] += 1
                 counts["detected"] += alarm
