@@ -8,7 +8,8 @@ reference, at the smallest probability: the highest threshold) records every tes
 frame's statistic, and every probability whose accept/alarm decision agrees with it on
 every frame has exactly that replay's results. A probability that disagrees somewhere is
 replayed (the smallest such one per log and round), and its replay is then a reference
-for the others in turn. Only the pass/alarm test depends on the probability: what an
+for the others in turn. A log is read and framed once, and each of its replays steps a
+fresh estimator through those frames. Only the pass/alarm test depends on the probability: what an
 alarm does (isolate a sensor or coast) depends on ``gate_isolation_prob``, not swept.
 
 Scores per frame (a moving frame: one the gate tested or screened): an alarm is an
@@ -27,13 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
+from trimouse.devices.columnar_framer import ColumnarFramer
 from trimouse.devices.source import open_reports
+from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import read_tum
 from trimouse.estimator.chi2 import chi2_upper_quantile
 from trimouse.estimator.errors import InputError, read_text
-from trimouse.estimator.methods import Decision, Gate, Method
+from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
-from trimouse.pipeline import replay_steps
+from trimouse.estimator.records import FrameBatch
+from trimouse.estimator.step_batch import run_batch
 from trimouse.work_pool import Pool
 
 COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
@@ -147,10 +152,22 @@ def fault_labels(log: Path, guard_s: float = 0.0) -> Callable[[float, float], in
     return faulty
 
 
-def replay(job: ReplayJob) -> Replay:
-    """Replay ``job.log`` with the job's setting and score it (a worker's job)."""
+def read_frames(log: str | Path, params: RobotParams) -> list[FrameBatch]:
+    """The log's frames, chunk by chunk as a replay frames them (read once per log and
+    stepped through by every setting's estimator)."""
+    config = params.estimator
+    source = open_reports(log)
+    from_source = getattr(source, "report_interval_s", (None, None, None))
+    framer = ColumnarFramer(
+        config.frame_period_s, [config.report_interval_s or s or None for s in from_source]
+    )
+    with source:
+        return list(frame_batches(source, config.frame_period_s, framer=framer))
+
+
+def replay_frames(job: ReplayJob, frames: list[FrameBatch], params: RobotParams) -> Replay:
+    """Step a fresh estimator with the job's setting through ``frames`` and score it."""
     log = Path(job.log)
-    params = load_params(job.params)
     tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=job.pfa))
     faulty = fault_labels(log, job.guard_s)
     truth = read_tum(job.truth) if job.truth is not None else None
@@ -158,30 +175,35 @@ def replay(job: ReplayJob) -> Replay:
     counts = score.counts
     poses, statistics, thresholds = [], [], []
     period = tuned.estimator.frame_period_s
-    for step in replay_steps(open_reports(log), tuned, Method(job.method), Gate(job.gate)):
-        poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
-        record = step.gate
-        if record is None or record.decision is Decision.IDLE:
-            continue
-        counts["moving"] += 1
-        statistics.append(record.statistic)
-        thresholds.append(record.threshold)
-        alarm = record.decision in (Decision.ISOLATE, Decision.COAST)
-        counts["alarms"] += alarm
-        if record.decision is Decision.ISOLATE and record.sensor:
-            score.isolated[record.sensor - 1] += 1
-        counts["coast"] += record.decision is Decision.COAST
-        if faulty is not None:
-            bad = faulty(record.t_s - period, record.t_s)
-            if bad is None:
-                counts["clean_frames"] += 1
-                counts["false_alarms"] += alarm
-            elif bad == AFTER_FAULT:
-                counts["guard_frames"] += 1
-            else:
-                counts["fault_frames"] += 1
-                counts["detected"] += alarm
-                counts["named"] += record.sensor == bad
+    estimator = None
+    for batch in frames:
+        if estimator is None:
+            estimator = make_estimator(Method(job.method), tuned, gate=Gate(job.gate),
+                                       start_time_s=float(batch.t_start_s[0]))  # fmt: skip
+        for step in run_batch(estimator, batch).steps():
+            poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
+            record = step.gate
+            if record is None or record.decision is Decision.IDLE:
+                continue
+            counts["moving"] += 1
+            statistics.append(record.statistic)
+            thresholds.append(record.threshold)
+            alarm = record.decision in (Decision.ISOLATE, Decision.COAST)
+            counts["alarms"] += alarm
+            if record.decision is Decision.ISOLATE and record.sensor:
+                score.isolated[record.sensor - 1] += 1
+            counts["coast"] += record.decision is Decision.COAST
+            if faulty is not None:
+                bad = faulty(record.t_s - period, record.t_s)
+                if bad is None:
+                    counts["clean_frames"] += 1
+                    counts["false_alarms"] += alarm
+                elif bad == AFTER_FAULT:
+                    counts["guard_frames"] += 1
+                else:
+                    counts["fault_frames"] += 1
+                    counts["detected"] += alarm
+                    counts["named"] += record.sensor == bad
     if truth is not None and poses:
         est = np.array(poses)
         x = np.interp(est[:, 0], truth[:, 0], truth[:, 1])
@@ -191,6 +213,12 @@ def replay(job: ReplayJob) -> Replay:
         score.poses = len(err)
         score.end_errors_mm = [float(err[-1])]
     return Replay(job, score, np.array(statistics, float), np.array(thresholds, float))
+
+
+def replay(job: ReplayJob) -> Replay:
+    """Replay ``job.log`` with the job's setting and score it (a worker's job)."""
+    params = load_params(job.params)
+    return replay_frames(job, read_frames(job.log, params), params)
 
 
 def first_disagreement(run: Replay, pfa: float) -> int | None:
@@ -211,6 +239,45 @@ def first_disagreement(run: Replay, pfa: float) -> int | None:
 
 
 @dataclass
+class LogSweep:
+    """One log's scores per probability, its replays, and where a probability was re-run
+    (the first tested frame where it disagrees with every earlier replay)."""
+
+    scores: dict[float, Score]
+    replays: int
+    disagreements: dict[float, int]
+
+
+def sweep_log(job: ReplayJob, probabilities: Sequence[float]) -> LogSweep:
+    """Every probability on one log: the frames read once, a replay at the smallest
+    probability, then, smallest first, each probability that disagrees with every replay
+    so far replayed (and a reference for the larger ones in turn)."""
+    params = load_params(job.params)
+    frames = read_frames(job.log, params)
+    runs: list[Replay] = []
+    scores: dict[float, Score] = {}
+    disagreements: dict[float, int] = {}
+    for p in sorted(probabilities):
+        first = None
+        for run in runs:
+            frame = first_disagreement(run, p)
+            if frame is None:
+                scores[p] = replace(run.score, pfa=p, replayed_logs=0)
+                break
+            first = frame if first is None else max(first, frame)
+        else:
+            if first is not None:
+                disagreements[p] = first
+            runs.append(replay_frames(replace(job, pfa=p), frames, params))
+            scores[p] = runs[-1].score
+    return LogSweep(scores, len(runs), disagreements)
+
+
+def _sweep_job(job_and_probabilities: tuple[ReplayJob, tuple[float, ...]]) -> LogSweep:
+    return sweep_log(*job_and_probabilities)
+
+
+@dataclass
 class Sweep:
     """The sweep's scores summed over the logs, in the probabilities' order."""
 
@@ -221,47 +288,22 @@ class Sweep:
 
 def sweep(jobs: Sequence[ReplayJob], probabilities: Sequence[float], pool: Pool,
           desc: str = "tune-gate") -> Sweep:  # fmt: skip
-    """Score every probability on every log of ``jobs`` (their ``pfa`` unused), replaying
-    only where no earlier replay is exactly that probability's."""
-    probabilities = sorted(probabilities)
-    runs: list[list[Replay]] = [[] for _ in jobs]
-    found: list[dict[float, Score]] = [{} for _ in jobs]
-    disagreements: dict[float, list[tuple[str, int]]] = {}
-    pending = [(i, probabilities[0]) for i in range(len(jobs))]
-    replays = 0
-    label = desc
-    while pending:
-        results = pool.map(replay, [replace(jobs[i], pfa=p) for i, p in pending],
-                           desc=label, unit="log")  # fmt: skip
-        replays += len(results)
-        label = f"{desc} (re-runs)"
-        for (index, _), result in zip(pending, results, strict=True):
-            runs[index].append(result)
-            found[index][result.job.pfa] = result.score
-        pending = []
-        for index, job in enumerate(jobs):
-            for p in probabilities:
-                if p in found[index]:
-                    continue
-                first = None
-                for run in runs[index]:
-                    frame = first_disagreement(run, p)
-                    if frame is None:
-                        exact = replace(run.score, pfa=p, replayed_logs=0)
-                        found[index][p] = exact
-                        break
-                    first = frame if first is None else max(first, frame)
-                else:
-                    disagreements.setdefault(p, []).append((job.log, first))
-                    pending.append((index, p))
-                    break  # one re-run per log and round: it may be the next ones' reference
+    """Score every probability on every log of ``jobs`` (their ``pfa`` unused), one job
+    per log on ``pool``."""
+    probabilities = tuple(sorted(probabilities))
+    per_log = pool.map(_sweep_job, [(job, probabilities) for job in jobs], desc=desc,
+                       unit="log")  # fmt: skip
     rows = []
     for p in probabilities:
         total = Score(p)
-        for index in range(len(jobs)):
-            total.add(found[index][p])
+        for found in per_log:
+            total.add(found.scores[p])
         rows.append(total)
-    return Sweep(rows, replays, disagreements)
+    disagreements: dict[float, list[tuple[str, int]]] = {}
+    for job, found in zip(jobs, per_log, strict=True):
+        for p, frame in found.disagreements.items():
+            disagreements.setdefault(p, []).append((job.log, frame))
+    return Sweep(rows, sum(f.replays for f in per_log), disagreements)
 
 
 def distance_gate(jobs: Sequence[ReplayJob], pool: Pool, desc: str = "tune-gate") -> Score:

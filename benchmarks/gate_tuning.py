@@ -1,0 +1,120 @@
+"""Gate tuning on a simulated labelled set: is the recommended false-alarm probability's
+rate on held-out fault-free logs within 2x of its target, and what does the sweep cost?
+
+    .venv/bin/python benchmarks/gate_tuning.py [--logs 4] [--held-out 4] [--thresholds 20]
+                                               [--scenario random] [--faults 0.5]
+                                               [--jobs N] [--dask]
+
+Simulates ``--logs`` runs of one robot with random-reading bursts (``--faults`` Hz per
+sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, sweeps
+``--thresholds`` probabilities (log-spaced over 1e-6..1e-2) over the faulty logs as
+``trimouse tune-gate`` does, and replays the held-out logs at the recommended one. Prints
+the cost of the sweep against one replay of the same logs (same pool, same process), and
+with ``--dask`` the time of one round of replays in one local process against a
+``dask.distributed.LocalCluster`` of 2 worker processes.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from trimouse.cli import main as trimouse  # noqa: E402
+from trimouse.gate_sweep import ReplayJob, recommend, replay, sweep  # noqa: E402
+from trimouse.work_pool import DaskPool, LocalPool  # noqa: E402
+
+
+def _simulate(root: Path, scenario: str, seed: int, faults: float) -> Path:
+    out = root / f"{scenario}-{seed}{'-faulty' if faults else ''}"
+    status = trimouse(["simulate", scenario, "--out", str(out), "--seed", str(seed),
+                       "--robot-seed", "0", "--faults", repr(faults)])  # fmt: skip
+    if status != 0:
+        raise SystemExit(f"simulate {scenario} --seed {seed} failed")
+    return out
+
+
+def _jobs(runs: list[Path], params: Path, guard_s: float = 0.02) -> list[ReplayJob]:
+    return [ReplayJob(str(run / "reports.csv"), str(params), "ekf", "parity", 1e-3,
+                      str(run / "truth.tum"), guard_s) for run in runs]  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--logs", type=int, default=4)
+    parser.add_argument("--held-out", type=int, default=4)
+    parser.add_argument("--thresholds", type=int, default=20)
+    parser.add_argument("--scenario", default="random")
+    parser.add_argument("--faults", type=float, default=0.5)
+    parser.add_argument("--jobs", type=int, default=None)
+    parser.add_argument("--dask", action="store_true")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="gate-tuning-") as tmp:
+        root = Path(tmp)
+        faulty = [_simulate(root, args.scenario, s, args.faults) for s in range(args.logs)]
+        held = [_simulate(root, args.scenario, 100 + s, 0.0) for s in range(args.held_out)]
+        params = faulty[0] / "params.toml"  # the one robot's true parameters
+        probabilities = [float(p) for p in np.logspace(-6, -2, args.thresholds)]
+        pool = LocalPool(args.jobs)
+        tuning = _jobs(faulty, params)
+        pool.map(replay, tuning[:1], desc="warm-up")  # numba's compiled kernels, loaded once
+
+        start = time.perf_counter()
+        pool.map(replay, tuning, desc="one replay")
+        one_replay_s = time.perf_counter() - start
+        start = time.perf_counter()
+        result = sweep(tuning, probabilities, pool)
+        sweep_s = time.perf_counter() - start
+        best, reason = recommend(result.rows, 1.5, 0.99)
+        print(f"{args.logs} faulty logs ({args.scenario}, {args.faults:g} Hz bursts per "
+              f"sensor), {args.thresholds} probabilities 1e-6..1e-2")  # fmt: skip
+        print(f"sweep: {sweep_s:.1f} s, {result.replays} replays of "
+              f"{args.thresholds * args.logs}; one replay of the same logs: {one_replay_s:.1f} s;"
+              f" ratio {sweep_s / one_replay_s:.2f}x")  # fmt: skip
+        print(f"recommended {best.pfa:.3g}: {reason}")
+        print(f"  on the tuning logs: detection {best.detection:.4f}, false alarms "
+              f"{best.false_alarm:.2e} per fault-free frame, isolation {best.isolation:.3f}")
+        check = sweep(_jobs(held, params), [best.pfa], pool, desc="held-out")
+        row = check.rows[0]
+        ratio = row.false_alarm / best.pfa
+        print(f"held-out fault-free logs ({args.held_out}): {row.counts['false_alarms']} "
+              f"false alarms in {row.counts['clean_frames']} moving frames = "
+              f"{row.false_alarm:.2e}, {ratio:.2f}x the target {best.pfa:.3g} "
+              f"({'within' if ratio <= 2.0 else 'NOT within'} 2x)")  # fmt: skip
+        if args.dask:
+            from dask.distributed import Client, LocalCluster
+
+            jobs = tuning + _jobs(held, params)
+            start = time.perf_counter()
+            local = LocalPool(1).map(replay, jobs, desc="1 process")
+            one_s = time.perf_counter() - start
+            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0")  # fmt: skip
+            with cluster, Client(cluster) as client:
+                dask_pool = DaskPool(client)
+                dask_pool.map(replay, jobs[:2], desc="warm-up")  # the workers' imports
+                start = time.perf_counter()
+                remote = dask_pool.map(replay, jobs, desc="dask, 2 workers")
+                two_s = time.perf_counter() - start
+            same = all(replace(a.score) == replace(b.score) for a, b in zip(local, remote,
+                                                                           strict=True))
+            print(f"{len(jobs)} replays: 1 local process {one_s:.1f} s, Dask LocalCluster "
+                  f"2 workers {two_s:.1f} s: speed-up {one_s / two_s:.2f}x "
+                  f"(scores identical: {same})")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
