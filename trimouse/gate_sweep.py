@@ -38,12 +38,13 @@ from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.records import FrameBatch
-from trimouse.estimator.step_batch import run_batch
+from trimouse.estimator.step_batch import DECISION_CODE, run_batch
 from trimouse.work_pool import Pool
 
 COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
           "false_alarms", "guard_frames")  # fmt: skip
 AFTER_FAULT = 0  # fault_labels' answer for a frame in the guard after a fault
+CLEAN = -1  # fault_labels' answer for a fault-free frame
 
 
 @dataclass(frozen=True)
@@ -120,12 +121,15 @@ class Replay:
     threshold: np.ndarray
 
 
-def fault_labels(log: Path, guard_s: float = 0.0) -> Callable[[float, float], int | None] | None:
-    """The sensor at fault over (t0, t1) s per the ``simulation.json`` beside ``log``
-    (None when there is none): its number, ``AFTER_FAULT`` within ``guard_s`` after a
-    fault's end, None when fault-free. The guard: the frame that ends a burst may hold a
-    faulty report the interval's end falls after (reports at 1 kHz, frames of 8 ms), and
-    the estimate the fault moved is not yet back; neither is a false alarm of the gate."""
+FrameLabels = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def fault_labels(log: Path, guard_s: float = 0.0) -> FrameLabels | None:
+    """The sensor at fault over each frame (t0, t1) s per the ``simulation.json`` beside
+    ``log`` (None when there is none): its number, ``AFTER_FAULT`` within ``guard_s``
+    after a fault's end, -1 when fault-free. The guard: the frame that ends a burst may
+    hold a faulty report the interval's end falls after (reports at 1 kHz, frames of
+    8 ms), and the estimate the fault moved is not yet back; neither is a false alarm."""
     meta_path = log.parent / "simulation.json"
     if not meta_path.exists():
         return None
@@ -140,14 +144,13 @@ def fault_labels(log: Path, guard_s: float = 0.0) -> Callable[[float, float], in
         raise InputError(meta_path, f"not a simulation.json's faults ({type(err).__name__})",
                          field="faults") from None  # fmt: skip
 
-    def faulty(t0: float, t1: float) -> int | None:
-        for sensor, a, b in faults:
-            if a < t1 and t0 < b:
-                return sensor
-        for _, _, b in faults:
-            if b < t1 and t0 < b + guard_s:
-                return AFTER_FAULT
-        return None
+    def faulty(t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+        out = np.full(len(t0), CLEAN, dtype=np.int64)
+        for _, _, b in faults:  # the guard first: a fault's own frames overwrite it
+            out[(b < t1) & (t0 < b + guard_s)] = AFTER_FAULT
+        for sensor, a, b in reversed(faults):  # the first listed fault wins, as it names
+            out[(a < t1) & (t0 < b)] = sensor
+        return out
 
     return faulty
 
@@ -169,50 +172,48 @@ def replay_frames(job: ReplayJob, frames: list[FrameBatch], params: RobotParams)
     """Step a fresh estimator with the job's setting through ``frames`` and score it."""
     log = Path(job.log)
     tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=job.pfa))
-    faulty = fault_labels(log, job.guard_s)
     truth = read_tum(job.truth) if job.truth is not None else None
     score = Score(job.pfa, replayed_logs=1, has_truth=truth is not None)
-    counts = score.counts
-    poses, statistics, thresholds = [], [], []
-    period = tuned.estimator.frame_period_s
     estimator = None
+    columns: list[tuple[np.ndarray, ...]] = []
     for batch in frames:
         if estimator is None:
             estimator = make_estimator(Method(job.method), tuned, gate=Gate(job.gate),
                                        start_time_s=float(batch.t_start_s[0]))  # fmt: skip
-        for step in run_batch(estimator, batch).steps():
-            poses.append((step.pose.t_s, step.pose.x_mm, step.pose.y_mm))
-            record = step.gate
-            if record is None or record.decision is Decision.IDLE:
-                continue
-            counts["moving"] += 1
-            statistics.append(record.statistic)
-            thresholds.append(record.threshold)
-            alarm = record.decision in (Decision.ISOLATE, Decision.COAST)
-            counts["alarms"] += alarm
-            if record.decision is Decision.ISOLATE and record.sensor:
-                score.isolated[record.sensor - 1] += 1
-            counts["coast"] += record.decision is Decision.COAST
-            if faulty is not None:
-                bad = faulty(record.t_s - period, record.t_s)
-                if bad is None:
-                    counts["clean_frames"] += 1
-                    counts["false_alarms"] += alarm
-                elif bad == AFTER_FAULT:
-                    counts["guard_frames"] += 1
-                else:
-                    counts["fault_frames"] += 1
-                    counts["detected"] += alarm
-                    counts["named"] += record.sensor == bad
-    if truth is not None and poses:
-        est = np.array(poses)
-        x = np.interp(est[:, 0], truth[:, 0], truth[:, 1])
-        y = np.interp(est[:, 0], truth[:, 0], truth[:, 2])
-        err = np.hypot(est[:, 1] - x, est[:, 2] - y)
+        steps = run_batch(estimator, batch)
+        columns.append((steps.t_s, steps.pose[:, 0], steps.pose[:, 1], steps.statistic,
+                        steps.threshold, steps.decision, steps.sensor))  # fmt: skip
+    if not columns:
+        return Replay(job, score, np.zeros(0), np.zeros(0))
+    t, x_mm, y_mm, statistic, threshold, decision, sensor = (
+        np.concatenate(c) for c in zip(*columns, strict=True)
+    )
+    moving = decision != DECISION_CODE[Decision.IDLE]
+    isolate = decision == DECISION_CODE[Decision.ISOLATE]
+    alarm = isolate | (decision == DECISION_CODE[Decision.COAST])
+    counts = score.counts
+    counts["moving"] = int(moving.sum())
+    counts["alarms"] = int(alarm.sum())
+    counts["coast"] = int((decision == DECISION_CODE[Decision.COAST]).sum())
+    score.isolated = [int((isolate & (sensor == j)).sum()) for j in (1, 2, 3)]
+    faulty = fault_labels(log, job.guard_s)
+    if faulty is not None:
+        bad = faulty(t - tuned.estimator.frame_period_s, t)
+        clean, guard = moving & (bad == CLEAN), moving & (bad == AFTER_FAULT)
+        fault = moving & (bad > 0)
+        counts["clean_frames"] = int(clean.sum())
+        counts["false_alarms"] = int((clean & alarm).sum())
+        counts["guard_frames"] = int(guard.sum())
+        counts["fault_frames"] = int(fault.sum())
+        counts["detected"] = int((fault & alarm).sum())
+        counts["named"] = int((fault & alarm & (sensor == bad)).sum())
+    if truth is not None:
+        err = np.hypot(x_mm - np.interp(t, truth[:, 0], truth[:, 1]),
+                       y_mm - np.interp(t, truth[:, 0], truth[:, 2]))  # fmt: skip
         score.squared_error_mm2 = float(np.sum(err**2))
         score.poses = len(err)
         score.end_errors_mm = [float(err[-1])]
-    return Replay(job, score, np.array(statistics, float), np.array(thresholds, float))
+    return Replay(job, score, statistic[moving], threshold[moving])
 
 
 def replay(job: ReplayJob) -> Replay:
