@@ -10,8 +10,9 @@ sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, swe
 ``--thresholds`` probabilities (log-spaced over 1e-6..1e-2) over the faulty logs as
 ``trimouse tune-gate`` does, and replays the held-out logs at the recommended one. Prints
 the cost of the sweep against one replay of the same logs (same pool, same process), and
-with ``--dask`` the time of one round of replays in one local process against a
-``dask.distributed.LocalCluster`` of 2 worker processes.
+with ``--dask`` the sweep's time in one local process, in two, and on a
+``dask.distributed.LocalCluster`` of 2 worker processes (and whether their rows are the
+same).
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -96,23 +96,26 @@ def main() -> int:
         if args.dask:
             from dask.distributed import Client, LocalCluster
 
-            jobs = tuning + _jobs(held, params)
-            start = time.perf_counter()
-            local = LocalPool(1).map(replay, jobs, desc="1 process")
-            one_s = time.perf_counter() - start
+            timings = {}
+            results = {}
+            for name, where in (("1 local process", LocalPool(1)),
+                                ("2 local processes", LocalPool(2))):  # fmt: skip
+                start = time.perf_counter()
+                results[name] = sweep(tuning, probabilities, where, desc=name).rows
+                timings[name] = time.perf_counter() - start
             cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                    dashboard_address=":0")  # fmt: skip
             with cluster, Client(cluster) as client:
                 dask_pool = DaskPool(client)
-                dask_pool.map(replay, jobs[:2], desc="warm-up")  # the workers' imports
+                dask_pool.map(replay, tuning[:2], desc="warm-up")  # the workers' imports
                 start = time.perf_counter()
-                remote = dask_pool.map(replay, jobs, desc="dask, 2 workers")
-                two_s = time.perf_counter() - start
-            same = all(replace(a.score) == replace(b.score) for a, b in zip(local, remote,
-                                                                           strict=True))
-            print(f"{len(jobs)} replays: 1 local process {one_s:.1f} s, Dask LocalCluster "
-                  f"2 workers {two_s:.1f} s: speed-up {one_s / two_s:.2f}x "
-                  f"(scores identical: {same})")  # fmt: skip
+                results["Dask, 2 workers"] = sweep(tuning, probabilities, dask_pool).rows
+                timings["Dask, 2 workers"] = time.perf_counter() - start
+            base = timings["1 local process"]
+            same = all(rows == results["1 local process"] for rows in results.values())
+            print(f"the {args.thresholds}-probability sweep of {args.logs} logs: " + "; ".join(
+                f"{name} {t:.1f} s ({base / t:.2f}x)" for name, t in timings.items()
+            ) + f"; rows identical: {same}")
     return 0
 
 
