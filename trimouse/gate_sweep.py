@@ -6,15 +6,18 @@ decisions, but not on the threshold itself: two probabilities give the same repl
 the first frame whose statistic falls between their two thresholds. So one replay (the
 reference, at the smallest probability: the highest threshold) records every tested
 frame's statistic, and every probability whose accept/alarm decision agrees with it on
-every frame has exactly that replay's results. A probability that disagrees somewhere is
-replayed (the smallest such one per log and round), and its replay is then a reference
-for the others in turn. A log is read and framed once, and each of its replays steps a
-fresh estimator through those frames. Only the pass/alarm test depends on the probability: what an
-alarm does (isolate a sensor or coast) depends on ``gate_isolation_prob``, not swept.
+every frame has exactly that replay's results. The probabilities are taken smallest first;
+one that disagrees with every replay so far is replayed whole (exact only from the first
+frame where it disagrees: the estimate is not checkpointed), and its replay is then a
+reference for the larger ones. A log is read and framed once, and each of its replays
+steps a fresh estimator through those frames. Only the pass/alarm test depends on the
+probability: what an alarm does (isolate a sensor or coast) depends on
+``gate_isolation_prob``, not swept.
 
 Scores per frame (a moving frame: one the gate tested or screened): an alarm is an
 isolation or a coast; a frame is faulty when it overlaps a fault interval of the
-``simulation.json`` beside the log (its resolution steps excepted: not a gate fault).
+``simulation.json`` beside the log (its resolution steps excepted: not a gate fault), in
+the guard when it overlaps the ``guard_s`` after one, else fault-free.
 Pose error against ``truth.tum`` beside the log (or the truth given for a single log).
 """
 
