@@ -8,7 +8,8 @@ Every family (benchmarks/families.py: UMBmark flat and carpet with true and nomi
 parameters, agile random drives, 600 s drives with stops, stop-and-go, holonomic squares,
 mixed 125/500/1000 Hz mice, 125 Hz mice, 1 ms frames, a short-ripple floor) is ``--seeds``
 seeded drives, each simulated, framed and replayed through the three methods in the same
-process; the drives are spread over ``--jobs`` processes. Per family and method: mean ATE,
+process; the drives are spread over ``--jobs`` processes (or a Dask cluster:
+``--scheduler``). Per family and method: mean ATE,
 mean end error, UMBmark E_max where it applies, the mean final-pose NEES against its 95 %
 chi2(3) bounds, the EKF's decimated per-frame NIS per degree of freedom against its
 bounds, the gate's alarm rate per tested frame, and the per-drive ratio EKF/thesis
@@ -56,7 +57,7 @@ from families import (  # noqa: E402
 from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
 from trimouse.estimator.methods import Decision, Gate, Method  # noqa: E402
 
-from trimouse.work_pool import map_in_processes  # noqa: E402
+from trimouse.work_pool import open_pool  # noqa: E402
 
 # Expensive families first, so the pool's last jobs are short ones.
 _COST = {"long": 10.0, "agile-1ms": 2.5}
@@ -66,11 +67,23 @@ def _job(args: tuple[str, int]) -> DriveScore:
     return score_drive(*args)
 
 
-def run_families(names: list[str], seeds: int, jobs: int) -> dict[str, list[DriveScore]]:
+def run_families(
+    names: list[str], seeds: int, jobs: int, scheduler: str | None = None
+) -> dict[str, list[DriveScore]]:
     work = sorted(((f, s) for f in names for s in range(seeds)),
                   key=lambda j: -_COST.get(j[0], 1.0))
     out: dict[str, list[DriveScore]] = defaultdict(list)
-    for res in map_in_processes(_job, work, workers=jobs, desc="drives", unit="drive"):
+    if scheduler is not None:
+        # the benchmarks' own modules are no installed package: sent to the workers by value
+        import cloudpickle
+        import common
+        import families
+
+        for module in (common, families):
+            cloudpickle.register_pickle_by_value(module)
+    with open_pool(jobs, scheduler) as pool:
+        results = pool.map(_job, work, desc="drives", unit="drive")
+    for res in results:
         out[res.family].append(res)
     for v in out.values():
         v.sort(key=lambda d: d.seed)
@@ -150,6 +163,9 @@ def main() -> None:
     ap.add_argument("--families", default=",".join(FAMILIES),
                     help=f"comma-separated, from: {', '.join(FAMILIES)}")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a Dask scheduler to run the drives on instead (its workers need this "
+                         "checkout installed)")
     ap.add_argument("--quick", action="store_true", help="4 seeds a family")
     ap.add_argument("--markdown", action="store_true", help="also the summary in Markdown")
     ap.add_argument("--no-faults", action="store_true", help="skip the faulty-sensor part")
@@ -164,7 +180,7 @@ def main() -> None:
         ap.error(f"unknown families: {', '.join(unknown)}")
     seeds = 4 if args.quick else args.seeds
     t0 = time.monotonic()
-    results = run_families(names, seeds, args.jobs)
+    results = run_families(names, seeds, args.jobs, args.scheduler)
     for name in names:
         print(family_table(name, results[name]))
     summary, worst = summary_table({n: results[n] for n in names})

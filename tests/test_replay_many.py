@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from conftest import run_trimouse
 from trimouse.devices.reports_csv import write_reports_csv
 from trimouse.devices.simulator import SimConfig, simulate
@@ -71,3 +72,34 @@ def test_logs_of_the_same_name_are_refused_before_any_work(tmp_path: Path) -> No
     assert result.returncode == 2
     assert "several logs named drive0" in result.stderr and "Traceback" not in result.stderr
     assert not out.exists()
+
+
+def test_several_logs_on_a_dask_cluster_give_the_local_pools_files(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("dask.distributed", reason="dask is in the test extra")
+    # GIVEN two simulated drives replayed by two local processes
+    logs, params = _logs(tmp_path, 2)
+    local = tmp_path / "local"
+    result = run_trimouse("replay", *logs, "--params", params, "--out", local, "--jobs", "2")
+    assert result.returncode == 0, result.stderr
+    # WHEN the same logs are replayed on a real two-worker cluster
+    on_dask = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster:  # fmt: skip
+        result = run_trimouse("replay", *logs, "--params", params, "--out", on_dask,
+                              "--scheduler", cluster.scheduler_address)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    # THEN the files are the same, character for character
+    for log in logs:
+        name = f"{log.stem}.tum"
+        assert (on_dask / name).read_text() == (local / name).read_text()
+
+
+def test_a_replay_scheduler_that_is_not_there_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    pytest.importorskip("dask.distributed", reason="dask is in the test extra")
+    logs, params = _logs(tmp_path, 1)
+    result = run_trimouse("replay", *logs, "--params", params, "--out", tmp_path / "t.tum",
+                          "--scheduler", "tcp://127.0.0.1:9")  # fmt: skip
+    assert result.returncode == 2
+    (line,) = result.stderr.strip().splitlines()
+    assert "--scheduler" in line and "no Dask scheduler at tcp://127.0.0.1:9" in line
+    assert not (tmp_path / "t.tum").exists()

@@ -3,7 +3,8 @@
 One log: ``--out`` (and ``--gate-log``, ``--covariance``) name its files. Several logs:
 they name directories (made if missing), each log's files named after it
 (``NAME.tum``, ``NAME.gates.jsonl``, ``NAME.cov.csv``), and the logs are replayed in
-``--jobs`` processes (default: the available cores) with a progress bar.
+``--jobs`` processes (default: the available cores), or on a Dask cluster
+(``--scheduler``, through the same pool: trimouse.work_pool.open_pool), with a progress bar.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from trimouse import options
 from trimouse.estimator.config import format_range
+from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method, default_gate
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
@@ -23,7 +25,7 @@ from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
 from trimouse.progress import LogTimeBar
 from trimouse.trajectory_plot import plot_format, plot_paths
-from trimouse.work_pool import map_in_processes
+from trimouse.work_pool import SchedulerError, open_pool
 
 NAME = "replay"
 HELP = "estimate the path of a reports CSV or a recording, write a TUM trajectory"
@@ -45,6 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=options.integer(1, 1024),
         metavar="N",
         help="processes for several logs (default: the cores)",
+    )
+    parser.add_argument(
+        "--scheduler",
+        type=options.one_line_text(),
+        metavar="ADDRESS",
+        help="a Dask scheduler (tcp://host:8786) to replay the logs on, instead of local "
+        "processes; the logs and outputs must be on a filesystem its workers share",
     )
     group = parser.add_argument_group("estimation")
     group.add_argument(
@@ -114,11 +123,15 @@ def run(args: argparse.Namespace) -> int:
         if d is not None:
             Path(d).mkdir(parents=True, exist_ok=True)
     job = _Job(params, method, gate, not args.no_self_calibration)
-    if len(plan) == 1:  # one log: a bar over its seconds
+    if len(plan) == 1 and args.scheduler is None:  # one log: a bar over its seconds
         with LogTimeBar("replay", plan[0][0]) as bar:
             summaries = [job(plan[0], on_chunk=bar.advance)]
     else:
-        summaries = map_in_processes(job, plan, workers=args.jobs, desc="replay", unit="log")
+        try:
+            with open_pool(args.jobs, args.scheduler) as pool:
+                summaries = pool.map(job, plan, desc="replay", unit="log")
+        except SchedulerError as err:
+            raise InputError(None, str(err), field="--scheduler") from None
     if args.plot is not None:
         plot_paths(args.plot, [(Path(log).stem, out) for log, out, *_ in plan])
     limit = params.estimator.max_sensor_speed_mm_s

@@ -163,8 +163,9 @@ class DaskPool:
             for future in as_completed(futures):
                 if future.status == "error":
                     for other in futures:
-                        other.cancel()
-                    raise future.exception()
+                        if other is not future:
+                            other.cancel()
+                    future.result()  # raises the job's own exception
                 bar.update()
         return self.client.gather(futures)  # type: ignore[attr-defined]
 
