@@ -23,6 +23,7 @@ from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is
     calibration_into,
     cholesky_into,
     frame_step,
+    has_motion,
     njit,
     pose_row,
     twist_matrix_into,
@@ -165,10 +166,7 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
             return j, EV_PYTHON
         dt = t_end[j] - t_start[j]
         z = counts[j]
-        moving = False
-        for i in range(6):
-            if z[i] != 0.0:
-                moving = True
+        moving = has_motion(z)
         st[ST_T] = t_end[j]
         if not moving:
             st[ST_ZERO_RUN] += 1.0

@@ -139,6 +139,15 @@ def twist_matrix_into(k, psi, signs, jp, hv):  # noqa: ANN001, ANN202
 
 
 @njit(cache=_CACHE)
+def has_motion(z):  # noqa: ANN001, ANN202
+    """Any of a frame's six counts nonzero (the batch kernels' standing test)."""
+    for i in range(6):
+        if z[i] != 0.0:
+            return True
+    return False
+
+
+@njit(cache=_CACHE)
 def pose_row(j, t, x, p, o_t, o_pose, o_cov):  # noqa: ANN001, ANN202
     """Row ``j`` of a batch's output: the time, the pose x[:3] and its covariance p[:3, :3]."""
     o_t[j] = t

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from trimouse.estimator._ekf_kernels import _CACHE, _chol_inv, njit, pose_row, se2_step
+from trimouse.estimator._ekf_kernels import _CACHE, _chol_inv, has_motion, njit, pose_row, se2_step
 from trimouse.estimator.noise import INTERPOLATED as _INTERPOLATED
 from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from trimouse.estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
@@ -217,10 +217,7 @@ def run_frames(  # noqa: ANN201, PLR0913
     for j in range(j0, n):
         dt = t_end[j] - t_start[j]
         z = counts[j]
-        moving = False
-        for i in range(6):
-            if z[i] != 0.0:
-                moving = True
+        moving = has_motion(z)
         if not moving:  # nothing moved: the mean magnitudes decay, no displacement
             if st[S_HAVE_MEAN] != 0.0:
                 decay = math.exp(-dt / nz[N_WEIGHT_TIME])

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import math
 
-from trimouse.estimator._ekf_kernels import _CACHE, njit  # numba's, after its cache dir is set
+from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is set
+    _CACHE,
+    has_motion,
+    njit,
+)
 
 EV_DONE, EV_PYTHON = 0, 1
 _HALF_PI = 0.5 * math.pi
@@ -53,10 +57,7 @@ def run_frames(  # noqa: ANN201, PLR0913
         if not (present[j, 0] and present[j, 1] and present[j, 2]):
             return j, EV_PYTHON
         z = counts[j]
-        moving = False
-        for i in range(6):
-            if z[i] != 0.0:
-                moving = True
+        moving = has_motion(z)
         if not moving:  # eq. 18 with a zero increment, as the Python path adds it
             c = math.cos(pose[P_VARPHI])
             s = math.sin(pose[P_VARPHI])

@@ -528,10 +528,7 @@ class EkfOdometry:
     def update(self, frame: Frame) -> StepResult:
         """Advance by one frame: process, gate, update, pose (see the module docstring);
         a sensor with implausible counts left out (:mod:`estimator.plausibility`)."""
-        screened = self.screen.frame(frame)
-        if screened is None:
-            return self._update(frame)
-        return self.screen.mark(self._update(screened.frame), screened.bad)
+        return self.screen.update(frame, self._update)
 
     def _update(self, frame: Frame) -> StepResult:
         dt = frame.t_end_s - frame.t_start_s

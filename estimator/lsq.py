@@ -182,10 +182,7 @@ class LeastSquaresOdometry:
 
     def update(self, frame: Frame) -> StepResult:
         """One frame; a sensor with implausible counts left out (estimator.plausibility)."""
-        screened = self.screen.frame(frame)
-        if screened is None:
-            return self._update(frame)
-        return self.screen.mark(self._update(screened.frame), screened.bad)
+        return self.screen.update(frame, self._update)
 
     def _update(self, frame: Frame) -> StepResult:
         z = np.asarray(frame.counts, dtype=float).reshape(2 * N_SENSORS)

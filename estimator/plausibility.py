@@ -23,6 +23,7 @@ others) and counts.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import NamedTuple
 
@@ -111,6 +112,14 @@ class PlausibilityScreen:
         drop = self._dropped(bad[None, :], present[None, :])[0]
         kept = np.where(np.repeat(drop, 2), 0.0, counts[0]).reshape(N_SENSORS, 2)
         return Screened(replace(frame, counts=kept, present=present & ~drop), bad)
+
+    def update(self, frame: Frame, update: Callable[[Frame], StepResult]) -> StepResult:
+        """``update`` (an estimator's own frame step) on ``frame`` screened, its record
+        marked when a sensor was left out: what every method's ``update`` does."""
+        screened = self.frame(frame)
+        if screened is None:
+            return update(frame)
+        return self.mark(update(screened.frame), screened.bad)
 
     def mark(self, step: StepResult, bad: np.ndarray) -> StepResult:
         """``step`` with its gate record saying which sensors were implausible."""

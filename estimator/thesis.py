@@ -335,10 +335,7 @@ class ThesisOdometry:
     def update(self, frame: Frame) -> StepResult:
         """Run one iteration on ``frame`` and return the pose after it (and the gate record);
         a sensor with implausible counts left out (:mod:`estimator.plausibility`)."""
-        screened = self.screen.frame(frame)
-        if screened is None:
-            return self._update(frame)
-        return self.screen.mark(self._update(screened.frame), screened.bad)
+        return self.screen.update(frame, self._update)
 
     def _update(self, frame: Frame) -> StepResult:
         inc = self.increment(frame.counts, frame.present)
