@@ -55,7 +55,7 @@ from families import (  # noqa: E402
     score_drive,
 )
 from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
-from trimouse.estimator.methods import Decision, Gate, Method  # noqa: E402
+from trimouse.estimator.method_types import Decision, Gate, Method  # noqa: E402
 
 from trimouse.work_pool import open_pool  # noqa: E402
 

@@ -17,7 +17,7 @@ number divided by the closed form's):
     5 counter-clockwise 4 m squares of that SAME robot (the hidden truth of its calibration
     set, no further mounting or resolution spread), each run with its own simulator seed
     (floor-height modulation, noise, polling, jitter differ). Each run is replayed through
-    the THESIS and the EKF estimators (estimator.methods.make_estimator, one frame per
+    the THESIS and the EKF estimators (estimator.factory.make_estimator, one frame per
     update, devices.framer.Framer) with three parameter sets: nominal, closed-form
     calibrated, LSQ calibrated (both from that robot's calibration set), and
     calibration.umbmark gives E_max = max(r_cg,cw, r_cg,ccw). Ratio: E_max over the
@@ -119,7 +119,8 @@ def umb_run(job: tuple[RobotParams, str, str, int, dict[str, RobotParams]]) -> l
     """One UMBmark square of the true robot, replayed with each method and parameter set."""
     from trimouse.devices import simulator as sim
     from trimouse.devices.framer import Framer
-    from trimouse.estimator.methods import Method, make_estimator
+    from trimouse.estimator.factory import make_estimator
+    from trimouse.estimator.method_types import Method
 
     truth, surface, direction, seed, param_sets = job
     config = sim.SimConfig(

@@ -12,7 +12,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trimouse.devices.framer import frames_from_items  # noqa: E402
 from trimouse.devices.simulator import SimConfig, simulate  # noqa: E402
-from trimouse.estimator.methods import Gate, Method, StepResult, make_estimator  # noqa: E402
+from trimouse.estimator.factory import make_estimator  # noqa: E402
+from trimouse.estimator.method_types import Gate, Method, StepResult  # noqa: E402
 from trimouse.estimator.params import RobotParams  # noqa: E402
 from trimouse.estimator.records import Frame, FrameBatch  # noqa: E402
 from trimouse.estimator.step_batch import run_batch  # noqa: E402

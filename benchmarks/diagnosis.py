@@ -39,7 +39,8 @@ from common import table  # noqa: E402
 from families import FAMILIES, drive_config, nominal_given  # noqa: E402
 from trimouse.devices.framer import frames_from_items  # noqa: E402
 from trimouse.devices.simulator import simulate  # noqa: E402
-from trimouse.estimator.methods import Decision, Method, default_gate, make_estimator  # noqa: E402
+from trimouse.estimator.factory import default_gate, make_estimator  # noqa: E402
+from trimouse.estimator.method_types import Decision, Method  # noqa: E402
 
 PHASES = ("standstill", "start", "acceleration", "turn in place", "straight", "arc")
 _START_S = 0.25

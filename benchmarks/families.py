@@ -23,7 +23,8 @@ import numpy as np
 from scipy.stats import chi2
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SimConfig, SimulationResult, simulate
-from trimouse.estimator.methods import Decision, Method, default_gate, make_estimator
+from trimouse.estimator.factory import default_gate, make_estimator
+from trimouse.estimator.method_types import Decision, Method
 from trimouse.estimator.params import NOMINAL_ORIENTATION_STD_RAD, NOMINAL_RES_STD_FRAC, RobotParams
 
 METHODS = (Method.THESIS, Method.LSQ, Method.EKF)

@@ -31,7 +31,8 @@ from dataclasses import replace
 
 import numpy as np
 from trimouse.devices.simulator import SimConfig, simulate
-from trimouse.estimator.methods import Method, StepResult, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Method, StepResult
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import Report, SourceItem
 

@@ -43,7 +43,8 @@ from trimouse.devices.reports_csv import ReportsCsvSource
 from trimouse.devices.reports_csv_columns import read_columns
 from trimouse.devices.simulator import SimConfig
 from trimouse.devices.tum import tum_line
-from trimouse.estimator.methods import Gate, Method, default_gate, make_estimator
+from trimouse.estimator.factory import default_gate, make_estimator
+from trimouse.estimator.method_types import Gate, Method
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.records import Frame

@@ -70,7 +70,7 @@ from trimouse.devices.evdev_accumulator import (
 )
 from trimouse.devices.source import SourceBase
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import StepResult
+from trimouse.estimator.method_types import StepResult
 from trimouse.estimator.records import Frame, Report, SensorStatus, SourceItem
 
 if TYPE_CHECKING:  # replaying a recording needs no python-evdev (it installs on Linux only)

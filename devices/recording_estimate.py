@@ -20,7 +20,7 @@ import math
 from typing import Any
 
 import numpy as np
-from trimouse.estimator.methods import StepResult
+from trimouse.estimator.method_types import StepResult
 from trimouse.estimator.records import Frame
 
 POSE_TOPIC, TF_TOPIC = "/trimouse/pose", "/tf"

@@ -72,7 +72,7 @@ def atomic_write(path: str | Path, mode: str = "w", encoding: str | None = "utf-
     except FileNotFoundError:
         existing = None
     if existing is not None and not stat.S_ISREG(existing.st_mode):
-        stream = open(target, mode, encoding=encoding)  # noqa: SIM115 - closed below
+        stream = open(target, mode, encoding=encoding)  # closed below, on every path
         try:
             yield stream
         except BaseException:

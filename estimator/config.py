@@ -97,7 +97,7 @@ class EstimatorConfig:
         "(125 Hz mice, 8 ms frames); per edge, it does not add up over frames.",
         (0.0, 1.0),
     )
-    # --- process model (estimator.ekf) --------------------------------------------------
+    # --- process model (estimator.ekf.motion_prior) -------------------------------------
     max_accel_mm_s2: float = _setting(
         5000.0,
         "mm/s^2",

@@ -13,7 +13,7 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from trimouse.estimator.methods import Decision, GateRecord, StepResult
+from trimouse.estimator.method_types import Decision, GateRecord, StepResult
 from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch
 from trimouse.estimator.state import S
 from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame

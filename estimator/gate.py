@@ -55,7 +55,7 @@ import numpy as np
 # and an import of 0.3 s instead of 0.9 s on every command's start
 from trimouse.estimator.chi2 import chi2_upper_quantile
 from trimouse.estimator.config import EstimatorConfig
-from trimouse.estimator.methods import Decision, GateRecord
+from trimouse.estimator.method_types import Decision, Gate, GateRecord
 from trimouse.estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
@@ -168,7 +168,7 @@ class ParityGate:
     ) -> GateOutcome:
         """Test the counts ``z`` (6,) with covariance ``cov`` (6, 6) under parity ``b``;
         ``isolation_cov``: the covariance the leave-one-out hypotheses are scored with (its
-        motion prior may be tighter than the estimate's, see :mod:`estimator.ekf`)."""
+        motion prior may be tighter than the estimate's, see :mod:`estimator.ekf.motion_prior`)."""
         r = b @ z
         c = b @ cov @ b.T
         n_present = int(present.sum())
@@ -289,3 +289,14 @@ class DistanceGate:
         return GateOutcome(
             Decision.COAST, stat, self.limit_mm, None, np.zeros(N_SENSORS, dtype=bool)
         )
+
+
+def make_gate(
+    kind: Gate, positions_mm: np.ndarray, config: EstimatorConfig
+) -> ParityGate | DistanceGate | None:
+    """The gate object of ``kind`` for sensors at ``positions_mm`` (3, 2); None for no gate."""
+    if kind is Gate.PARITY:
+        return ParityGate(positions_mm, config)
+    if kind is Gate.DISTANCE:
+        return DistanceGate(positions_mm, config)
+    return None

@@ -82,6 +82,27 @@ def twist_jacobian(geometry: Geometry) -> np.ndarray:
     return np.vstack([sensor_twist_matrix(geometry, i) for i in range(N_SENSORS)])
 
 
+def twist_matrix(
+    counts_per_mm: np.ndarray, orientations_rad: np.ndarray, y_signs: np.ndarray, jp: np.ndarray
+) -> np.ndarray:
+    """H_v (6, 3) at any calibration: counts per mm (3, 2), orientations (3,), y signs (3,)
+    and J p_i (3, 2) = (-p_y, p_x) per sensor. The same matrix as :func:`twist_jacobian`,
+    element by element (the EKF's form, and its kernel's, to the bit)."""
+    c, s = np.cos(orientations_rad), np.sin(orientations_rad)
+    kx = counts_per_mm[:, 0]
+    ky = y_signs * counts_per_mm[:, 1]
+    jx, jy = jp[:, 0], jp[:, 1]
+    h = np.empty((N_SENSORS, 2, 3))
+    # R(-psi) = [[c, s], [-s, c]] applied to [I | J p]
+    h[:, 0, 0] = kx * c
+    h[:, 0, 1] = kx * s
+    h[:, 0, 2] = kx * (c * jx + s * jy)
+    h[:, 1, 0] = -ky * s
+    h[:, 1, 1] = ky * c
+    h[:, 1, 2] = ky * (-s * jx + c * jy)
+    return h.reshape(2 * N_SENSORS, 3)
+
+
 def predicted_counts(geometry: Geometry, twist: np.ndarray, dt_s: float) -> np.ndarray:
     """Counts (raw, as the mice report) for ``twist`` (v_x, v_y, omega) held over ``dt_s``.
 

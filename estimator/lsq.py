@@ -31,10 +31,9 @@ import math
 
 import numpy as np
 from trimouse.estimator import se2
-from trimouse.estimator.ekf import exp_jacobian
-from trimouse.estimator.gate import DistanceGate, ParityGate
+from trimouse.estimator.gate import DistanceGate, ParityGate, make_gate
 from trimouse.estimator.kinematics import Geometry, twist_jacobian
-from trimouse.estimator.methods import Decision, Gate, GateRecord, StepResult
+from trimouse.estimator.method_types import Decision, Gate, GateRecord, StepResult
 from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.plausibility import PlausibilityScreen
@@ -60,13 +59,9 @@ class LeastSquaresOdometry:
         self.screen = PlausibilityScreen(params)
         self._hv = twist_jacobian(g)
         self._noise = CountNoise(params.estimator, g.counts_per_mm)
-        self._gate: ParityGate | DistanceGate | None
-        if gate is Gate.PARITY:
-            self._gate = ParityGate(g.positions_mm, params.estimator)
-        elif gate is Gate.DISTANCE:
-            self._gate = DistanceGate(g.positions_mm, params.estimator)
-        else:
-            self._gate = None
+        self._gate: ParityGate | DistanceGate | None = make_gate(
+            gate, g.positions_mm, params.estimator
+        )
         self._b = (
             self._gate.matrix(g.counts_per_mm, g.orientations_rad, g.y_signs)
             if self._gate is not None
@@ -236,12 +231,7 @@ class LeastSquaresOdometry:
 
     def _move(self, u: np.ndarray, cov: np.ndarray) -> None:
         inc = se2.exp(u)
-        phi = float(self.pose[2])
-        c, s = math.cos(phi), math.sin(phi)
-        dx, dy = float(inc[0]), float(inc[1])
-        fp = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        fu = rot @ exp_jacobian(u)
+        fp, fu = se2.compose_jacobians(float(self.pose[2]), inc, u)
         self.P = fp @ self.P @ fp.T + fu @ cov @ fu.T
         self.pose = se2.compose(self.pose, inc)
 

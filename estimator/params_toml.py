@@ -90,6 +90,43 @@ def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> Senso
         raise InputError(
             path, "missing", line=where.sensor_key(index, "[[sensor]]"), field=f"{name}.{key}"
         )
+    values = _sensor_numbers(table, index, path, where)
+    flip_y = table.get("flip_y", True)
+    if not isinstance(flip_y, bool):
+        raise InputError(
+            path,
+            "expected true or false",
+            line=where.sensor_key(index, "flip_y"),
+            field=f"{name}.flip_y",
+        )
+    device = table.get("device")
+    if device is not None and not isinstance(device, str):
+        raise InputError(
+            path,
+            "expected a string",
+            line=where.sensor_key(index, "device"),
+            field=f"{name}.device",
+        )
+    orientation_std = values.get("orientation_deg_std")
+    return SensorParams(
+        x_mm=values["x_mm"],
+        y_mm=values["y_mm"],
+        orientation_rad=math.radians(values["orientation_deg"]),
+        res_x_mm=values["res_x_mm"],
+        res_y_mm=values["res_y_mm"],
+        flip_y=flip_y,
+        device=device,
+        x_mm_std=values.get("x_mm_std"),
+        y_mm_std=values.get("y_mm_std"),
+        orientation_rad_std=None if orientation_std is None else math.radians(orientation_std),
+        res_x_mm_std=values.get("res_x_mm_std"),
+        res_y_mm_std=values.get("res_y_mm_std"),
+    )
+
+
+def _sensor_numbers(table: dict, index: int, path: Path, where: _Locator) -> dict[str, float]:
+    """A sensor's numbers and their ``*_std``, each finite and within its range."""
+    name = f"sensor[{index + 1}]"
     values: dict[str, float] = {}
     for key in _SENSOR_FLOATS:
         values[key] = _finite_float(table[key], path, where.sensor_key(index, key), f"{name}.{key}")
@@ -124,40 +161,10 @@ def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> Senso
                     line=where.sensor_key(index, checked),
                     field=f"{name}.{checked}",
                 )
-    flip_y = table.get("flip_y", True)
-    if not isinstance(flip_y, bool):
-        raise InputError(
-            path,
-            "expected true or false",
-            line=where.sensor_key(index, "flip_y"),
-            field=f"{name}.flip_y",
-        )
-    device = table.get("device")
-    if device is not None and not isinstance(device, str):
-        raise InputError(
-            path,
-            "expected a string",
-            line=where.sensor_key(index, "device"),
-            field=f"{name}.device",
-        )
-    orientation_std = values.get("orientation_deg_std")
-    return SensorParams(
-        x_mm=values["x_mm"],
-        y_mm=values["y_mm"],
-        orientation_rad=math.radians(values["orientation_deg"]),
-        res_x_mm=values["res_x_mm"],
-        res_y_mm=values["res_y_mm"],
-        flip_y=flip_y,
-        device=device,
-        x_mm_std=values.get("x_mm_std"),
-        y_mm_std=values.get("y_mm_std"),
-        orientation_rad_std=None if orientation_std is None else math.radians(orientation_std),
-        res_x_mm_std=values.get("res_x_mm_std"),
-        res_y_mm_std=values.get("res_y_mm_std"),
-    )
+    return values
 
 
-# Keys of earlier versions, with what took their place.
+# Keys old parameter files may still carry, and what replaces each (the error says so).
 _REPLACED_KEYS = {
     "accel_psd_mm2_s3": "replaced by max_accel_mm_s2, the robot's acceleration limit",
     "angular_accel_psd_rad2_s3": "replaced by max_angular_accel_rad_s2",

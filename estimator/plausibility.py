@@ -28,7 +28,7 @@ from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
-from trimouse.estimator.methods import Decision, GateRecord, StepResult
+from trimouse.estimator.method_types import Decision, GateRecord, StepResult
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch
 from trimouse.estimator.step_batch import StepBatch

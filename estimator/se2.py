@@ -104,3 +104,26 @@ def exp_jacobian_into(ux: float, uy: float, theta: float, out: np.ndarray) -> No
     out[2, 0] = 0.0
     out[2, 1] = 0.0
     out[2, 2] = 1.0
+
+
+def exp_jacobian(u: np.ndarray) -> np.ndarray:
+    """d exp(u) / du, shape (3, 3), u = (v_x T, v_y T, omega T)."""
+    out = np.empty((3, 3))
+    exp_jacobian_into(float(u[0]), float(u[1]), float(u[2]), out)
+    return out
+
+
+def compose_jacobians(
+    phi: float, increment: np.ndarray, u: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobians of ``compose(pose, exp(u))`` at heading ``phi``, where ``increment`` is
+    ``exp(u)``: (d pose' / d pose (3, 3), d pose' / d u (3, 3))."""
+    c, s = math.cos(phi), math.sin(phi)
+    dx, dy = float(increment[0]), float(increment[1])
+    fp = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    ej = exp_jacobian(u)
+    fu = np.empty((3, 3))
+    fu[0] = c * ej[0] - s * ej[1]
+    fu[1] = s * ej[0] + c * ej[1]
+    fu[2] = ej[2]
+    return fp, fu

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-from trimouse.estimator.methods import Decision, FrameEstimator, GateRecord, StepResult
+from trimouse.estimator.method_types import Decision, FrameEstimator, GateRecord, StepResult
 from trimouse.estimator.records import Frame, FrameBatch, PoseSample
 
 DECISIONS = tuple(Decision)

@@ -9,7 +9,7 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from trimouse.estimator.methods import Decision, Gate
+from trimouse.estimator.method_types import Decision, Gate
 from trimouse.estimator.records import N_SENSORS, FrameBatch
 from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_frame_by_frame
 

@@ -17,7 +17,8 @@ from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, Si
 from trimouse.devices.source import ListSource
 from trimouse.devices.tum import tum_line
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Decision, Gate, Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Decision, Gate, Method
 from trimouse.estimator.records import FrameBatch, Report, SensorStatus
 
 from trimouse.pipeline import ReplaySummary, replay_steps, replay_to_files, stream_steps

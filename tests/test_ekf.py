@@ -11,9 +11,11 @@ import pytest
 from estimator_frames import make_run, robot, smooth_twists
 from scipy.stats import chi2
 from trimouse.estimator import se2
-from trimouse.estimator.ekf import HAVE_NUMBA, EkfOdometry, _Model, exp_jacobian
+from trimouse.estimator.ekf import HAVE_NUMBA, EkfOdometry
+from trimouse.estimator.ekf.model import MeasurementModel
+from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
-from trimouse.estimator.methods import Decision, Gate, GateRecord, Method, make_estimator
+from trimouse.estimator.method_types import Decision, Gate, GateRecord, Method
 from trimouse.estimator.records import Frame, PoseSample
 from trimouse.estimator.state import S
 
@@ -44,7 +46,7 @@ def test_fast_path_matches_filterpy(self_cal: bool) -> None:
 
 def test_measurement_jacobian_matches_finite_differences() -> None:
     p = robot()
-    model = _Model(p)
+    model = MeasurementModel(p)
     rng = np.random.default_rng(2)
     x = np.zeros(S.dim)
     x[S.twist] = [120.0, -60.0, 0.7]
@@ -104,7 +106,7 @@ def test_process_jacobian_matches_finite_differences(th: float) -> None:
         e = np.zeros(3)
         e[i] = 1e-7
         num[:, i] = (se2.exp(u + e) - se2.exp(u - e)) / 2e-7
-    np.testing.assert_allclose(exp_jacobian(u), num, atol=1e-7)
+    np.testing.assert_allclose(se2.exp_jacobian(u), num, atol=1e-7)
 
 
 def test_pose_propagation_jacobian_matches_finite_differences() -> None:
@@ -251,10 +253,10 @@ def test_numba_kernel_matches_numpy_path(self_cal: bool, gate: Gate) -> None:
 
 
 def test_without_numba_the_numpy_path_runs(monkeypatch: pytest.MonkeyPatch) -> None:
-    import trimouse.estimator.ekf as ekf_mod
+    from trimouse.estimator.ekf import kernel_step
 
-    monkeypatch.setattr(ekf_mod, "_kern", None)
-    monkeypatch.setattr(ekf_mod, "HAVE_NUMBA", False)
+    monkeypatch.setattr(kernel_step, "_kern", None)
+    monkeypatch.setattr(kernel_step, "HAVE_NUMBA", False)
     p, run = _run(n=200)
     ekf = EkfOdometry(p)
     assert not ekf._fast

@@ -11,7 +11,7 @@ from trimouse.estimator.ekf import EkfOdometry
 from trimouse.estimator.gate import DistanceGate, ParityGate
 from trimouse.estimator.kinematics import Geometry, twist_jacobian
 from trimouse.estimator.lsq import LeastSquaresOdometry
-from trimouse.estimator.methods import Decision
+from trimouse.estimator.method_types import Decision
 from trimouse.estimator.params import RobotParams, SensorParams
 
 

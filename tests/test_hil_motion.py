@@ -85,7 +85,8 @@ from trimouse.devices.simulator import spin as sim_spin
 from trimouse.devices.simulator import translate as sim_translate
 from trimouse.devices.source import ListSource
 from trimouse.devices.tum import read_tum
-from trimouse.estimator.methods import Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Method
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import save_params
 from trimouse.estimator.records import Report, SensorStatus
@@ -141,7 +142,8 @@ WARM = """
 import os, pickle, sys
 os.environ['NUMBA_CACHE_DIR'] = sys.argv[1]
 from trimouse.devices.source import SourceBase
-from trimouse.estimator.methods import Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Method
 from trimouse.pipeline import stream_steps
 reports, params, method = pickle.load(open(sys.argv[2], 'rb'))
 class Source(SourceBase):

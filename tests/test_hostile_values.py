@@ -431,7 +431,7 @@ def test_every_typed_option_of_every_subcommand_is_validated_by_trimouse_options
 
 
 def test_the_live_pose_lines_are_strict_json_whatever_the_pose():
-    from trimouse.estimator.methods import StepResult
+    from trimouse.estimator.method_types import StepResult
 
     from trimouse.live import pose_json
 

@@ -15,7 +15,8 @@ from conftest import run_trimouse
 from trimouse.devices.reports_csv import write_reports_csv
 from trimouse.devices.simulator import SimConfig, simulate
 from trimouse.devices.source import ListSource
-from trimouse.estimator.methods import Decision, Gate, Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Decision, Gate, Method
 from trimouse.estimator.params import RobotParams, nominal
 from trimouse.estimator.params_toml import load_params, save_params
 from trimouse.estimator.plausibility import PlausibilityScreen, _screen_rows, screen_rows

@@ -26,7 +26,8 @@ from trimouse.devices.simulator import (
 from trimouse.devices.simulator import spin as sim_spin
 from trimouse.devices.source import ListSource
 from trimouse.devices.tum import read_tum
-from trimouse.estimator.methods import Decision, Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Decision, Method
 from trimouse.estimator.records import Report, Watermark
 
 from trimouse.live import LivePipeline, PacedSource

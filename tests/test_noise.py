@@ -11,8 +11,9 @@ from estimator_frames import make_run, robot
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SURFACES, SimConfig, simulate
 from trimouse.estimator.errors import InputError
+from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry
-from trimouse.estimator.methods import Method, make_estimator
+from trimouse.estimator.method_types import Method
 from trimouse.estimator.noise import CountNoise
 from trimouse.estimator.params_toml import parse_params
 

@@ -1,4 +1,4 @@
-"""Observability: what the mice can and cannot tell (see estimator.ekf, "Observability")."""
+"""Observability: what the mice can and cannot tell (see estimator.ekf.observability)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""The install's shape: one top-level name in site-packages, and the layers' import rules
+"""The install's shape: one top-level name in site-packages, the layers' import rules
 (``trimouse.estimator`` <- ``trimouse.devices`` <- ``trimouse.calibration`` <- the
-application; no arrow upwards)."""
+application; no arrow upwards), and no import cycle inside a package."""
 
 from __future__ import annotations
 
@@ -69,6 +69,191 @@ def test_the_application_imports_the_library_by_its_installed_names() -> None:
     assert not bare, "\n".join(bare)
 
 
+PACKAGES = (*LIBRARY, "trimouse")  # source folders; ``trimouse`` is the application
+# Cycles known when this test was written, each allowed only as long as it stays within these
+# modules: devices/source.py imports recording and reports_csv, which import source back.
+# Its fix is under way on another branch; delete this entry once it is merged.
+KNOWN_CYCLES: dict[str, frozenset[str]] = {
+    "devices": frozenset(
+        {"trimouse.devices.source", "trimouse.devices.recording", "trimouse.devices.reports_csv"}
+    ),
+}
+
+
+def _installed_name(package: str) -> str:
+    return "trimouse" if package == "trimouse" else f"trimouse.{package}"
+
+
+def _modules(root: Path, prefix: str) -> dict[str, Path]:
+    """Every module below the folder ``root``, installed as ``prefix``: dotted name -> file."""
+    out = {}
+    for path in sorted(root.rglob("*.py")):
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join([prefix, *parts])] = path
+    return out
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _runtime_imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
+    """Every import statement, inside functions too, but none under ``if TYPE_CHECKING:``
+    (its ``else`` branch runs, and counts)."""
+    found = []
+    stack: list[ast.AST] = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            stack.extend(node.orelse)
+            continue
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            found.append(node)
+        stack.extend(ast.iter_child_nodes(node))
+    return found
+
+
+def _import_graph(modules: dict[str, Path]) -> dict[str, dict[str, int]]:
+    """module -> {module of the same package it imports at run time: the import's line}.
+
+    ``from a.b import c`` is an edge to the module ``a.b.c`` when there is one, else to
+    ``a.b``; a name below a module (``a.b.f``) is an edge to that module. A package's
+    own ``__init__`` run on importing one of its modules is not counted: it is Python's
+    order of loading, not a dependency of the importer.
+    """
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in modules.items():
+        here = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        edges: dict[str, int] = {}
+        for node in _runtime_imports(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                base = node.module or ""
+                if node.level:  # relative: from the package ``level - 1`` above this one
+                    anchor = here.split(".")[: len(here.split(".")) - node.level + 1]
+                    base = ".".join([*anchor, base] if base else anchor)
+                targets = [f"{base}.{a.name}" for a in node.names]
+                targets = [t for t in targets if t in modules] or [base]
+            for target in targets:
+                while target and target not in modules:
+                    target = target.rpartition(".")[0]
+                if target and target != name:
+                    edges.setdefault(target, node.lineno)
+        graph[name] = edges
+    return graph
+
+
+def _strongly_connected(graph: dict[str, dict[str, int]]) -> list[set[str]]:
+    """The components of more than one module (Tarjan's algorithm, iteratively)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    on_stack: list[str] = []
+    out = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        on_stack.append(root)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    on_stack.append(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on_stack:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    component = set()
+                    while True:
+                        w = on_stack.pop()
+                        component.add(w)
+                        if w == v:
+                            break
+                    if len(component) > 1:
+                        out.append(component)
+    return out
+
+
+def _one_cycle(graph: dict[str, dict[str, int]], component: set[str]) -> list[str]:
+    """A shortest cycle through the component's first module, as its modules in order."""
+    start = min(component)
+    paths = {start: [start]}
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for v in frontier:
+            for w in sorted(graph[v]):
+                if w == start:
+                    return [*paths[v], start]
+                if w in component and w not in paths:
+                    paths[w] = [*paths[v], w]
+                    nxt.append(w)
+        frontier = nxt
+    raise AssertionError(f"no cycle through {start}")  # a component always has one
+
+
+def _describe(graph: dict[str, dict[str, int]], cycle: list[str], modules: dict, root: Path) -> str:
+    steps = [
+        f"{modules[a].relative_to(root)}:{graph[a][b]} imports {b}"
+        for a, b in zip(cycle, cycle[1:], strict=False)
+    ]
+    return " -> ".join(cycle) + "\n    " + "\n    ".join(steps)
+
+
+def _report(
+    graph: dict[str, dict[str, int]], component: set[str], modules: dict, root: Path
+) -> str:
+    """A component's modules, and one cycle through them with the import lines."""
+    cycle = _one_cycle(graph, component)
+    return f"{', '.join(sorted(component))}:\n  " + _describe(graph, cycle, modules, root)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_import_cycle_inside_a_package(package: str) -> None:
+    modules = _modules(REPO / package, _installed_name(package))
+    graph = _import_graph(modules)
+    known = KNOWN_CYCLES.get(package, frozenset())
+    found = [
+        _report(graph, c, modules, REPO)
+        for c in _strongly_connected(graph)
+        if not c <= known
+    ]
+    assert not found, "import cycles:\n" + "\n".join(found)
+
+
+def test_the_cycle_check_sees_lazy_imports_and_skips_type_checking(tmp_path: Path) -> None:
+    # a package whose two modules import each other, one lazily inside a function, and a
+    # third imported back only for type checking
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from trimouse.pkg.b import f\nimport trimouse.pkg.c\n")
+    (pkg / "b.py").write_text("def f():\n    from trimouse.pkg import a\n    return a\n")
+    (pkg / "c.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from trimouse.pkg.a import x\n"
+    )
+    modules = _modules(pkg, "trimouse.pkg")
+    graph = _import_graph(modules)
+    components = _strongly_connected(graph)
+    cycle = _one_cycle(graph, components[0])
+    text = _describe(graph, cycle, modules, tmp_path)
+    assert components == [{"trimouse.pkg.a", "trimouse.pkg.b"}]
+    assert cycle == ["trimouse.pkg.a", "trimouse.pkg.b", "trimouse.pkg.a"]
+    assert "pkg/b.py:2 imports trimouse.pkg.a" in text
+
+
 @pytest.fixture(scope="module")
 def installed_wheel(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(the wheel pip builds from this checkout, a folder it is installed into, no deps)."""
@@ -110,7 +295,8 @@ def test_the_wheel_installs_one_top_level_name(installed_wheel: tuple[Path, Path
     top = {n.split("/")[0] for n in names}
     assert {t for t in top if not t.endswith(".dist-info")} == {"trimouse"}
     for expected in (
-        "trimouse/estimator/ekf.py",
+        "trimouse/estimator/ekf/filter.py",
+        "trimouse/estimator/thesis/odometry.py",
         "trimouse/devices/udev/70-trimouse.rules",
         "trimouse/devices/foxglove/trimouse-layout.json",
         "trimouse/calibration/lsq.py",

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from trimouse.devices.simulator import FaultConfig, ResolutionStep, SimConfig
-from trimouse.estimator.methods import Method
+from trimouse.estimator.method_types import Method
 from trimouse.estimator.state import S
 
 # the benchmarks' helpers, loaded by path (benchmarks/ on sys.path would shadow packages)

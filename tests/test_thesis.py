@@ -13,8 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from trimouse.estimator import se2
+from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry, predicted_counts
-from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.method_types import Decision, Gate, Method
 from trimouse.estimator.params import (
     RobotParams,
     SensorParams,

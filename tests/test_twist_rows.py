@@ -8,7 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 from trimouse.devices.simulator import FaultConfig, Interval, SimConfig, simulate
-from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.method_types import Decision, Gate, Method
 from trimouse.estimator.state import S
 from trimouse.estimator.step_batch import DECISION_CODE
 

@@ -22,7 +22,7 @@ from test_hil_motion import (
     slowed_reports,
 )
 from trimouse.devices.source import ListSource
-from trimouse.estimator.methods import default_gate
+from trimouse.estimator.factory import default_gate
 from trimouse.estimator.records import Report, SensorStatus
 
 from trimouse.pipeline import replay_steps

@@ -19,7 +19,8 @@ from trimouse.devices.reports_csv import write_reports_csv
 from trimouse.devices.simulator import SimConfig, simulate
 from trimouse.devices.tum import read_tum, write_tum
 from trimouse.estimator.atomic import atomic_write
-from trimouse.estimator.methods import Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Method
 from trimouse.estimator.params_toml import save_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import replay_to_files

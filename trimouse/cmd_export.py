@@ -13,7 +13,8 @@ import sys
 
 from trimouse.devices.source import open_reports
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Gate, Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Gate, Method
 from trimouse.estimator.params_toml import load_params
 from trimouse.pipeline import ReplaySummary, replay_batches
 from trimouse.progress import LogTimeBar

@@ -28,7 +28,8 @@ from pathlib import Path
 from trimouse import options
 from trimouse.devices.evdev_reader import EvdevReader, list_mice, load_mapping
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Gate, Method, StepResult
 from trimouse.estimator.params import nominal
 from trimouse.estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource, SimulatedMice

@@ -18,7 +18,8 @@ from pathlib import Path
 from trimouse import options
 from trimouse.estimator.config import format_range
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Gate, Method, default_gate
+from trimouse.estimator.factory import default_gate
+from trimouse.estimator.method_types import Gate, Method
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.output import check_output_directory, check_outputs

@@ -29,7 +29,7 @@ from pathlib import Path
 from trimouse import options
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.config import setting_range
-from trimouse.estimator.methods import Gate
+from trimouse.estimator.method_types import Gate
 from trimouse.estimator.params_toml import load_params
 from trimouse.gate_sweep import COUNTS, ReplayJob, Score, distance_gate, recommend, sweep
 from trimouse.output import check_outputs

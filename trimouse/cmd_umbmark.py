@@ -20,7 +20,7 @@ import numpy as np
 from trimouse.calibration.umbmark import UmbRun, format_umbmark, plot_umbmark, return_error, umbmark
 from trimouse.devices.tum import read_tum
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Gate, Method
+from trimouse.estimator.method_types import Gate, Method
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.se2 import between
 from trimouse.output import check_outputs

@@ -37,7 +37,8 @@ from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import read_tum
 from trimouse.estimator.chi2 import chi2_upper_quantile
 from trimouse.estimator.errors import InputError, read_text
-from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.method_types import Decision, Gate, Method
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.records import FrameBatch

@@ -42,7 +42,8 @@ from trimouse.devices.source import ReportSource, SourceBase
 from trimouse.devices.tum import tum_line
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.ekf import EkfOdometry
-from trimouse.estimator.methods import Decision, Gate, Method, StepResult, make_estimator
+from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.method_types import Decision, Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
 from trimouse.estimator.state import S

@@ -24,14 +24,8 @@ from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import NonFiniteOutput
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import (
-    Decision,
-    FrameEstimator,
-    Gate,
-    Method,
-    StepResult,
-    make_estimator,
-)
+from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.method_types import Decision, FrameEstimator, Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import FrameBatch, PoseSample
 from trimouse.estimator.step_batch import DECISION_CODE, DECISIONS, StepBatch, run_batch

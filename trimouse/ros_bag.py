@@ -32,7 +32,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from trimouse.estimator.errors import InputError
-from trimouse.estimator.methods import Decision, StepResult
+from trimouse.estimator.method_types import Decision, StepResult
 from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch
 from trimouse.estimator.step_batch import DECISIONS, NO_SENSOR, StepBatch
 

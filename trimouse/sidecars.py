@@ -9,7 +9,7 @@ from typing import TextIO
 import numpy as np
 
 from trimouse.devices.tum import NonFiniteOutput, tum_rows
-from trimouse.estimator.methods import Decision
+from trimouse.estimator.method_types import Decision
 from trimouse.estimator.step_batch import ACCEPT_PLAIN, DECISION_CODE, StepBatch
 
 COVARIANCE_HEADER = "t,xx_mm2,xy_mm2,xphi_mm_rad,yy_mm2,yphi_mm_rad,phiphi_rad2\n"

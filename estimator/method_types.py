@@ -1,9 +1,10 @@
-"""The estimation methods and gates a user can choose, behind one interface.
+"""The interface of the estimation methods: their names, gates, decisions and records.
 
 ``replay``, ``live``, the benchmarks and the notebooks build an estimator with
-:func:`make_estimator` and feed it frames; each :meth:`FrameEstimator.update` returns the
-pose after that frame and the frame's record (gate decision, innovation), so a frame
-is one call and one record.
+:func:`estimator.factory.make_estimator` and feed it frames; each
+:meth:`FrameEstimator.update` returns the pose after that frame and the frame's record
+(gate decision, innovation), so a frame is one call and one record. This module imports
+no estimator: the implementations import it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
-from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import Frame, PoseSample
 
 if TYPE_CHECKING:
@@ -101,37 +101,3 @@ class FrameEstimator(Protocol):
     screen: PlausibilityScreen
 
     def update(self, frame: Frame) -> StepResult: ...
-
-
-def default_gate(method: Method) -> Gate:
-    """The thesis's own distance rule for its method; the parity gate for the others."""
-    return Gate.DISTANCE if method is Method.THESIS else Gate.PARITY
-
-
-def make_estimator(
-    method: Method,
-    params: RobotParams,
-    *,
-    gate: Gate | None = None,
-    self_calibration: bool = True,
-    start_time_s: float = 0.0,
-) -> FrameEstimator:
-    """Build the chosen estimator; the pose starts at the origin at ``start_time_s``.
-
-    ``gate`` None takes the method's own default (:func:`default_gate`).
-    """
-    if gate is None:
-        gate = default_gate(method)
-    if method is Method.THESIS:
-        from trimouse.estimator.thesis import ThesisOdometry
-
-        return ThesisOdometry(params, gate=gate, start_time_s=start_time_s)
-    if method is Method.LSQ:
-        from trimouse.estimator.lsq import LeastSquaresOdometry
-
-        return LeastSquaresOdometry(params, gate=gate, start_time_s=start_time_s)
-    from trimouse.estimator.ekf import EkfOdometry
-
-    return EkfOdometry(
-        params, gate=gate, self_calibration=self_calibration, start_time_s=start_time_s
-    )
