@@ -11,26 +11,35 @@ the first frame it cannot finish (``EV_*``), for the Python path to do that one.
 from __future__ import annotations
 
 import numpy as np
-
-# numba caches run_frames with the kernels below compiled in, keyed on this file alone:
-# after editing estimator/_ekf_kernels.py, clear estimator/__pycache__/*.nb[ci]
-from trimouse.estimator._ekf_kernels import (  # numba's, after its cache dir is set
-    _CACHE,
+from trimouse.estimator._batch_rows import has_motion, pose_row
+from trimouse.estimator._ekf_kernel_model import (
+    calibration_into,
+    count_rate_into,
+    twist_matrix_into,
+)
+from trimouse.estimator._ekf_kernels import (
     ACCEPTED,
+    GATE_PARITY,
     O_HEALTH,
     O_NIS,
     O_STAT,
-    calibration_into,
-    cholesky_into,
     frame_step,
-    has_motion,
-    njit,
-    pose_row,
-    twist_matrix_into,
 )
+from trimouse.estimator._jit import CACHE, njit
+from trimouse.estimator._kernel_layout import (
+    CALIB,
+    N_AXES,
+    N_CALIB,
+    N_RESIDUAL,
+    N_TWIST,
+    POSE,
+    RESIDUAL,
+    TWIST,
+)
+from trimouse.estimator._linalg_kernels import cholesky_into
 from trimouse.estimator._step_detector_kernels import close_chunk
 from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
-from trimouse.estimator.state import S
+from trimouse.estimator.records import N_SENSORS
 
 EV_DONE = 0  # every frame done
 EV_PYTHON = 1  # a deferred frame's counts pending: the whole frame on the Python path
@@ -46,35 +55,73 @@ CF_STANDSTILL_FRAMES, CF_STANDSTILL_COUNTS, CF_PD_EVERY, CF_STEP_BLOCK = 0, 1, 2
 CF_CHUNK_S, CF_WATCH, CF_IDLE, CF_ACCEPT, CF_THR3, CF_MIN_RATE2, CF_STEP_MIN = 4, 5, 6, 7, 8, 9, 10
 N_CF = 11
 
-_TW, _CAL, _RIP, _RHO = S.twist.start, S.calib.start, S.ripple.start, S.residual.start
+
+@njit(cache=CACHE)
+def _write_row(j, t, x, p, stat, thr, dec, nis, ok, with_calib, rows):
+    """Row ``j`` of the output ``rows`` (the arrays of run_frames' ``o_*``, as a tuple):
+    pose, twist and their covariances, the gate's numbers, the calibration if estimated."""
+    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib = rows[:10]
+    o_twist, o_twist_cov = rows[10:]
+    pose_row(j, t, x, p, POSE, o_t, o_pose, o_cov)
+    for a in range(N_TWIST):
+        o_twist[j, a] = x[TWIST + a]
+        for b in range(N_TWIST):
+            o_twist_cov[j, a, b] = p[TWIST + a, TWIST + b]
+    o_stat[j] = stat
+    o_thr[j] = thr
+    o_dec[j] = dec
+    o_nis[j] = nis
+    o_health[j] = ok
+    if with_calib:
+        for i in range(N_CALIB):
+            o_calib[j, i] = x[CALIB + i]
+    o_has_calib[j] = with_calib
 
 
-@njit(cache=_CACHE)
-def twist_row(j, x, p, o_twist, o_twist_cov):  # noqa: ANN001, ANN202
-    """Row ``j``'s body twist x[S.twist] and its covariance, as :func:`pose_row` the pose."""
-    for a in range(3):
-        o_twist[j, a] = x[_TW + a]
-        for b in range(3):
-            o_twist_cov[j, a, b] = p[_TW + a, _TW + b]
-
-
-@njit(cache=_CACHE)
-def _twist_negligible(x, dt, self_cal, rip_on, k0, psi0, signs, jp, limit):  # noqa: ANN001, ANN202
+@njit(cache=CACHE)
+def _twist_negligible(x, dt, self_cal, rip_on, k0, psi0, signs, jp, limit):
     """EkfOdometry._twist_negligible: every predicted count of the frame below ``limit``."""
-    k = np.empty((3, 2))
-    psi = np.empty(3)
+    k = np.empty((N_SENSORS, 2))
+    psi = np.empty(N_SENSORS)
     calibration_into(x, k0, psi0, self_cal, rip_on, k, psi)
-    hv = np.empty((6, 3))
+    hv = np.empty((N_AXES, N_TWIST))
     twist_matrix_into(k, psi, signs, jp, hv)
-    for i in range(6):
-        z = (hv[i, 0] * x[_TW] + hv[i, 1] * x[_TW + 1] + hv[i, 2] * x[_TW + 2]) * dt
-        if not abs(z) < limit:
+    rate = np.empty(N_AXES)
+    count_rate_into(hv, x, rate)
+    for i in range(N_AXES):
+        if not abs(rate[i] * dt) < limit:
             return False
     return True
 
 
-@njit(cache=_CACHE)
-def _positive_definite(p, reduce):  # noqa: ANN001, ANN202
+@njit(cache=CACHE)
+def _standing(x, p, st, cf, dt, self_cal, rip_on, k0, psi0, signs, jp):
+    """A frame without counts: the robot stands (True: the pose held) once
+    ``standstill_frames`` such frames in a row find the twist negligible; then its twist
+    is zero and the residual's sub-count phase forgotten."""
+    st[ST_ZERO_RUN] += 1.0
+    if st[ST_STANDING] != 0.0:
+        return True
+    if st[ST_ZERO_RUN] < cf[CF_STANDSTILL_FRAMES]:
+        return False
+    if not _twist_negligible(x, dt, self_cal, rip_on, k0, psi0, signs, jp,
+                             cf[CF_STANDSTILL_COUNTS]):  # fmt: skip
+        return False
+    st[ST_STANDING] = 1.0
+    for a in range(N_TWIST):
+        x[TWIST + a] = 0.0
+    st[ST_HAVE_PREV] = 0.0
+    for r in range(RESIDUAL, RESIDUAL + N_RESIDUAL):
+        for c in range(x.shape[0]):
+            p[r, c] = 0.0
+            p[c, r] = 0.0
+    for r in range(RESIDUAL, RESIDUAL + N_RESIDUAL):
+        p[r, r] = _PHASE_UNKNOWN
+    return True
+
+
+@njit(cache=CACHE)
+def _positive_definite(p, reduce):
     """EkfOdometry._health's Cholesky test: R P R^T on its strictly positive diagonal."""
     m, n = reduce.shape
     rp = np.zeros((m, n))
@@ -104,98 +151,75 @@ def _positive_definite(p, reduce):  # noqa: ANN001, ANN202
     return cholesky_into(sub, nk, np.empty((nk, nk)))
 
 
-@njit(cache=_CACHE)
-def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
-    j0,
-    n,
-    t_start,
-    t_end,
-    counts,
-    present,
-    intervals,  # noqa: ANN001
-    x,
-    p,
-    st,
-    cf,
-    prev,
-    reduce,
-    zsum,
-    szz,
-    ring_szz,
-    ring_blocks,
-    ring_st,
-    g_buf,
-    ks_buf,
-    self_cal,
-    rip_on,
-    gate_kind,  # noqa: ANN001
-    k0,
-    psi0,
-    signs,
-    jp,
-    qcal,
-    dist_c2,
-    dirs,
-    cfg,
-    filtered,
-    slow,
-    change2,  # noqa: ANN001
-    zhat_buf,
-    r_buf,
-    ratios_buf,
-    out,
-    default_intervals,  # noqa: ANN001
-    o_t,
-    o_pose,
-    o_cov,
-    o_stat,
-    o_thr,
-    o_dec,
-    o_nis,
-    o_health,
-    o_calib,
-    o_has_calib,
-    o_twist,
-    o_twist_cov,  # noqa: ANN001
-):
+@njit(cache=CACHE)
+def _health(p, reduce, st, cf, quick_ok):
+    """EkfOdometry._health after an update: the kernel's cheap check, and the Cholesky
+    test every ``pd_check_every_frames`` updates; a failure counted."""
+    ok = quick_ok
+    if ok and int(st[ST_UPDATES]) % int(cf[CF_PD_EVERY]) == 0:
+        ok = _positive_definite(p, reduce)
+    if not ok:
+        st[ST_HEALTH_FAIL] += 1.0
+    st[ST_UPDATES] += 1.0
+    return ok
+
+
+@njit(cache=CACHE)
+def _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on, g_buf, ks_buf):
+    """EkfOdometry._watch_steps_tail: the frame's counts into the block sums, a full
+    block's second moments into the chunk, a closed chunk into the ring (``ring``: its
+    moments, blocks and state). True when the step detector sees a candidate step."""
+    for i in range(N_AXES):
+        zsum[i] += z[i]
+    st[ST_STEP_N] += 1.0
+    if st[ST_STEP_N] < cf[CF_STEP_BLOCK]:
+        return False
+    for a in range(N_AXES):
+        for b in range(N_AXES):
+            szz[a, b] += zsum[a] * zsum[b]
+    st[ST_STEP_BLOCKS] += 1.0
+    for i in range(N_AXES):
+        zsum[i] = 0.0
+    st[ST_STEP_N] = 0.0
+    if np.isnan(st[ST_CHUNK_T0]):
+        st[ST_CHUNK_T0] = st[ST_T]
+        return False
+    if st[ST_T] - st[ST_CHUNK_T0] < cf[CF_CHUNK_S]:
+        return False
+    ring_szz, ring_blocks, ring_st = ring
+    candidate = close_chunk(
+        ring_szz, ring_blocks, ring_st, szz, st[ST_STEP_BLOCKS], st[ST_T],
+        x, k0, psi0, signs, jp, rip_on, cf[CF_MIN_RATE2], cf[CF_STEP_MIN], g_buf, ks_buf,
+    )  # fmt: skip
+    st[ST_STEP_BLOCKS] = 0.0
+    st[ST_CHUNK_T0] = st[ST_T]
+    return candidate
+
+
+@njit(cache=CACHE)
+def run_frames(
+    j0, n, t_start, t_end, counts, present, intervals,
+    x, p, st, cf, prev, reduce, zsum, szz, ring_szz, ring_blocks, ring_st, g_buf, ks_buf,
+    self_cal, rip_on, gate_kind,
+    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,
+    zhat_buf, r_buf, ratios_buf, out, default_intervals,
+    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib,
+    o_twist, o_twist_cov,
+):  # fmt: skip
     """Frames ``j0`` to ``n - 1``; returns (the frame it stopped at, EV_*)."""
-    nx = x.shape[0]
-    pd_every = int(cf[CF_PD_EVERY])
+    rows = (o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib,
+            o_twist, o_twist_cov)  # fmt: skip
+    ring = (ring_szz, ring_blocks, ring_st)
+    parity = gate_kind == GATE_PARITY
     for j in range(j0, n):
         if st[ST_PENDING] != 0.0:
             return j, EV_PYTHON
         dt = t_end[j] - t_start[j]
         z = counts[j]
-        moving = has_motion(z)
         st[ST_T] = t_end[j]
-        if not moving:
-            st[ST_ZERO_RUN] += 1.0
-            idle = st[ST_STANDING] != 0.0
-            if not idle and st[ST_ZERO_RUN] >= cf[CF_STANDSTILL_FRAMES]:
-                if _twist_negligible(
-                    x, dt, self_cal, rip_on, k0, psi0, signs, jp, cf[CF_STANDSTILL_COUNTS]
-                ):
-                    idle = True
-                    st[ST_STANDING] = 1.0
-                    x[_TW] = 0.0
-                    x[_TW + 1] = 0.0
-                    x[_TW + 2] = 0.0
-                    st[ST_HAVE_PREV] = 0.0
-                    for r in range(_RHO, _RHO + 6):  # the sub-count phase forgotten
-                        for c in range(nx):
-                            p[r, c] = 0.0
-                            p[c, r] = 0.0
-                    for r in range(_RHO, _RHO + 6):
-                        p[r, r] = _PHASE_UNKNOWN
-            if idle:
-                pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
-                twist_row(j, x, p, o_twist, o_twist_cov)
-                o_stat[j] = 0.0
-                o_thr[j] = 0.0
-                o_dec[j] = cf[CF_IDLE]
-                o_nis[j] = np.nan
-                o_health[j] = True
-                o_has_calib[j] = False
+        if not has_motion(z):
+            if _standing(x, p, st, cf, dt, self_cal, rip_on, k0, psi0, signs, jp):
+                _write_row(j, t_end[j], x, p, 0.0, 0.0, cf[CF_IDLE], np.nan, True, False, rows)
                 continue
         else:
             st[ST_ZERO_RUN] = 0.0
@@ -214,47 +238,12 @@ def run_frames(  # noqa: ANN201, PLR0913, PLR0912, PLR0915
             return j, EV_FALLBACK
         st[ST_HAVE_PREV] = 1.0
         st[ST_NIS] = out[O_NIS]
-        if cf[CF_WATCH] != 0.0 and all_present:  # EkfOdometry._watch_steps_tail
-            for i in range(6):
-                zsum[i] += z[i]
-            st[ST_STEP_N] += 1.0
-            if st[ST_STEP_N] >= cf[CF_STEP_BLOCK]:
-                for a in range(6):
-                    for b in range(6):
-                        szz[a, b] += zsum[a] * zsum[b]
-                st[ST_STEP_BLOCKS] += 1.0
-                for i in range(6):
-                    zsum[i] = 0.0
-                st[ST_STEP_N] = 0.0
-                if np.isnan(st[ST_CHUNK_T0]):
-                    st[ST_CHUNK_T0] = st[ST_T]
-                elif st[ST_T] - st[ST_CHUNK_T0] >= cf[CF_CHUNK_S]:
-                    candidate = close_chunk(
-                        ring_szz, ring_blocks, ring_st, szz, st[ST_STEP_BLOCKS], st[ST_T],
-                        x, k0, psi0, signs, jp, rip_on, cf[CF_MIN_RATE2], cf[CF_STEP_MIN],
-                        g_buf, ks_buf,
-                    )  # fmt: skip
-                    st[ST_STEP_BLOCKS] = 0.0
-                    st[ST_CHUNK_T0] = st[ST_T]
-                    if candidate:
-                        return j, EV_CHUNK
-        ok = out[O_HEALTH] != 0.0
-        if ok and int(st[ST_UPDATES]) % pd_every == 0:
-            ok = _positive_definite(p, reduce)
-        if not ok:
-            st[ST_HEALTH_FAIL] += 1.0
-        st[ST_UPDATES] += 1.0
-        pose_row(j, t_end[j], x, p, o_t, o_pose, o_cov)
-        twist_row(j, x, p, o_twist, o_twist_cov)
-        o_stat[j] = out[O_STAT] if gate_kind == 1 else 0.0
-        o_thr[j] = cf[CF_THR3] if gate_kind == 1 else 0.0
-        o_dec[j] = cf[CF_ACCEPT]
-        o_nis[j] = out[O_NIS]
-        o_health[j] = ok
-        if self_cal:
-            for i in range(9):
-                o_calib[j, i] = x[_CAL + i]
-            o_has_calib[j] = True
-        else:
-            o_has_calib[j] = False
+        if cf[CF_WATCH] != 0.0 and all_present:
+            if _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on,
+                            g_buf, ks_buf):  # fmt: skip
+                return j, EV_CHUNK
+        ok = _health(p, reduce, st, cf, out[O_HEALTH] != 0.0)
+        stat = out[O_STAT] if parity else 0.0
+        thr = cf[CF_THR3] if parity else 0.0
+        _write_row(j, t_end[j], x, p, stat, thr, cf[CF_ACCEPT], out[O_NIS], ok, self_cal, rows)
     return n, EV_DONE

@@ -25,6 +25,7 @@ than mm per count so that the model is bilinear, not reciprocal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,3 +141,30 @@ def sensor_mm_to_body(geometry: Geometry, displacement_mm: np.ndarray) -> np.nda
     """Sensor-frame displacements (3, 2) -> the same vectors in the body frame C (3, 2)."""
     d = np.asarray(displacement_mm, dtype=float).reshape(N_SENSORS, 2)
     return np.stack([rotation(geometry.orientations_rad[i]) @ d[i] for i in range(N_SENSORS)])
+
+
+def twist_matrix_into(
+    counts_per_mm: np.ndarray,
+    orientations_rad: np.ndarray,
+    y_signs: np.ndarray,
+    jp_mm: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """H_v (6, 3) of :func:`twist_jacobian` into ``out``, entry by entry.
+
+    ``counts_per_mm`` (3, 2), ``orientations_rad`` (3,), ``y_signs`` (3,) and ``jp_mm``
+    (3, 2) = J p_i: :math:`H_i = \\mathrm{diag}(k_x, s k_y)\\, R(-\\psi_i)\\, [I_2 \\mid J p_i]`
+    written out. Plain arithmetic on scalars and arrays, so numba compiles this same
+    function for the compiled kernels while numpy code can call it as is.
+    """
+    for i in range(N_SENSORS):
+        c, s = math.cos(orientations_rad[i]), math.sin(orientations_rad[i])
+        kx = counts_per_mm[i, 0]
+        ky = y_signs[i] * counts_per_mm[i, 1]
+        jx, jy = jp_mm[i, 0], jp_mm[i, 1]
+        out[2 * i, 0] = kx * c
+        out[2 * i, 1] = kx * s
+        out[2 * i, 2] = kx * (c * jx + s * jy)
+        out[2 * i + 1, 0] = -ky * s
+        out[2 * i + 1, 1] = ky * c
+        out[2 * i + 1, 2] = ky * (-s * jx + c * jy)
