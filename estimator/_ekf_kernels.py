@@ -13,8 +13,8 @@ object (the decisions stay in :mod:`estimator.gate`). The arithmetic is the nump
 operation for operation up to summation order (tested to 1e-9 against it and against
 filterpy).
 
-Why numba: a frame is ~40 small numpy calls on 21 x 21 matrices, each ~1-3 us of call
-overhead, against a budget of 50 us per frame (20,000 frames/s on one core).
+Why numba: a frame is ~40 small numpy calls on the state's covariance, each ~1-3 us of
+call overhead, against a budget of 50 us per frame (20,000 frames/s on one core).
 The compile (a few seconds) is cached on the first run on a machine; on a read-only
 system the cache goes to a temporary folder, or is skipped (see
 :func:`estimator.numba_cache_usable`).
