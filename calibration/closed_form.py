@@ -46,7 +46,7 @@ What the formulas neglect (where the least-squares calibrator does better):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from trimouse.calibration import plausibility
@@ -61,6 +61,8 @@ from trimouse.estimator.params import (
 from trimouse.estimator.records import N_SENSORS, Report
 
 DIRECTION_MATCH_DEG = 10.0
+# body direction of experiment i: along sensor i's nominal x axis
+_ALPHA = [NOMINAL_ANGLE_RAD[i] - math.pi / 2.0 for i in range(N_SENSORS)]
 
 
 @dataclass(frozen=True)
@@ -106,12 +108,37 @@ def calibrate_closed_form(
         return _calibrate(manifest, sums)
 
 
+Experiments = dict[int, list[tuple[np.ndarray, float]]]
+Rotations = list[tuple[np.ndarray, float]]
+ThesisRows = list[tuple[float, float, float, float]]
+
+
 def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> ClosedFormResult:
     nom = manifest.params
+    experiments, rotations, warnings = _sort_runs(manifest, sums)
+    thesis, thesis_std = _thesis_equations(experiments, rotations)
+    params, values, std = _general_view(thesis, thesis_std, nom)
+    _check_finite(thesis, manifest)
+    warnings.extend(plausibility.far_from_start(params, nom))
+    return ClosedFormResult(
+        params=params,
+        values=np.array(values),
+        std=np.array(std),
+        thesis=tuple(thesis),
+        thesis_std=tuple(thesis_std),
+        warnings=tuple(warnings),
+    )
+
+
+def _sort_runs(
+    manifest: Manifest, sums: dict[int, np.ndarray] | None
+) -> tuple[Experiments, Rotations, list[str]]:
+    """Each run's count sums in right-handed sensor frames, sorted into the experiments
+    (by the sensor whose x axis it runs along) and the rotations; refusals as warnings."""
+    nom = manifest.params
     signs = nom.y_signs()
-    alpha = [NOMINAL_ANGLE_RAD[i] - math.pi / 2.0 for i in range(N_SENSORS)]
-    experiments: dict[int, list[tuple[np.ndarray, float]]] = {i: [] for i in range(N_SENSORS)}
-    rotations: list[tuple[np.ndarray, float]] = []
+    experiments: Experiments = {i: [] for i in range(N_SENSORS)}
+    rotations: Rotations = []
     warnings: list[str] = []
     for run in manifest.runs:
         raw = (sums or {}).get(run.index)
@@ -128,7 +155,7 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
             match = [
                 i
                 for i in range(N_SENSORS)
-                if abs(_wrap_deg((run.direction_deg or 0.0) - math.degrees(alpha[i])))
+                if abs(_wrap_deg((run.direction_deg or 0.0) - math.degrees(_ALPHA[i])))
                 < DIRECTION_MATCH_DEG
             ]
             if not match:
@@ -152,6 +179,13 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
             f"a rotation; missing: {what}",
             field="run",
         )
+    return experiments, rotations, warnings
+
+
+def _thesis_equations(
+    experiments: Experiments, rotations: Rotations
+) -> tuple[ThesisRows, ThesisRows]:
+    """Eqs. 1-10: per sensor (Ra, delta, rx, ry) and their standard errors."""
     # eq. 1 per run of experiment i
     delta_runs = {
         i: [math.atan2(s[i, 1], s[i, 0]) for s, _ in experiments[i]] for i in range(N_SENSORS)
@@ -162,7 +196,7 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
     for i in range(N_SENSORS):
         for s, dist in experiments[i]:
             for j in range(N_SENSORS):
-                gamma = alpha[i] - alpha[j] + delta[j]  # eqs. 2, 4-9 (gamma = delta_i if j == i)
+                gamma = _ALPHA[i] - _ALPHA[j] + delta[j]  # eqs. 2, 4-9 (delta_i if j == i)
                 rx_est[j].append(dist * math.cos(gamma) / s[j, 0])
                 if j != i:  # eq. 3 (the perpendicular axis) is left out, as the thesis advises
                     ry_est[j].append(dist * math.sin(gamma) / s[j, 1])
@@ -173,7 +207,7 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
         for j in range(N_SENSORS)
     }
     ra = [_mean_se(ra_runs[j]) for j in range(N_SENSORS)]
-    thesis, thesis_std, sensors = [], [], []
+    thesis, thesis_std = [], []
     for j in range(N_SENSORS):
         d_mean, d_se = _mean_se(delta_runs[j])
         # Ra's error also carries r_x's (eq. 10 multiplies by it)
@@ -183,9 +217,16 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
         )
         thesis.append((ra[j][0], d_mean, rx[j][0], ry[j][0]))
         thesis_std.append((ra_se, d_se, rx[j][1], ry[j][1]))
-        sensors.append(ThesisSensor(ra[j][0], d_mean, rx[j][0], ry[j][0]))
+    return thesis, thesis_std
+
+
+def _general_view(
+    thesis: ThesisRows, thesis_std: ThesisRows, nom: RobotParams
+) -> tuple[RobotParams, list[float], list[float]]:
+    """The parameters of the thesis's rows, with their stds, and the physical values and
+    stds in :func:`lsq.param_vector`'s order."""
     params = from_thesis_view(
-        tuple(sensors),  # type: ignore[arg-type]
+        tuple(ThesisSensor(*row) for row in thesis),  # type: ignore[arg-type]
         flip_y=True,
         estimator=nom.estimator,
         name=f"{nom.name or 'robot'}-thesis-calibrated",
@@ -199,8 +240,6 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
         sy = math.hypot(math.sin(ang) * ra_s, ra_v * math.cos(ang) * d_s)
         values += [s.res_x_mm, s.res_y_mm, s.orientation_rad, s.x_mm, s.y_mm]
         std += [rx_s, ry_s, d_s, sx, sy]
-    from dataclasses import replace
-
     params = replace(
         params,
         sensors=tuple(
@@ -217,6 +256,10 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
             for j, (s, n) in enumerate(zip(params.sensors, nom.sensors, strict=True))
         ),
     )
+    return params, values, std
+
+
+def _check_finite(thesis: ThesisRows, manifest: Manifest) -> None:
     problem = next(
         (
             f"sensor[{j + 1}]: {name} not finite"
@@ -233,15 +276,6 @@ def _calibrate(manifest: Manifest, sums: dict[int, np.ndarray] | None) -> Closed
             "counts sum to zero in an experiment)",
             field="run",
         )
-    warnings.extend(plausibility.far_from_start(params, nom))
-    return ClosedFormResult(
-        params=params,
-        values=np.array(values),
-        std=np.array(std),
-        thesis=tuple(thesis),
-        thesis_std=tuple(thesis_std),
-        warnings=tuple(warnings),
-    )
 
 
 def _finite(x: float) -> float | None:

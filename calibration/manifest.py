@@ -216,6 +216,35 @@ def _triple(value: object, path: Path, line: int | None, name: str) -> tuple[flo
 def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
     label = f"run[{index + 1}]"
     line0 = where.run_key(index)
+    kind = _run_kind(table, index, path, where)
+    assert isinstance(table, dict)
+    allowed = _KIND_KEYS[kind]
+    _refuse_foreign_keys(table, kind, index, path, where)
+    for key, required in allowed.items():
+        if required and key not in table:
+            raise InputError(path, "missing", line=line0, field=f"{label}.{key}")
+    file_value, file = _run_file(table, index, path, where)
+    name = table.get("name", Path(file_value).stem)
+    if not isinstance(name, str):
+        raise InputError(
+            path, "expected a string", line=where.run_key(index, "name"), field=f"{label}.name"
+        )
+    values, std = _truth(table, allowed, index, path, where)
+    return Run(
+        index=index + 1,
+        file=file,
+        kind=kind,
+        name=name,
+        line=line0,
+        std=std,
+        **values,  # type: ignore[arg-type]
+    )
+
+
+def _run_kind(table: object, index: int, path: Path, where: _Lines) -> str:
+    """The run's kind, the table checked to be one."""
+    label = f"run[{index + 1}]"
+    line0 = where.run_key(index)
     if not isinstance(table, dict):
         raise InputError(path, "expected a table", line=line0, field=label)
     kind = table.get("kind")
@@ -228,6 +257,12 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
             line=where.run_key(index, "kind"),
             field=f"{label}.kind",
         )
+    return kind
+
+
+def _refuse_foreign_keys(table: dict, kind: str, index: int, path: Path, where: _Lines) -> None:
+    """Refuse a key that is not one of the kind's, naming the right unit where it is one."""
+    label = f"run[{index + 1}]"
     allowed = _KIND_KEYS[kind]
     for key in table:
         if key in _COMMON or key in allowed:
@@ -243,12 +278,14 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
         other = [k for k, keys in _KIND_KEYS.items() if key in keys]
         reason = f"not a key of a {kind} run" if other else "unknown key"
         raise InputError(path, reason, line=line, field=f"{label}.{key}")
-    for key, required in allowed.items():
-        if required and key not in table:
-            raise InputError(path, "missing", line=line0, field=f"{label}.{key}")
+
+
+def _run_file(table: dict, index: int, path: Path, where: _Lines) -> tuple[str, Path]:
+    """The run file as written and resolved against the manifest's folder; it must exist."""
+    label = f"run[{index + 1}]"
     file_value = table.get("file")
     if file_value is None:
-        raise InputError(path, "missing", line=line0, field=f"{label}.file")
+        raise InputError(path, "missing", line=where.run_key(index), field=f"{label}.file")
     if not isinstance(file_value, str) or not file_value:
         raise InputError(
             path, "expected a file name", line=where.run_key(index, "file"), field=f"{label}.file"
@@ -261,11 +298,14 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
             line=where.run_key(index, "file"),
             field=f"{label}.file",
         )
-    name = table.get("name", Path(file_value).stem)
-    if not isinstance(name, str):
-        raise InputError(
-            path, "expected a string", line=where.run_key(index, "name"), field=f"{label}.name"
-        )
+    return file_value, file
+
+
+def _truth(
+    table: dict, allowed: dict[str, bool], index: int, path: Path, where: _Lines
+) -> tuple[dict[str, object], dict[str, object]]:
+    """The run's known quantities and their stds, each checked against its range."""
+    label = f"run[{index + 1}]"
     values: dict[str, object] = {}
     std: dict[str, object] = {}
     for key in allowed:
@@ -274,15 +314,8 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
         line = where.run_key(index, key)
         fname = f"{label}.{key}"
         if key in ("end_pose", "end_pose_std"):
-            triple = _triple(table[key], path, line, fname)
-            for v, (high, unit) in zip(triple, _POSE_RANGES, strict=True):
-                _in_range(v, -high, high, unit, path, line, fname)
-            if key == "end_pose_std":
-                for v in triple:
-                    _positive(v, path, line, fname)
-                std[key] = triple
-            else:
-                values[key] = triple
+            triple = _pose(table[key], key == "end_pose_std", path, line, fname)
+            (std if key == "end_pose_std" else values)[key] = triple
             continue
         number = _number(table[key], path, line, fname)
         if key.endswith("_std_mm") or key.endswith("_std_deg"):
@@ -296,15 +329,19 @@ def _parse_run(table: object, index: int, path: Path, where: _Lines) -> Run:
         else:
             values[key] = number
         _in_range(number, *_RANGES[key], path, line, fname)
-    return Run(
-        index=index + 1,
-        file=file,
-        kind=kind,
-        name=name,
-        line=line0,
-        std=std,
-        **values,  # type: ignore[arg-type]
-    )
+    return values, std
+
+
+def _pose(value: object, is_std: bool, path: Path, line: int | None,
+          name: str) -> tuple[float, float, float]:  # fmt: skip
+    """An end pose or its std: three numbers in their ranges (a std positive)."""
+    triple = _triple(value, path, line, name)
+    for v, (high, unit) in zip(triple, _POSE_RANGES, strict=True):
+        _in_range(v, -high, high, unit, path, line, name)
+    if is_std:
+        for v in triple:
+            _positive(v, path, line, name)
+    return triple
 
 
 def parse_manifest(text: str, path: str | Path) -> Manifest:
@@ -339,11 +376,6 @@ def parse_manifest(text: str, path: str | Path) -> Manifest:
 def load_manifest(path: str | Path) -> Manifest:
     """Read and validate a manifest; every file it names must exist."""
     return parse_manifest(read_text(path), Path(path))
-
-
-def open_run(run: Run) -> Iterator[SourceItem]:
-    """The run's reports: a native recording (told by content) or a reports CSV."""
-    return iter_reports(run.file)
 
 
 def iter_reports(file: Path) -> Iterator[SourceItem]:

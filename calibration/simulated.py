@@ -17,11 +17,10 @@ calibration only (the manifest does not name it).
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from trimouse.devices.reports_csv import write_reports_csv
@@ -35,6 +34,9 @@ from trimouse.estimator.params import (
     nominal,
 )
 from trimouse.estimator.params_toml import save_params
+
+if TYPE_CHECKING:
+    from trimouse.devices.simulator import SimConfig
 
 TRUTH_FILE = "truth_params.toml"
 NOMINAL_FILE = "params_nominal.toml"
@@ -118,26 +120,10 @@ def write_calibration_set(
         surface=replace(sim.SURFACES[surface], res_std_frac=0.0),
         mount=sim.MountErrors(),
     )
-    entries: list[str] = []
-    run_seed = 1000 * seed
-    for i in range(3):
-        psi = nom.sensors[i].orientation_rad
-        direction_deg = math.degrees(psi) % 360.0
-        scenario = sim.Scenario(
-            f"calib-trans-{i + 1}",
-            (sim.translate(distance_mm, psi),),
-            description=f"{distance_mm:g} mm along sensor {i + 1}'s nominal x axis",
-        )
-        for k in range(n_trans):
-            run_seed += 1
-            name = f"trans_s{i + 1}_{k + 1}"
-            _write_run(out, name, sim.simulate(scenario, config, run_seed))
-            entries.append(
-                f'[[run]]\nfile = "{name}.csv"\nkind = "translation"\n'
-                f"distance_mm = {distance_mm!r}\ndirection_deg = {direction_deg!r}\n"
-            )
+    entries = _translation_runs(out, nom, config, 1000 * seed, n_trans, distance_mm)
     angle = turns * 2.0 * math.pi
     rot = sim.Scenario("calib-rotation", (sim.spin(angle),), description=f"{turns} x 360 deg CCW")
+    run_seed = 1000 * seed + len(entries)
     for k in range(n_rot):
         run_seed += 1
         name = f"rotation_{k + 1}"
@@ -165,29 +151,37 @@ def write_calibration_set(
     return CalibrationSet(out_dir=out, manifest=manifest, nominal=nom, truth=truth)
 
 
+def _translation_runs(
+    out: Path, nom: RobotParams, config: SimConfig, run_seed: int, n_trans: int,
+    distance_mm: float,
+) -> list[str]:
+    """Per sensor ``n_trans`` straight runs along its nominal x axis, written into ``out``
+    (seeds after ``run_seed``); their manifest entries."""
+    from trimouse.devices import simulator as sim
+
+    entries: list[str] = []
+    for i in range(3):
+        psi = nom.sensors[i].orientation_rad
+        direction_deg = math.degrees(psi) % 360.0
+        scenario = sim.Scenario(
+            f"calib-trans-{i + 1}",
+            (sim.translate(distance_mm, psi),),
+            description=f"{distance_mm:g} mm along sensor {i + 1}'s nominal x axis",
+        )
+        for k in range(n_trans):
+            run_seed += 1
+            name = f"trans_s{i + 1}_{k + 1}"
+            _write_run(out, name, sim.simulate(scenario, config, run_seed))
+            entries.append(
+                f'[[run]]\nfile = "{name}.csv"\nkind = "translation"\n'
+                f"distance_mm = {distance_mm!r}\ndirection_deg = {direction_deg!r}\n"
+            )
+    return entries
+
+
 def _write_run(out: Path, name: str, result: object) -> None:
     write_reports_csv(out / f"{name}.csv", result.reports, comment=result.scenario.description)  # type: ignore[attr-defined]
     write_tum(out / f"{name}.truth.tum", result.truth)  # type: ignore[attr-defined]
-
-
-def run_simulate_calibration(args: argparse.Namespace) -> int:
-    """Entry for ``trimouse simulate calibration --out DIR [--seed N] [--surface S]``."""
-    out = getattr(args, "out", None)
-    if not out:
-        print("trimouse simulate: calibration needs --out DIR", file=sys.stderr)
-        return 2
-    seed = int(getattr(args, "seed", 0) or 0)
-    surface = getattr(args, "surface", None) or "flat"
-    try:
-        result = write_calibration_set(out, seed, surface)
-    except ValueError as err:
-        print(f"trimouse simulate: {err}", file=sys.stderr)
-        return 2
-    print(
-        f"wrote {result.manifest} (runs, {NOMINAL_FILE}; hidden truth in {TRUTH_FILE})",
-        file=sys.stderr,
-    )
-    return 0
 
 
 def with_wild_frames(data: list, seed: int, per_run: int = 2, std: float = 300.0) -> list:

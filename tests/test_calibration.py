@@ -1,4 +1,4 @@
-"""Offline calibration on simulated sets with true parameters off nominal (issue 4).
+"""Offline calibration on simulated sets with true parameters off nominal.
 
 The hidden truth: radius +-3 %, orientation +-1.5 deg (plus a 0.3 deg axis remainder the
 thesis's model cannot express), resolutions +-12 %; flat floor (height modulation, noise),
@@ -12,10 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_trimouse
 from trimouse.calibration import lsq
 from trimouse.calibration.closed_form import calibrate_closed_form
 from trimouse.calibration.manifest import load_manifest
-from trimouse.calibration.simulated import TRUTH_FILE, with_wild_frames, write_calibration_set
+from trimouse.calibration.simulated import (
+    MANIFEST_FILE,
+    TRUTH_FILE,
+    with_wild_frames,
+    write_calibration_set,
+)
 from trimouse.estimator import se2
 from trimouse.estimator.params_toml import load_params
 
@@ -49,6 +55,23 @@ def calibrated(tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
             dict(dir=d, manifest=manifest, data=data, lsq=result, cf=cf, truth=truth)
         )
     return out
+
+
+def test_the_command_writes_the_library_set(calibrated: list[dict], tmp_path: Path) -> None:
+    """``trimouse simulate calibration`` writes the set the library writes for its seed."""
+    out = tmp_path / "set"
+    done = run_trimouse("simulate", "calibration", "--out", out, "--seed", "0")
+    assert done.returncode == 0, done.stderr
+    assert f"seed 0, surface flat) -> {out / MANIFEST_FILE}" in done.stdout
+    assert f"hidden truth in {out / TRUTH_FILE}" in done.stdout
+    library = calibrated[0]["dir"]
+    runs = sorted(p.name for p in library.glob("*.csv"))
+    assert len(runs) == 16 and runs == sorted(p.name for p in out.glob("*.csv"))
+    for name in runs:
+        assert (out / name).read_bytes() == (library / name).read_bytes(), name
+    truth = lsq.param_vector(load_params(out / TRUTH_FILE))
+    np.testing.assert_array_equal(truth, calibrated[0]["truth"])
+    assert len(load_manifest(out / MANIFEST_FILE).runs) == 16
 
 
 def test_truth_is_off_nominal(calibrated: list[dict]) -> None:

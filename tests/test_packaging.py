@@ -113,7 +113,7 @@ def test_the_wheel_installs_one_top_level_name(installed_wheel: tuple[Path, Path
         "trimouse/estimator/ekf.py",
         "trimouse/devices/udev/70-trimouse.rules",
         "trimouse/devices/foxglove/trimouse-layout.json",
-        "trimouse/calibration/lsq.py",
+        "trimouse/calibration/lsq/solve.py",
         "trimouse/estimator/py.typed",
         "trimouse/msg/MouseCounts.msg",
         "trimouse/cli.py",

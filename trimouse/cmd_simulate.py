@@ -11,8 +11,9 @@ Writes, each atomically, into DIR:
 - ``simulation.json``: scenario, seed, per-sensor true travel and fault intervals (an
   extension: lets gate tuning score detections).
 
-``SCENARIO`` ``calibration`` is dispatched to ``calibration.simulate.simulate_calibration``
-when that module exists (it writes a whole calibration set), see :func:`run`.
+``SCENARIO`` ``calibration`` writes a whole calibration set instead
+(:func:`calibration.simulated.write_calibration_set`): runs, manifest, nominal and the
+hidden true parameters.
 """
 
 from __future__ import annotations
@@ -164,8 +165,8 @@ def write_result(out_dir: Path, result: SimulationResult) -> None:
     """Write the run's files into ``out_dir`` (each whole or not at all)."""
     from trimouse.devices.reports_csv import write_reports_csv
     from trimouse.devices.tum import write_tum
+    from trimouse.estimator.atomic import atomic_write
     from trimouse.estimator.params_toml import save_params
-    from trimouse.output import atomic_write
 
     header = (f"trimouse simulate {result.scenario.name} surface={result.config.surface.name} "
               f"seed={result.seed}")
@@ -220,14 +221,25 @@ def _check_files(args: argparse.Namespace) -> None:
     check_outputs([("--out", Path(args.out) / n) for n in names], [("--params", args.params)])
 
 
+def _write_calibration_set(out_dir: Path, config: SimConfig, seed: int) -> str:
+    """A simulated calibration set of the surface and nominal parameters of ``config``;
+    returns a one-line summary."""
+    from trimouse.calibration.simulated import TRUTH_FILE, write_calibration_set
+
+    surface = config.surface.name or "flat"
+    result = write_calibration_set(out_dir, seed, surface, nominal_params=config.nominal)
+    return (
+        f"calibration set (seed {seed}, surface {surface}) -> {result.manifest}; "
+        f"hidden truth in {result.out_dir / TRUTH_FILE}"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     _check_files(args)
     config = config_from_args(args)
     out_dir = Path(args.out)
     if args.scenario == CALIBRATION:
-        from trimouse.calibration.simulate import simulate_calibration
-
-        print(simulate_calibration(out_dir, config, args.seed))
+        print(_write_calibration_set(out_dir, config, args.seed))
         return 0
     result = simulate(args.scenario, config, args.seed)
     write_result(out_dir, result)
