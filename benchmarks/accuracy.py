@@ -16,7 +16,7 @@ bounds, the gate's alarm rate per tested frame, and the per-drive ratio EKF/thes
 (median and worst). Then the summary table (the README's), the worst family and the worst
 single drive.
 
-Then, as issue 3 defined them: a faulty sensor (random bursts ~3 % of the time + a 0.3 s
+Then the two fault scenarios: a faulty sensor (random bursts ~3 % of the time + a 0.3 s
 lift-off): detection, isolation, false alarms, E_max with gate vs none; and a +8 %
 resolution step of one sensor mid-run: time to within 1 %, ATE with and without
 self-calibration.

@@ -45,7 +45,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
@@ -53,13 +52,6 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-# this file is named like the package it benchmarks: run as a script, its own directory
-# (sys.path[0]) would shadow ``calibration``; put the repository root there instead
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-sys.path.insert(0, str(_HERE.parent))
-
 from trimouse.calibration import lsq  # noqa: E402
 from trimouse.calibration.closed_form import calibrate_closed_form  # noqa: E402
 from trimouse.calibration.manifest import load_manifest  # noqa: E402
@@ -145,7 +137,7 @@ def umb_run(job: tuple[RobotParams, str, str, int, dict[str, RobotParams]]) -> l
                 e_end = (pose.x_mm, pose.y_mm, pose.phi_rad)
                 err = return_error(e_end, end_truth)
                 out.append((method.name, pname, direction, seed, err, e_end, end_truth, None))
-            except Exception as exc:  # the EKF is being finished elsewhere: report, go on
+            except Exception as exc:  # a method that fails on a run: reported, the rest go on
                 out.append((method.name, pname, direction, seed, None, None, None,
                             f"{type(exc).__name__}: {exc}"))
     return out

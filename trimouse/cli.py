@@ -65,12 +65,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub.required = True
     modules = [m for m in COMMAND_MODULES if only is None or command_name(m) == only]
     for module_name in modules:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name == module_name:  # command not built yet
-                continue
-            raise
+        # a command module that does not import is a broken installation: an internal error
+        module = importlib.import_module(module_name)
         command = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(command)
         command.set_defaults(_run=module.run)

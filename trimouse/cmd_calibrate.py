@@ -14,6 +14,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
@@ -24,6 +25,9 @@ from trimouse.estimator.params import RobotParams, to_thesis_view
 from trimouse.estimator.params_toml import params_to_toml, parse_params, save_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.progress import bar
+
+if TYPE_CHECKING:
+    from trimouse.calibration.manifest import Manifest
 
 NAME = "calibrate"
 HELP = "calibrate the sensors' geometry and resolutions from runs with known truth"
@@ -121,6 +125,50 @@ def _plot_residuals(result: object, path: Path) -> None:
     plt.close(fig)
 
 
+def _calibrate(args: argparse.Namespace, manifest: Manifest) -> tuple[object, str]:
+    """The chosen method's result (``params``, ``warnings``) and its summary line."""
+    if args.method == "thesis":
+        from trimouse.calibration.closed_form import calibrate_closed_form
+
+        result = calibrate_closed_form(manifest)
+        return result, "method: thesis closed form (eqs. 1-10); +- is the standard error over runs"
+    from trimouse.calibration.lsq import calibrate_lsq
+
+    with bar("calibrate: framing", total=len(manifest.runs), unit="run") as framing:
+        lsq = calibrate_lsq(
+            manifest, loss=args.loss, frame_period_s=args.frame_period_s,
+            progress=_progress, run_framed=framing.update,
+        )  # fmt: skip
+    summary = (
+        f"method: least squares ({lsq.message}); run-effect spread "
+        f"{100 * lsq.sigma_g:.2f} %"
+    )
+    return lsq, summary
+
+
+def _write_report(
+    report: Path, result: object, method: str, summary: str, text: str,
+    warnings: tuple[str, ...],
+) -> None:
+    """``report.txt`` (the summary, the table, per run its residuals, the warnings) and,
+    for the least squares, ``residuals.png``."""
+    report.mkdir(parents=True, exist_ok=True)
+    lines = [summary, "", text, ""]
+    if method == "lsq":
+        lines.append(f"{'run':<20} {'kind':<12} {'frames':>6} {'count_rms':>9} "
+                     f"{'ex_mm':>8} {'ey_mm':>8} {'ephi_deg':>9}  run scale per sensor")
+        for r in result.runs:  # type: ignore[attr-defined]
+            lines.append(
+                f"{r.name:<20} {r.kind:<12} {r.frames:>6} {r.count_rms:9.3f} "
+                f"{r.end_error[0]:8.3f} {r.end_error[1]:8.3f} {r.end_error[2]:9.4f}  "
+                + " ".join(f"{s:.4f}" for s in r.scale)
+            )
+        _plot_residuals(result, report / "residuals.png")
+    lines += ["", *warnings]
+    with atomic_write(report / "report.txt") as handle:
+        handle.write("\n".join(lines) + "\n")
+
+
 def run(args: argparse.Namespace) -> int:
     from trimouse.calibration.manifest import load_manifest
 
@@ -133,28 +181,9 @@ def run(args: argparse.Namespace) -> int:
     inputs += [(f"run {run.name}", run.file) for run in manifest.runs]
     check_outputs(outputs, inputs)
     _progress(f"{len(manifest.runs)} runs from {manifest.path}; method {args.method}")
-    warnings: tuple[str, ...]
-    if args.method == "thesis":
-        from trimouse.calibration.closed_form import calibrate_closed_form
-
-        result = calibrate_closed_form(manifest)
-        params = result.params
-        warnings = result.warnings
-        summary = "method: thesis closed form (eqs. 1-10); +- is the standard error over runs"
-    else:
-        from trimouse.calibration.lsq import calibrate_lsq
-
-        with bar("calibrate: framing", total=len(manifest.runs), unit="run") as framing:
-            result = calibrate_lsq(
-                manifest, loss=args.loss, frame_period_s=args.frame_period_s,
-                progress=_progress, run_framed=framing.update,
-            )  # fmt: skip
-        params = result.params
-        warnings = result.warnings
-        summary = (
-            f"method: least squares ({result.message}); run-effect spread "
-            f"{100 * result.sigma_g:.2f} %"
-        )
+    result, summary = _calibrate(args, manifest)
+    params: RobotParams = result.params  # type: ignore[attr-defined]
+    warnings: tuple[str, ...] = result.warnings  # type: ignore[attr-defined]
     comment = f"calibrated by trimouse calibrate {Path(args.manifest).name}\n{summary}"
     if warnings:
         comment += "\n" + "\n".join(warnings)
@@ -172,22 +201,7 @@ def run(args: argparse.Namespace) -> int:
     for w in warnings:
         print(w, file=sys.stderr)
     if args.report:
-        report = Path(args.report)
-        report.mkdir(parents=True, exist_ok=True)
-        lines = [summary, "", text, ""]
-        if args.method == "lsq":
-            lines.append(f"{'run':<20} {'kind':<12} {'frames':>6} {'count_rms':>9} "
-                         f"{'ex_mm':>8} {'ey_mm':>8} {'ephi_deg':>9}  run scale per sensor")
-            for r in result.runs:  # type: ignore[union-attr]
-                lines.append(
-                    f"{r.name:<20} {r.kind:<12} {r.frames:>6} {r.count_rms:9.3f} "
-                    f"{r.end_error[0]:8.3f} {r.end_error[1]:8.3f} {r.end_error[2]:9.4f}  "
-                    + " ".join(f"{s:.4f}" for s in r.scale)
-                )
-            _plot_residuals(result, report / "residuals.png")
-        lines += ["", *warnings]
-        with atomic_write(report / "report.txt") as handle:
-            handle.write("\n".join(lines) + "\n")
-        _progress(f"report in {report}")
+        _write_report(Path(args.report), result, args.method, summary, text, warnings)
+        _progress(f"report in {Path(args.report)}")
     _progress(f"wrote {args.out}")
     return 0

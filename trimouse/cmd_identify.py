@@ -21,9 +21,10 @@ import threading
 
 from trimouse import options
 from trimouse.devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
+from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report
-from trimouse.output import atomic_write, check_outputs
+from trimouse.output import check_outputs
 
 NAME = "identify"
 HELP = "move each mouse in turn to assign sensors 1-3; writes a mapping TOML"

@@ -29,7 +29,7 @@ from trimouse import options
 from trimouse.devices.evdev_reader import EvdevReader, list_mice, load_mapping
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
-from trimouse.estimator.params import nominal
+from trimouse.estimator.params import RobotParams, nominal
 from trimouse.estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource, SimulatedMice
 from trimouse.output import check_outputs
@@ -164,6 +164,47 @@ def _simulated_source(scenario: str, tap: object | None):
     return SimulatedMice(PacedSource(result.reports), tap), result.true_params
 
 
+def _method_and_gate(args: argparse.Namespace) -> tuple[Method, Gate]:
+    method = Method(args.method)
+    gate = Gate(args.gate) if args.gate else default_gate(method)
+    if method is Method.THESIS and gate is Gate.PARITY:
+        raise InputError(None, "--method thesis takes --gate distance or none", field="--gate")
+    return method, gate
+
+
+def _scenario_to_simulate(args: argparse.Namespace) -> str | None:
+    """``--simulate``'s scenario; without it and with no mouse plugged in or named, the
+    simulated robot's UMBmark square (said on stderr)."""
+    asked_for_mice = bool(args.mapping or args.device)
+    if args.simulate is None and not asked_for_mice and not list_mice():
+        print(
+            "trimouse live: no mice found (see `trimouse devices`); running the simulated robot "
+            "(umbmark-ccw, flat floor) in real time instead",
+            file=sys.stderr,
+        )
+        return "umbmark-ccw"
+    return args.simulate
+
+
+def _source(
+    args: argparse.Namespace, scenario: str | None, params: RobotParams | None,
+    writer: object | None,
+) -> tuple[object, RobotParams]:
+    """The report source (the simulated robot or the mice, not yet opened) and the
+    parameters to run it with (given, else the simulation's or the nominal ones)."""
+    if scenario is not None:
+        source, sim_params = _simulated_source(scenario, writer)
+        return source, params or sim_params
+    params = params or nominal(60.0, 400.0)
+    mapping = load_mapping(args.mapping) if args.mapping else None
+    if mapping is None and all(s.device for s in params.sensors):
+        mapping = {i + 1: s.device for i, s in enumerate(params.sensors)}
+    reader = EvdevReader(
+        mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
+    )
+    return reader, params
+
+
 def run(args: argparse.Namespace) -> int:
     check_outputs(
         [("--out", args.out), ("--record", args.record), ("--plot", args.plot),
@@ -171,36 +212,14 @@ def run(args: argparse.Namespace) -> int:
         [("--params", args.params), ("--mapping", args.mapping)],
     )
     params = load_params(args.params) if args.params else None
-    method = Method(args.method)
-    gate = Gate(args.gate) if args.gate else default_gate(method)
-    if method is Method.THESIS and gate is Gate.PARITY:
-        raise InputError(None, "--method thesis takes --gate distance or none", field="--gate")
+    method, gate = _method_and_gate(args)
     if args.mapping and args.device:
         raise InputError(None, "give either --mapping or --device, not both", field="--device")
-
-    simulate_scenario = args.simulate
-    asked_for_mice = bool(args.mapping or args.device)
-    if simulate_scenario is None and not asked_for_mice and not list_mice():
-        simulate_scenario = "umbmark-ccw"
-        print(
-            "trimouse live: no mice found (see `trimouse devices`); running the simulated robot "
-            "(umbmark-ccw, flat floor) in real time instead",
-            file=sys.stderr,
-        )
+    scenario = _scenario_to_simulate(args)
     from trimouse.devices.recording import RecordingWriter
 
     writer = RecordingWriter(args.record) if args.record else None
-    if simulate_scenario is not None:
-        source, sim_params = _simulated_source(simulate_scenario, writer)
-        params = params or sim_params
-    else:
-        params = params or nominal(60.0, 400.0)
-        mapping = load_mapping(args.mapping) if args.mapping else None
-        if mapping is None and all(s.device for s in params.sensors):
-            mapping = {i + 1: s.device for i, s in enumerate(params.sensors)}
-        source = EvdevReader(
-            mapping, devices=args.device, tap=writer, require_all=not args.allow_missing
-        )
+    source, params = _source(args, scenario, params, writer)
 
     bag = None
     if args.bag:

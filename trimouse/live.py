@@ -333,23 +333,7 @@ class LivePipeline:
             while not ended and not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - started >= duration_s:
                     break
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    # A source with watermarks moves time itself (in order with its reports);
-                    # for one without, the clock, less a margin for reports still in transit.
-                    frames = (
-                        []
-                        if self._watermarks
-                        else list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S))
-                    )
-                else:
-                    if item is _END:
-                        ended = True
-                        frames = list(self.framer.flush(self.framer.now_s, final=True))
-                    else:
-                        self._note(item)
-                        frames = list(self.framer.push(item))
+                frames, ended = self._next_frames(timeout)
                 for frame in frames:
                     if estimator is None:
                         estimator = make_estimator(
@@ -360,31 +344,59 @@ class LivePipeline:
                             start_time_s=frame.t_start_s,
                         )
                     step = estimator.update(frame)
-                    self._account(step)
-                    if self.recorders:
-                        twist = _twist(estimator)
-                        for recorder in self.recorders:
-                            recorder.estimate(frame, step, twist)  # type: ignore[attr-defined]
-                    if tum is not None:
-                        tum.write(tum_line(step.pose))
-                    if self.pose_out is not None and step.pose.t_s >= next_pose:
-                        self.pose_out.write(pose_json(step) + "\n")
-                        self.pose_out.flush()
-                        next_pose = step.pose.t_s + self.pose_period_s
-                    if self.on_step is not None:
-                        self.on_step(step)
-                now = time.monotonic()
-                if self.status_out is not None and now >= next_status:
-                    cpu = (time.process_time() - cpu0) / max(now - wall0, 1e-9)
-                    self.status_out.write(self.status_line(now - wall0, cpu) + "\n")
-                    self.status_out.flush()
-                    next_status = now + self.status_interval_s
+                    next_pose = self._publish(frame, step, estimator, tum, next_pose)
+                next_status = self._write_status(next_status, cpu0, wall0)
             if self._reader_error is not None:
                 raise self._reader_error
         finally:
             self.stop()
             reader.join(timeout=2.0)
         return self.status
+
+    def _next_frames(self, timeout: float) -> tuple[list[Frame], bool]:
+        """The frames the next queued item closes, or that the clock closes when none
+        comes within ``timeout``; and whether the source has ended."""
+        try:
+            item = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            # A source with watermarks moves time itself (in order with its reports);
+            # for one without, the clock, less a margin for reports still in transit.
+            if self._watermarks:
+                return [], False
+            return list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S)), False
+        if item is _END:
+            return list(self.framer.flush(self.framer.now_s, final=True)), True
+        self._note(item)
+        return list(self.framer.push(item)), False
+
+    def _publish(self, frame: Frame, step: StepResult, estimator: object,
+                 tum: IO[str] | None, next_pose: float) -> float:  # fmt: skip
+        """One step to the status, the recorders, the TUM file, the pose stream (at its
+        rate: returns when the next pose is due) and ``on_step``."""
+        self._account(step)
+        if self.recorders:
+            twist = _twist(estimator)
+            for recorder in self.recorders:
+                recorder.estimate(frame, step, twist)  # type: ignore[attr-defined]
+        if tum is not None:
+            tum.write(tum_line(step.pose))
+        if self.pose_out is not None and step.pose.t_s >= next_pose:
+            self.pose_out.write(pose_json(step) + "\n")
+            self.pose_out.flush()
+            next_pose = step.pose.t_s + self.pose_period_s
+        if self.on_step is not None:
+            self.on_step(step)
+        return next_pose
+
+    def _write_status(self, next_status: float, cpu0: float, wall0: float) -> float:
+        """The status line when it is due; returns when the next one is."""
+        now = time.monotonic()
+        if self.status_out is not None and now >= next_status:
+            cpu = (time.process_time() - cpu0) / max(now - wall0, 1e-9)
+            self.status_out.write(self.status_line(now - wall0, cpu) + "\n")
+            self.status_out.flush()
+            next_status = now + self.status_interval_s
+        return next_status
 
     def _note(self, item: SourceItem) -> None:
         status = self.status

@@ -22,10 +22,7 @@ import stat
 from collections.abc import Sequence
 from pathlib import Path
 
-from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.errors import InputError, quoted
-
-__all__ = ["atomic_write", "check_output_directory", "check_outputs"]
 
 Named = tuple[str, "str | Path | None"]  # (the flag or argument as typed, its path)
 
