@@ -1,6 +1,6 @@
 """Event-to-pose latency of the live pipeline, on replayed event streams.
 
-A stream of reports is played in real time (``trimouse.live.PacedSource``: each item is
+A stream of reports is played in real time (``trimouse.live_simulated.PacedSource``: each item is
 handed over at its own time, as a reader would) through ``trimouse.live.LivePipeline``
 (framer -> estimator -> pose), and for every report the latency is measured from its time
 stamp (the kernel's CLOCK_MONOTONIC time on a real reader) to the moment the pipeline emits
@@ -35,7 +35,8 @@ from trimouse.estimator.methods import Method, StepResult, default_gate
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import Report, SourceItem
 
-from trimouse.live import LivePipeline, PacedSource
+from trimouse.live import LivePipeline
+from trimouse.live_simulated import PacedSource
 
 METHODS = (Method.THESIS, Method.EKF)  # the first is the baseline of the ratios
 

@@ -29,7 +29,8 @@ from trimouse.devices.tum import read_tum
 from trimouse.estimator.methods import Decision, Method, default_gate
 from trimouse.estimator.records import Report, Watermark
 
-from trimouse.live import LivePipeline, PacedSource
+from trimouse.live import LivePipeline
+from trimouse.live_simulated import PacedSource
 from trimouse.pipeline import replay_steps
 
 

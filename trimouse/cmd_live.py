@@ -31,7 +31,8 @@ from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
 from trimouse.estimator.params import RobotParams, nominal
 from trimouse.estimator.params_toml import load_params
-from trimouse.live import LivePipeline, PacedSource, SimulatedMice
+from trimouse.live import LivePipeline
+from trimouse.live_simulated import PacedSource, SimulatedMice
 from trimouse.output import check_outputs
 
 NAME = "live"
