@@ -31,11 +31,13 @@ weighted least squares on the frame's six counts through the estimator's exact c
    parameters (0.5 in ln k, 20 deg, 100 mm) that only keeps directions the runs do not
    determine where they started; such directions are found and named (below).
 
-Count weights: variance :math:`c_r(\sigma_q^2 + c_d |z|)` (quantisation and distance,
-as the estimator's noise model), with :math:`c_r` per run from the residuals (three
-degrees of freedom per frame) and inflated by the lag-one autocorrelation of the
-residuals, :math:`(1+\rho)/(1-\rho)`, since neighbouring frames share floor and timing
-errors. Standard deviations: :math:`(J^\top J)^{-1}` at the optimum, times the residual
+Count weights: variance :math:`c_r\,\sigma^2`, :math:`\sigma^2` the estimator's count
+noise (:mod:`estimator.noise`) with the settings of the starting parameters'
+``[estimator]``: quantisation and the floor's texture over each sensor's travel
+(:mod:`.weights`), with :math:`c_r` per run from the residuals (three degrees of freedom
+per frame) and inflated by the lag-one autocorrelation of the residuals,
+:math:`(1+\rho)/(1-\rho)`, since neighbouring frames share floor and timing errors.
+Standard deviations: :math:`(J^\top J)^{-1}` at the optimum, times the residual
 variance, marginalised over the run effects.
 
 Gauge freedoms: from the mice alone the global scale, the common orientation and the

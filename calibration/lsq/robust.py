@@ -15,6 +15,7 @@ import numpy as np
 from trimouse.calibration.lsq.residuals import Problem, jacobian, n_data, residuals, solve_twists
 from trimouse.calibration.lsq.unknowns import geometry
 from trimouse.calibration.lsq.weights import (
+    count_noise,
     count_variance,
     inflated_weights,
     lag_one_correlation,
@@ -99,10 +100,11 @@ def set_robust_weights(u: np.ndarray, problem: Problem) -> None:
     they would let an outlier hide by lowering its run's weight, and a median inside the
     residual function makes trf diverge.
     """
+    noise = count_noise(problem)
     for r, d in enumerate(problem.runs):
         geo = geometry(u, problem.base, problem.g_of(u, r))
         h = kinematics.twist_jacobian(geo)
-        base_var = count_variance(d)
+        base_var = count_variance(d, noise)
         present = present_counts(d)
         d.scale_c = max(_mad_scale(h, d.counts, base_var, present), 1e-3)
         w = present / (base_var * d.scale_c)

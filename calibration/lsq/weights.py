@@ -1,9 +1,17 @@
-"""The count weights of each run and the stds of its truth residuals (linear loss).
+r"""The count weights of each run and the stds of its truth residuals (linear loss).
 
-A count's variance is :math:`c_r(\\sigma_q^2 + c_d |z|)`: the per-run scale :math:`c_r`
-from the residuals (three degrees of freedom per frame), inflated by the lag-one
-autocorrelation :math:`\\rho` of the residuals, :math:`(1+\\rho)/(1-\\rho)`, since
-neighbouring frames share floor and timing errors.
+A count's variance is :math:`c_r\,\sigma^2`, :math:`\sigma^2` the estimator's count noise
+(:class:`estimator.noise.CountNoise`, with the settings of the parameters'
+``[estimator]``): the moving axis's quantisation, ``quantisation_count_rms`` squared with
+the model's floor (which keeps every variance positive), plus the floor's texture,
+``distance_noise_mm_per_sqrt_m`` squared per metre of the sensor's travel, on both of its
+axes. The model's edge terms that need a frame's predicted counts (sparse reports, report
+jitter, the poll window's interpolation) are left out: the calibration's frames are long
+(0.1 s), where they are small beside the texture's, and the measured count of a resting
+axis is no prediction. The per-run scale :math:`c_r` comes from the residuals (three
+degrees of freedom per frame), inflated by the lag-one autocorrelation :math:`\rho` of
+the residuals, :math:`(1+\rho)/(1-\rho)`, since neighbouring frames share floor and
+timing errors.
 """
 
 from __future__ import annotations
@@ -15,14 +23,19 @@ from trimouse.calibration.lsq.data import RunData
 from trimouse.calibration.lsq.residuals import Problem, integrate_path, solve_twists
 from trimouse.calibration.lsq.unknowns import geometry
 from trimouse.estimator import kinematics
-
-QUANT2 = 0.41**2
-DIST_NOISE = 0.005  # count^2 per count covered (estimator default)
+from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
 
 
-def count_variance(d: RunData) -> np.ndarray:
-    """The noise model's variance (F, 6) of each of the run's counts, before scaling."""
-    return QUANT2 + DIST_NOISE * np.abs(d.counts)
+def count_noise(problem: Problem) -> CountNoise:
+    """The estimator's noise model for the starting parameters (their settings and
+    resolutions, as the estimator takes them from its parameters)."""
+    return CountNoise(problem.base.estimator, 1.0 / problem.base.resolutions_mm())
+
+
+def count_variance(d: RunData, noise: CountNoise) -> np.ndarray:
+    """The variance (F, 6) of each of the run's counts, before the run's scale."""
+    texture = np.array([noise.process_variance(z) for z in d.counts]).reshape(-1, 6)
+    return noise.quant2 + FLOOR_COUNT2 + texture
 
 
 def present_counts(d: RunData) -> np.ndarray:
@@ -50,10 +63,11 @@ def set_weights(u: np.ndarray, problem: Problem, first: bool) -> None:
     """Count weights per run from the current residuals; truth stds with propagated noise.
 
     ``first``: no residuals yet, the scale and correlation stay as they are."""
+    noise = count_noise(problem)
     for r, d in enumerate(problem.runs):
         geo = geometry(u, problem.base, problem.g_of(u, r))
         h = kinematics.twist_jacobian(geo)
-        base_var = count_variance(d)
+        base_var = count_variance(d, noise)
         present = present_counts(d)
         if not first:
             w = present / base_var
