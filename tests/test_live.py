@@ -30,7 +30,8 @@ from trimouse.estimator.factory import default_gate
 from trimouse.estimator.method_types import Decision, Method
 from trimouse.estimator.records import Report, Watermark
 
-from trimouse.live import LivePipeline, PacedSource
+from trimouse.live import LivePipeline
+from trimouse.live_simulated import PacedSource
 from trimouse.pipeline import replay_steps
 
 

@@ -22,30 +22,20 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
-from trimouse.devices.evdev_reader import (
-    EV_REL,
-    EV_SYN,
-    EVENT_STRUCT,
-    REL_X,
-    REL_Y,
-    SYN_REPORT,
-    EventAccumulator,
-    SensorStats,
-)
-from trimouse.devices.source import ReportSource, SourceBase
+from trimouse.devices.source import ReportSource
 from trimouse.devices.tum import tum_line
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.ekf import EkfOdometry
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.method_types import Decision, Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
-from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem, Watermark
+from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem
 from trimouse.estimator.state import S
 from trimouse.pipeline import make_framer
 
@@ -55,147 +45,12 @@ _END = object()
 CLOCK_FLUSH_MARGIN_S = 0.05
 
 
-class PacedSource(SourceBase):
-    """Plays a finite list of items in real time (the simulated robot when no mice exist).
-
-    Like a live reader it yields a :class:`Watermark` at least every ``tick_s`` of its time,
-    also while every mouse is silent.
-    """
-
-    provides_watermarks = True
-
-    def __init__(
-        self,
-        items: list[SourceItem],
-        speed: float = 1.0,
-        tick_s: float = 0.02,
-        latency_s: float = 0.0,
-    ) -> None:
-        """``latency_s``: how long after its timestamp an item reaches the consumer (USB,
-        the reader's reordering), as on a real system; watermarks lag by as much."""
-        self.tick_s = tick_s
-        self.latency_s = latency_s
-        self.items = items
-        self.speed = speed
-        self._stop = threading.Event()
-        self._t0_items = items[0].t_s if items else 0.0
-        self._t0_wall: float | None = None
-
-    def clock(self) -> float:
-        if self._t0_wall is None:
-            return self._t0_items
-        return self._t0_items + (time.monotonic() - self._t0_wall) * self.speed
-
-    def __iter__(self):
-        self._t0_wall = time.monotonic()
-        for item in self.items:
-            while True:
-                due_s = (item.t_s + self.latency_s - self._t0_items) / self.speed
-                delay = due_s - (time.monotonic() - self._t0_wall)
-                if delay <= 0:
-                    break
-                if self._stop.wait(min(delay, self.tick_s / self.speed)):
-                    return
-                seen_up_to = self.clock() - self.latency_s
-                if seen_up_to < item.t_s:
-                    yield Watermark(seen_up_to)
-            if self._stop.is_set():
-                return
-            yield item
-
-    def stop(self) -> None:
-        self._stop.set()
-
-    def close(self) -> None:
-        self._stop.set()
-
-
-class SimulatedMice(SourceBase):
-    """The simulated robot's mice as the evdev reader gives real ones: each report of a
-    :class:`PacedSource` becomes its mouse's ``input_event`` records (REL_X, REL_Y,
-    SYN_REPORT, stamped to the microsecond), read back by the reader's own
-    :class:`EventAccumulator`, and handed to the recorder ``tap`` as raw events, as the
-    reader does. So the simulated robot records through the same recorder, and its
-    recording replays to the very reports the live estimate used."""
-
-    provides_watermarks = True
-
-    def __init__(self, paced: PacedSource, tap: object | None = None) -> None:
-        self.paced = paced
-        self.tap = tap
-        self.stats = {sensor: SensorStats() for sensor in range(1, N_SENSORS + 1)}
-        self._accumulators = {
-            sensor: EventAccumulator(sensor, stats) for sensor, stats in self.stats.items()
-        }
-
-    def clock(self) -> float:
-        return self.paced.clock()
-
-    def __iter__(self):
-        tap = self.tap
-        if tap is not None:
-            mapping = {s: f"simulated mouse {s}" for s in self.stats}
-            tap.start(mapping, reorder_s=0.0, clock_name="simulated")  # type: ignore[attr-defined]
-        out: list[SourceItem] = []
-        try:
-            for item in self.paced:
-                if isinstance(item, Report):
-                    data = _input_events(item)
-                    self._accumulators[item.sensor].feed(data, out)
-                    if tap is not None:
-                        t_s = out[-1].t_s
-                        tap.events(item.sensor, data, round(t_s * 1e9), t_s)  # type: ignore[attr-defined]
-                        tap.tick(time.monotonic())  # type: ignore[attr-defined]
-                    yield from out
-                    out.clear()
-                    continue
-                # the other items on the reports' microsecond clock, so time stays ordered
-                if isinstance(item, Watermark):
-                    item = Watermark(_microseconds(item.t_s, math.floor))
-                    if tap is not None:  # the reader's loop round while the mice are silent
-                        tap.tick(time.monotonic())  # type: ignore[attr-defined]
-                elif isinstance(item, SensorStatus):
-                    item = replace(item, t_s=_microseconds(item.t_s, round))
-                    if tap is not None:
-                        kind = "reattached" if item.connected else "detached"
-                        tap.status(item, item.t_s, kind, None)  # type: ignore[attr-defined]
-                yield item
-        finally:
-            if tap is not None:
-                tap.finish(self.stats)  # type: ignore[attr-defined]
-
-    def stop(self) -> None:
-        self.paced.stop()
-
-    def close(self) -> None:
-        self.paced.close()
-        if self.tap is not None:  # the file whole, whether or not the reader got to its end
-            self.tap.finish(self.stats)  # type: ignore[attr-defined]
-
-
 def _twist(estimator: object) -> tuple[np.ndarray, np.ndarray] | None:
     """The EKF's body twist (v_x mm/s, v_y mm/s, omega rad/s) and its covariance; None for
     a method without one."""
     if not isinstance(estimator, EkfOdometry):
         return None
     return estimator.x[S.twist].copy(), estimator.P[S.twist, S.twist].copy()
-
-
-def _microseconds(t_s: float, to_integer: Callable[[float], int]) -> float:
-    """``t_s`` on the microsecond grid, as EventAccumulator computes an event's time."""
-    sec, usec = divmod(to_integer(t_s * 1e6), 1_000_000)
-    return sec + usec * 1e-6
-
-
-def _input_events(report: Report) -> bytes:
-    """A report as the kernel gives it: REL_X, REL_Y, SYN_REPORT at its time (in us)."""
-    sec, usec = divmod(round(report.t_s * 1e6), 1_000_000)
-    pack = EVENT_STRUCT.pack
-    return (
-        pack(sec, usec, EV_REL, REL_X, report.dx)
-        + pack(sec, usec, EV_REL, REL_Y, report.dy)
-        + pack(sec, usec, EV_SYN, SYN_REPORT, 0)
-    )
 
 
 @dataclass
@@ -334,23 +189,7 @@ class LivePipeline:
             while not ended and not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - started >= duration_s:
                     break
-                try:
-                    item = self._queue.get(timeout=timeout)
-                except queue.Empty:
-                    # A source with watermarks moves time itself (in order with its reports);
-                    # for one without, the clock, less a margin for reports still in transit.
-                    frames = (
-                        []
-                        if self._watermarks
-                        else list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S))
-                    )
-                else:
-                    if item is _END:
-                        ended = True
-                        frames = list(self.framer.flush(self.framer.now_s, final=True))
-                    else:
-                        self._note(item)
-                        frames = list(self.framer.push(item))
+                frames, ended = self._next_frames(timeout)
                 for frame in frames:
                     if estimator is None:
                         estimator = make_estimator(
@@ -361,31 +200,59 @@ class LivePipeline:
                             start_time_s=frame.t_start_s,
                         )
                     step = estimator.update(frame)
-                    self._account(step)
-                    if self.recorders:
-                        twist = _twist(estimator)
-                        for recorder in self.recorders:
-                            recorder.estimate(frame, step, twist)  # type: ignore[attr-defined]
-                    if tum is not None:
-                        tum.write(tum_line(step.pose))
-                    if self.pose_out is not None and step.pose.t_s >= next_pose:
-                        self.pose_out.write(pose_json(step) + "\n")
-                        self.pose_out.flush()
-                        next_pose = step.pose.t_s + self.pose_period_s
-                    if self.on_step is not None:
-                        self.on_step(step)
-                now = time.monotonic()
-                if self.status_out is not None and now >= next_status:
-                    cpu = (time.process_time() - cpu0) / max(now - wall0, 1e-9)
-                    self.status_out.write(self.status_line(now - wall0, cpu) + "\n")
-                    self.status_out.flush()
-                    next_status = now + self.status_interval_s
+                    next_pose = self._publish(frame, step, estimator, tum, next_pose)
+                next_status = self._write_status(next_status, cpu0, wall0)
             if self._reader_error is not None:
                 raise self._reader_error
         finally:
             self.stop()
             reader.join(timeout=2.0)
         return self.status
+
+    def _next_frames(self, timeout: float) -> tuple[list[Frame], bool]:
+        """The frames the next queued item closes, or that the clock closes when none
+        comes within ``timeout``; and whether the source has ended."""
+        try:
+            item = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            # A source with watermarks moves time itself (in order with its reports);
+            # for one without, the clock, less a margin for reports still in transit.
+            if self._watermarks:
+                return [], False
+            return list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S)), False
+        if item is _END:
+            return list(self.framer.flush(self.framer.now_s, final=True)), True
+        self._note(item)
+        return list(self.framer.push(item)), False
+
+    def _publish(self, frame: Frame, step: StepResult, estimator: object,
+                 tum: IO[str] | None, next_pose: float) -> float:  # fmt: skip
+        """One step to the status, the recorders, the TUM file, the pose stream (at its
+        rate: returns when the next pose is due) and ``on_step``."""
+        self._account(step)
+        if self.recorders:
+            twist = _twist(estimator)
+            for recorder in self.recorders:
+                recorder.estimate(frame, step, twist)  # type: ignore[attr-defined]
+        if tum is not None:
+            tum.write(tum_line(step.pose))
+        if self.pose_out is not None and step.pose.t_s >= next_pose:
+            self.pose_out.write(pose_json(step) + "\n")
+            self.pose_out.flush()
+            next_pose = step.pose.t_s + self.pose_period_s
+        if self.on_step is not None:
+            self.on_step(step)
+        return next_pose
+
+    def _write_status(self, next_status: float, cpu0: float, wall0: float) -> float:
+        """The status line when it is due; returns when the next one is."""
+        now = time.monotonic()
+        if self.status_out is not None and now >= next_status:
+            cpu = (time.process_time() - cpu0) / max(now - wall0, 1e-9)
+            self.status_out.write(self.status_line(now - wall0, cpu) + "\n")
+            self.status_out.flush()
+            next_status = now + self.status_interval_s
+        return next_status
 
     def _note(self, item: SourceItem) -> None:
         status = self.status
