@@ -1,4 +1,4 @@
-"""The calibration manifest TOML (INTERFACES.md section 3): which runs, with what truth.
+"""The calibration manifest TOML (docs/formats.md section 3): which runs, with what truth.
 
 ::
 

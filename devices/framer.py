@@ -1,4 +1,4 @@
-r"""The framer: asynchronous mouse reports -> fixed-period frames (DESIGN.md, "Time").
+r"""The framer: asynchronous mouse reports -> fixed-period frames (docs/time.md).
 
 Three mice are three clocks. A report of mouse i at time t carries the motion of its own
 poll window, not of an instant, so the framer

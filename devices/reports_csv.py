@@ -1,4 +1,4 @@
-"""Reports CSV (INTERFACES.md section 1): one row per report of one mouse.
+"""Reports CSV (docs/formats.md section 1): one row per report of one mouse.
 
 ::
 

@@ -1,4 +1,4 @@
-"""TUM trajectories (INTERFACES.md section 4): ``timestamp tx ty tz qx qy qz qw``.
+"""TUM trajectories (docs/formats.md section 4): ``timestamp tx ty tz qx qy qz qw``.
 
 Metres in the file (the format's convention, readable by evo unchanged), z = 0, the
 heading as a unit quaternion about z. In memory: mm and radians, like the rest of

@@ -1,6 +1,6 @@
 r"""The exact count model: what each mouse reports for a body twist held over a frame.
 
-Symbols (DESIGN.md, "The measurement model"):
+Symbols (docs/model.md, "The measurement model"):
     v = (v_x, v_y) body velocity of the reference point, mm/s; omega, rad/s (CCW > 0)
     p_i  position of sensor i in the body frame C, mm
     psi_i  angle of sensor i's x axis in C, rad

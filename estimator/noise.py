@@ -1,4 +1,4 @@
-r"""The count noise model: variance of each of a frame's six counts (DESIGN.md, "Time").
+r"""The count noise model: variance of each of a frame's six counts (docs/model.md).
 
 The first terms are each frame edge's (:meth:`CountNoise.quantisation_variance`, per
 edge; they do not add up over frames), the texture's adds up over frames

@@ -1,4 +1,4 @@
-"""The parameters TOML (INTERFACES.md section 2): load, validate, save.
+"""The parameters TOML (docs/formats.md section 2): load, validate, save.
 
 Validation refuses, naming the file and key: unknown keys (a typo must not pass
 silently), a count of ``[[sensor]]`` tables other than three, non-positive or non-finite

@@ -1,6 +1,6 @@
 """Records that cross package boundaries: small frozen values and plain arrays.
 
-Sensors are numbered 1, 2, 3 as on the robot (DESIGN.md); arrays indexed by sensor use
+Sensors are numbered 1, 2, 3 as on the robot (docs/frames.md); arrays indexed by sensor use
 ``sensor - 1``. Counts are raw, as the mouse gave them (evdev REL_X / REL_Y: REL_Y grows
 towards the user for ordinary mice; the parameters' ``flip_y`` turns them into a
 right-handed sensor frame, see :mod:`estimator.kinematics`).

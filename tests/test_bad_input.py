@@ -1,4 +1,4 @@
-"""Every bad input of INTERFACES.md sections 1-2 is refused: exit 2, one line naming the
+"""Every bad input of docs/formats.md sections 1-2 is refused: exit 2, one line naming the
 file and line, no traceback, and no output file."""
 
 from __future__ import annotations

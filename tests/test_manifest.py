@@ -1,4 +1,4 @@
-"""Calibration manifests (INTERFACES.md section 3): parsed, and bad ones refused."""
+"""Calibration manifests (docs/formats.md section 3): parsed, and bad ones refused."""
 
 from __future__ import annotations
 

@@ -84,7 +84,7 @@ def _null_space(info: np.ndarray) -> np.ndarray:
 
 def test_fisher_null_space_with_positions_contains_scale_rotation_and_reference_point() -> None:
     # GIVEN many varied frames, WHEN resolutions, orientations AND positions are unknown,
-    # THEN DESIGN.md's unobservable directions (global scale, rotation of the whole rig,
+    # THEN docs/model.md's unobservable directions (global scale, rotation of the whole rig,
     # the reference point x 2) and the rig's size against the rotation rate
     # (p_i -> (1 + l) p_i, omega -> (1 - l) omega) are in the information's null space.
     # (Numerically the null space has one more, position-dominated direction for a

@@ -2,7 +2,7 @@
 
 Writes, each atomically, into DIR:
 
-- ``reports.csv``: the mice's reports (INTERFACES.md section 1; unplug events as comments),
+- ``reports.csv``: the mice's reports (docs/formats.md section 1; unplug events as comments),
 - ``truth.tum``: the true trajectory (TUM, metres) on the reports' clock, by default at the
   estimator's frame times (``--truth-rate``), so that evo matches every estimated pose to
   a true one of the same time,
