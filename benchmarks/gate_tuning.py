@@ -9,7 +9,9 @@ Simulates ``--logs`` runs of one robot with random-reading bursts (``--faults`` 
 sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, sweeps
 ``--thresholds`` probabilities (log-spaced over 1e-6..1e-2) over the faulty logs as
 ``trimouse tune-gate`` does, and replays the held-out logs at the recommended one. Prints
-the cost of the sweep against one replay of the same logs (same pool, same process), and
+the cost of the sweep against one replay of the same logs (the same pool in the same
+process, after a warm-up: ``gate_sweep.replay`` of each log at one probability, reading,
+framing, estimating and scoring it, as each of the sweep's jobs does once), and
 with ``--dask`` the sweep's time in one local process, in two, and on a
 ``dask.distributed.LocalCluster`` of 2 worker processes (and whether their rows are the
 same).
@@ -80,9 +82,11 @@ def main() -> int:
         best, reason = recommend(result.rows, 1.5, 0.99)
         print(f"{args.logs} faulty logs ({args.scenario}, {args.faults:g} Hz bursts per "
               f"sensor), {args.thresholds} probabilities 1e-6..1e-2")  # fmt: skip
-        print(f"sweep: {sweep_s:.1f} s, {result.replays} replays of "
-              f"{args.thresholds * args.logs}; one replay of the same logs: {one_replay_s:.1f} s;"
-              f" ratio {sweep_s / one_replay_s:.2f}x")  # fmt: skip
+        print(f"sweep: {sweep_s:.1f} s, {result.replays} estimators for "
+              f"{args.thresholds * args.logs} (probabilities x logs), stepping "
+              f"{result.frames_stepped / result.frames:.2f}x the logs' frames; one replay of "
+              f"the same logs: {one_replay_s:.1f} s; "
+              f"ratio {sweep_s / one_replay_s:.2f}x")  # fmt: skip
         print(f"recommended {best.pfa:.3g}: {reason}")
         print(f"  on the tuning logs: detection {best.detection:.4f}, false alarms "
               f"{best.false_alarm:.2e} per fault-free frame, isolation {best.isolation:.3f}")

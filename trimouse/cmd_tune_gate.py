@@ -10,9 +10,9 @@ and the recommended probability with the rule that chose it.
 Truth is known when ``--truth TRAJ.tum`` is given (one log) or a ``truth.tum`` stands
 beside each log; fault intervals come from a ``simulation.json`` beside the log (written
 by ``trimouse simulate``). The replays are shared between probabilities where that is
-exact (:mod:`trimouse.gate_sweep`); the ``replayed`` column says on how many logs a
-probability needed its own replay. The logs are spread over the cores (``--jobs``) or a
-Dask cluster (``--scheduler``).
+exact, and forked where their decisions part (:mod:`trimouse.gate_sweep`); the
+``replayed`` column says on how many logs a probability needed an estimator of its own.
+The logs are spread over the cores (``--jobs``) or a Dask cluster (``--scheduler``).
 
 On fault-free data the alarm rate should match the probability asked for (the statistic
 is chi-squared with 3 degrees of freedom); a rate far above it says the noise model is too
@@ -123,12 +123,13 @@ def run(args: argparse.Namespace) -> int:
     labelled = any(r.counts["fault_frames"] or r.counts["clean_frames"] for r in rows)
     has_truth = any(r.has_truth for r in rows)
     _print_table(rows, distance, labelled, has_truth, len(jobs))
-    print(f"replays: {result.replays} of {len(rows) * len(jobs)} (probabilities x logs) for "
-          f"the parity gate, the others exact from one of them; {len(jobs)} for the distance "
-          "rule")  # fmt: skip
+    print(f"replays: {result.replays} estimators for {len(rows) * len(jobs)} (probabilities x "
+          f"logs), each forked from another where their decisions part, the others exact "
+          f"from one of them: {result.frames_stepped / max(result.frames, 1):.2f}x the "
+          f"frames of one replay; {len(jobs)} for the distance rule")  # fmt: skip
     for p, where in sorted(result.disagreements.items()):
-        first = ", ".join(f"{log} at tested frame {frame}" for log, frame in where)
-        print(f"  {p:g}: re-run, its decisions differ from the shared replays ({first})")
+        first = ", ".join(f"{log} at moving frame {frame}" for log, frame in where)
+        print(f"  {p:g}: re-run from where its decisions part from the shared replay's ({first})")
     print(f"recommended: gate_false_alarm_prob = {best.pfa:g}: {reason}")
     if args.csv:
         _write_csv(args.csv, rows, has_truth)

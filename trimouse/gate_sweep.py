@@ -1,18 +1,20 @@
-"""The parity gate's false-alarm probability swept over labelled logs, with as few
-replays as the exact answer allows.
+"""The parity gate's false-alarm probability swept over labelled logs, every probability's
+results exactly those of its own replay, for a fraction of their cost.
 
 A frame's parity statistic depends on the estimate before it, so on the gate's earlier
 decisions, but not on the threshold itself: two probabilities give the same replay up to
-the first frame whose statistic falls between their two thresholds. So one replay (the
-reference, at the smallest probability: the highest threshold) records every tested
-frame's statistic, and every probability whose accept/alarm decision agrees with it on
-every frame has exactly that replay's results. The probabilities are taken smallest first;
-one that disagrees with every replay so far is replayed whole (exact only from the first
-frame where it disagrees: the estimate is not checkpointed), and its replay is then a
-reference for the larger ones. A log is read and framed once, and each of its replays
-steps a fresh estimator through those frames. Only the pass/alarm test depends on the
-probability: what an alarm does (isolate a sensor or coast) depends on
-``gate_isolation_prob``, not swept.
+the first frame whose statistic falls between their two thresholds. So a log is read and
+framed once, and all its probabilities start as one branch: one estimator (at the
+branch's smallest probability) stepped through the frames chunk by chunk. After each
+chunk, every other probability of the branch has its pass/alarm decisions checked against
+the statistics and thresholds the estimator met; those that decide otherwise at a frame
+leave the branch there: a copy of the branch's estimator as it stood just before that
+frame (the chunk's start copy stepped through the frames before it) goes on at their
+probability, as a branch of their own, which may split in turn. Probabilities that agree
+on every frame stay in one branch and share its results exactly; a branch is never split
+again once it holds one probability. Only the pass/alarm test depends on the probability:
+what an alarm does (isolate a sensor or coast) depends on ``gate_isolation_prob``, not
+swept.
 
 Scores per frame (a moving frame: one the gate tested or screened): an alarm is an
 isolation or a coast; a frame is faulty when it overlaps a fault interval of the
@@ -23,10 +25,12 @@ Pose error against ``truth.tum`` beside the log (or the truth given for a single
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,19 +39,24 @@ from trimouse.devices.columnar_framer import ColumnarFramer
 from trimouse.devices.source import open_reports
 from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import read_tum
+from trimouse.estimator._ekf_batch_kernel import CF_THR3
+from trimouse.estimator._ekf_kernels import C_THR3
+from trimouse.estimator._lsq_kernel import N_THR3
 from trimouse.estimator.chi2 import chi2_upper_quantile
 from trimouse.estimator.errors import InputError, read_text
-from trimouse.estimator.methods import Decision, Gate, Method, make_estimator
+from trimouse.estimator.gate import ParityGate
+from trimouse.estimator.methods import Decision, FrameEstimator, Gate, Method, make_estimator
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.records import FrameBatch
-from trimouse.estimator.step_batch import DECISION_CODE, run_batch
+from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_batch
 from trimouse.work_pool import Pool
 
 COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
           "false_alarms", "guard_frames")  # fmt: skip
 AFTER_FAULT = 0  # fault_labels' answer for a frame in the guard after a fault
 CLEAN = -1  # fault_labels' answer for a fault-free frame
+CHUNK_FRAMES = 256  # frames a branch steps between checks (1 s at 4 ms, 2 s at 8 ms)
 
 
 @dataclass(frozen=True)
@@ -73,7 +82,7 @@ class Score:
     squared_error_mm2: float = 0.0  # sum over the poses
     poses: int = 0
     end_errors_mm: list[float] = field(default_factory=list)
-    replayed_logs: int = 0  # logs this setting was replayed on (the others: exact from another)
+    replayed_logs: int = 0  # logs this setting had an estimator of its own on
     has_truth: bool = False
 
     def add(self, other: Score) -> None:
@@ -112,16 +121,6 @@ class Score:
     @property
     def end_error_mm(self) -> float:
         return float(np.mean(self.end_errors_mm)) if self.end_errors_mm else math.nan
-
-
-@dataclass
-class Replay:
-    """One replay's score and, per tested frame, the statistic and threshold it met."""
-
-    job: ReplayJob
-    score: Score
-    statistic: np.ndarray
-    threshold: np.ndarray
 
 
 FrameLabels = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -171,25 +170,63 @@ def read_frames(log: str | Path, params: RobotParams) -> list[FrameBatch]:
         return list(frame_batches(source, config.frame_period_s, framer=framer))
 
 
-def replay_frames(job: ReplayJob, frames: list[FrameBatch], params: RobotParams) -> Replay:
-    """Step a fresh estimator with the job's setting through ``frames`` and score it."""
-    log = Path(job.log)
-    tuned = replace(params, estimator=replace(params.estimator, gate_false_alarm_prob=job.pfa))
-    truth = read_tum(job.truth) if job.truth is not None else None
-    score = Score(job.pfa, replayed_logs=1, has_truth=truth is not None)
-    estimator = None
-    columns: list[tuple[np.ndarray, ...]] = []
-    for batch in frames:
-        if estimator is None:
-            estimator = make_estimator(Method(job.method), tuned, gate=Gate(job.gate),
-                                       start_time_s=float(batch.t_start_s[0]))  # fmt: skip
-        steps = run_batch(estimator, batch)
-        columns.append((steps.t_s, steps.pose[:, 0], steps.pose[:, 1], steps.statistic,
-                        steps.threshold, steps.decision, steps.sensor))  # fmt: skip
-    if not columns:
-        return Replay(job, score, np.zeros(0), np.zeros(0))
-    t, x_mm, y_mm, statistic, threshold, decision, sensor = (
-        np.concatenate(c) for c in zip(*columns, strict=True)
+@dataclass(frozen=True)
+class LabelledLog:
+    """A log read once: its frames, parameters, fault labels and truth."""
+
+    job: ReplayJob
+    params: RobotParams
+    frames: list[FrameBatch]
+    labels: FrameLabels | None
+    truth: np.ndarray | None
+
+    @classmethod
+    def read(cls, job: ReplayJob) -> LabelledLog:
+        params = load_params(job.params)
+        truth = read_tum(job.truth) if job.truth is not None else None
+        return cls(job, params, read_frames(job.log, params),
+                   fault_labels(Path(job.log), job.guard_s), truth)  # fmt: skip
+
+    def estimator(self, pfa: float, start_time_s: float) -> FrameEstimator:
+        """A fresh estimator of the job's method and gate at false-alarm probability ``pfa``."""
+        config = replace(self.params.estimator, gate_false_alarm_prob=pfa)
+        return make_estimator(Method(self.job.method), replace(self.params, estimator=config),
+                              gate=Gate(self.job.gate), start_time_s=start_time_s)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Rows:
+    """What a run of frames gave, the columns the scores need."""
+
+    t_s: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    statistic: np.ndarray
+    threshold: np.ndarray
+    decision: np.ndarray
+    sensor: np.ndarray
+
+    @classmethod
+    def of(cls, steps: StepBatch) -> Rows:
+        return cls(steps.t_s, steps.pose[:, 0], steps.pose[:, 1], steps.statistic,
+                   steps.threshold, steps.decision, steps.sensor)  # fmt: skip
+
+    def __getitem__(self, rows: slice) -> Rows:
+        return Rows(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+    @property
+    def moving(self) -> np.ndarray:
+        return self.decision != DECISION_CODE[Decision.IDLE]
+
+
+def score(log: LabelledLog, pfa: float, pieces: Sequence[Rows]) -> Score:
+    """The score of one run over ``log``'s frames, ``pieces`` its rows in order."""
+    score = Score(pfa, has_truth=log.truth is not None)
+    if not pieces:
+        return score
+    t, x_mm, y_mm, decision, sensor = (
+        np.concatenate([getattr(p, name) for p in pieces])
+        for name in ("t_s", "x_mm", "y_mm", "decision", "sensor")
     )
     moving = decision != DECISION_CODE[Decision.IDLE]
     isolate = decision == DECISION_CODE[Decision.ISOLATE]
@@ -199,9 +236,8 @@ def replay_frames(job: ReplayJob, frames: list[FrameBatch], params: RobotParams)
     counts["alarms"] = int(alarm.sum())
     counts["coast"] = int((decision == DECISION_CODE[Decision.COAST]).sum())
     score.isolated = [int((isolate & (sensor == j)).sum()) for j in (1, 2, 3)]
-    faulty = fault_labels(log, job.guard_s)
-    if faulty is not None:
-        bad = faulty(t - tuned.estimator.frame_period_s, t)
+    if log.labels is not None:
+        bad = log.labels(t - log.params.estimator.frame_period_s, t)
         clean, guard = moving & (bad == CLEAN), moving & (bad == AFTER_FAULT)
         fault = moving & (bad > 0)
         counts["clean_frames"] = int(clean.sum())
@@ -210,71 +246,209 @@ def replay_frames(job: ReplayJob, frames: list[FrameBatch], params: RobotParams)
         counts["fault_frames"] = int(fault.sum())
         counts["detected"] = int((fault & alarm).sum())
         counts["named"] = int((fault & alarm & (sensor == bad)).sum())
-    if truth is not None:
+    if log.truth is not None:
+        truth = log.truth
         err = np.hypot(x_mm - np.interp(t, truth[:, 0], truth[:, 1]),
                        y_mm - np.interp(t, truth[:, 0], truth[:, 2]))  # fmt: skip
         score.squared_error_mm2 = float(np.sum(err**2))
         score.poses = len(err)
         score.end_errors_mm = [float(err[-1])]
-    return Replay(job, score, statistic[moving], threshold[moving])
+    return score
 
 
-def replay(job: ReplayJob) -> Replay:
-    """Replay ``job.log`` with the job's setting and score it (a worker's job)."""
-    params = load_params(job.params)
-    return replay_frames(job, read_frames(job.log, params), params)
+def replay(job: ReplayJob) -> Score:
+    """Replay ``job.log`` with the job's setting, a fresh estimator through all of its
+    frames, and score it (a worker's job; what the sweep gives at ``job.pfa``)."""
+    log = LabelledLog.read(job)
+    pieces: list[Rows] = []
+    estimator = None
+    for batch in log.frames:
+        if estimator is None:
+            estimator = log.estimator(job.pfa, float(batch.t_start_s[0]))
+        pieces.append(Rows.of(run_batch(estimator, batch)))
+    return replace(score(log, job.pfa, pieces), replayed_logs=1)
 
 
-def first_disagreement(run: Replay, pfa: float) -> int | None:
-    """The first tested frame (0-based) of ``run`` where a gate at ``pfa`` decides
-    otherwise (pass against alarm), or None: then ``pfa``'s replay is ``run`` exactly.
-    A frame's threshold is the chi-squared quantile of 3 degrees of freedom (three
-    sensors) or 1 (two); which one is read from the threshold the frame met."""
-    thr = run.threshold
-    tested = np.isfinite(thr) & np.isfinite(run.statistic)
-    three = np.isclose(thr, chi2_upper_quantile(3, run.job.pfa), rtol=1e-12, atol=0.0)
-    one = np.isclose(thr, chi2_upper_quantile(1, run.job.pfa), rtol=1e-12, atol=0.0)
+def frame_rows(frames: FrameBatch, rows: slice) -> FrameBatch:
+    """Frames ``rows`` of ``frames`` (views)."""
+    return FrameBatch(*(getattr(frames, f.name)[rows] for f in fields(frames)))
+
+
+def copy_estimator(estimator: FrameEstimator) -> FrameEstimator:
+    """An independent copy of ``estimator``, state and all (``copy.deepcopy``), sharing
+    what never changes: its frozen dataclasses (the parameters) and read-only arrays (a
+    writable copy of those would also be another type to the compiled kernels, a second
+    compilation)."""
+    memo: dict[int, object] = {}
+    _share_immutable(estimator, memo, depth=3)
+    return copy.deepcopy(estimator, memo)
+
+
+def _share_immutable(value: object, memo: dict[int, object], depth: int) -> None:
+    if isinstance(value, np.ndarray):
+        if not value.flags.writeable:
+            memo[id(value)] = value
+        return
+    if is_dataclass(value) and not isinstance(value, type) and value.__dataclass_params__.frozen:
+        memo[id(value)] = value
+        return
+    if depth == 0:
+        return
+    if isinstance(value, tuple | list):
+        items: Sequence[object] = value
+    elif hasattr(value, "__dict__") and not isinstance(value, type):
+        items = list(vars(value).values())
+    else:
+        return
+    for item in items:
+        _share_immutable(item, memo, depth - 1)
+
+
+def set_false_alarm_prob(estimator: FrameEstimator, pfa: float) -> None:
+    """Make ``estimator`` (the EKF or lsq, with the parity gate) test at false-alarm
+    probability ``pfa`` from its next frame on, its state untouched: every value the
+    probability sets at construction (``ParityGate.__init__``, the kernels' constants)
+    as a fresh estimator at ``pfa`` has them (``tests/test_gate_sweep.py`` compares the
+    two attribute by attribute)."""
+    gate = getattr(estimator, "_gate", None)
+    if type(gate) is not ParityGate:
+        raise TypeError(f"{type(estimator).__name__}: no parity gate to set")
+    gate.threshold3 = chi2_upper_quantile(3, pfa)
+    gate.threshold1_detect = chi2_upper_quantile(1, pfa)
+    config = getattr(estimator, "config", None)
+    if config is not None:
+        estimator.config = replace(config, gate_false_alarm_prob=pfa)  # type: ignore[attr-defined]
+        estimator.params = replace(estimator.params, estimator=estimator.config)  # type: ignore[attr-defined]
+    kernel_config = getattr(estimator, "_kcfg", None)  # the EKF's (its _k_args hold it too)
+    if kernel_config is not None:
+        kernel_config[C_THR3] = gate.threshold3
+        kept = getattr(estimator, "_batch_constants", None)  # built at its first batch
+        if kept is not None:
+            kept[0][CF_THR3] = gate.threshold3
+    kernel_args = getattr(estimator, "_kernel_args", None)  # lsq's
+    if kernel_args is not None:
+        kernel_args[1][N_THR3] = gate.threshold3
+
+
+@functools.lru_cache(maxsize=256)
+def _quantiles(pfa: float) -> tuple[float, float]:
+    """The parity test's thresholds at ``pfa``: three sensors (3 dof) and two (1 dof)."""
+    return chi2_upper_quantile(3, pfa), chi2_upper_quantile(1, pfa)
+
+
+def first_differences(rows: Rows, pfa: float, others: Sequence[float]
+                      ) -> dict[int, list[float]]:  # fmt: skip
+    """For each probability of ``others`` whose gate would decide otherwise (pass against
+    alarm) than ``rows``' gate at ``pfa`` on some frame of them: the first such row,
+    probabilities grouped by it. A frame's threshold is the chi-squared quantile of 3
+    degrees of freedom (three sensors) or 1 (two); which one is read from the threshold
+    the frame met."""
+    stat, thr = rows.statistic, rows.threshold
+    tested = rows.moving & np.isfinite(thr) & np.isfinite(stat)
+    q3, q1 = _quantiles(pfa)
+    three = np.isclose(thr, q3, rtol=1e-12, atol=0.0)
+    one = np.isclose(thr, q1, rtol=1e-12, atol=0.0)
     if np.any(tested & ~three & ~one):
-        raise ValueError(f"{run.job.log}: a threshold of no known test")
-    own = np.where(three, chi2_upper_quantile(3, pfa), chi2_upper_quantile(1, pfa))
-    differs = tested & ((run.statistic > thr) != (run.statistic > own))
-    hits = np.flatnonzero(differs)
-    return int(hits[0]) if hits.size else None
+        raise ValueError("a threshold of no known test")
+    alarm = stat > thr
+    out: dict[int, list[float]] = {}
+    for p in others:
+        own3, own1 = _quantiles(p)
+        hits = np.flatnonzero(tested & (alarm != (stat > np.where(three, own3, own1))))
+        if hits.size:
+            out.setdefault(int(hits[0]), []).append(p)
+    return out
+
+
+@dataclass
+class Branch:
+    """Probabilities whose replays of a log have been one so far: one estimator, at the
+    smallest of them (``pfa``), and its rows."""
+
+    pfa: float
+    members: list[float]
+    estimator: FrameEstimator | None
+    pieces: list[Rows] = field(default_factory=list)
+    moving: int = 0  # moving frames so far
+    forked_at: int | None = None  # the moving frame where it left the branch it was in
 
 
 @dataclass
 class LogSweep:
-    """One log's scores per probability, its replays, and where a probability was re-run
-    (the first tested frame where it disagrees with every earlier replay)."""
+    """One log's scores per probability, its branches (estimators run), where a
+    probability left the branch it was in (moving frame), and the frames stepped by all
+    its estimators against the log's frames (the cost, in replays of one setting)."""
 
     scores: dict[float, Score]
     replays: int
     disagreements: dict[float, int]
+    frames_stepped: int
+    frames: int
 
 
-def sweep_log(job: ReplayJob, probabilities: Sequence[float]) -> LogSweep:
-    """Every probability on one log: the frames read once, a replay at the smallest
-    probability, then, smallest first, each probability that disagrees with every replay
-    so far replayed (and a reference for the larger ones in turn)."""
-    params = load_params(job.params)
-    frames = read_frames(job.log, params)
-    runs: list[Replay] = []
-    scores: dict[float, Score] = {}
-    disagreements: dict[float, int] = {}
-    for p in sorted(probabilities):
-        first = None
-        for run in runs:
-            frame = first_disagreement(run, p)
-            if frame is None:
-                scores[p] = replace(run.score, pfa=p, replayed_logs=0)
-                break
-            first = frame if first is None else max(first, frame)
-        else:
-            if first is not None:
-                disagreements[p] = first
-            runs.append(replay_frames(replace(job, pfa=p), frames, params))
-            scores[p] = runs[-1].score
-    return LogSweep(scores, len(runs), disagreements)
+class _LogSweeper:
+    def __init__(self, log: LabelledLog, probabilities: Sequence[float]) -> None:
+        ordered = sorted(set(probabilities))
+        self.log = log
+        self.branches = [Branch(ordered[0], ordered, None)]
+        self.stepped = 0
+
+    def step(self, estimator: FrameEstimator, frames: FrameBatch) -> Rows:
+        self.stepped += len(frames)
+        return Rows.of(run_batch(estimator, frames))
+
+    def run(self, chunk_frames: int) -> LogSweep:
+        root = self.branches[0]
+        total = 0
+        for batch in self.log.frames:
+            total += len(batch)
+            for start in range(0, len(batch), chunk_frames):
+                frames = frame_rows(batch, slice(start, start + chunk_frames))
+                if root.estimator is None:
+                    root.estimator = self.log.estimator(root.pfa, float(frames.t_start_s[0]))
+                for branch in list(self.branches):
+                    self.advance(branch, frames)
+        scores: dict[float, Score] = {}
+        for branch in self.branches:
+            found = score(self.log, branch.pfa, branch.pieces)
+            for p in branch.members:
+                scores[p] = replace(found, pfa=p, replayed_logs=int(p == branch.pfa))
+        forks = {b.pfa: b.forked_at for b in self.branches if b.forked_at is not None}
+        return LogSweep(scores, len(self.branches), forks, self.stepped, total)
+
+    def advance(self, branch: Branch, frames: FrameBatch) -> None:
+        """Step ``branch`` through ``frames``; the probabilities that part from it there
+        go on as branches of their own, forked where they part."""
+        assert branch.estimator is not None
+        start = copy_estimator(branch.estimator) if len(branch.members) > 1 else None
+        pieces, moving = list(branch.pieces), branch.moving
+        rows = self.step(branch.estimator, frames)
+        branch.pieces.append(rows)
+        branch.moving += int(rows.moving.sum())
+        if start is None:
+            return
+        parting = first_differences(rows, branch.pfa, branch.members[1:])
+        done = 0
+        for i, at in enumerate(sorted(parting)):
+            if at > done:  # the frames before it, as the branch stepped them
+                self.step(start, frame_rows(frames, slice(done, at)))
+                done = at
+            forked = start if i == len(parting) - 1 else copy_estimator(start)
+            members = parting[at]
+            set_false_alarm_prob(forked, members[0])
+            child = Branch(members[0], members, forked, [*pieces, rows[:at]],
+                           moving + int(rows[:at].moving.sum()))  # fmt: skip
+            child.forked_at = child.moving
+            branch.members = [p for p in branch.members if p not in members]
+            self.branches.append(child)
+            self.advance(child, frame_rows(frames, slice(at, None)))
+
+
+def sweep_log(job: ReplayJob, probabilities: Sequence[float],
+              chunk_frames: int = CHUNK_FRAMES) -> LogSweep:  # fmt: skip
+    """Every probability on one log, read once, as branches of one replay
+    (module docstring)."""
+    return _LogSweeper(LabelledLog.read(job), probabilities).run(chunk_frames)
 
 
 def _sweep_job(job_and_probabilities: tuple[ReplayJob, tuple[float, ...]]) -> LogSweep:
@@ -286,8 +460,10 @@ class Sweep:
     """The sweep's scores summed over the logs, in the probabilities' order."""
 
     rows: list[Score]
-    replays: int  # parity replays run, over all logs and settings
-    disagreements: dict[float, list[tuple[str, int]]]  # pfa: (log, first frame) re-run
+    replays: int  # estimators run (branches), over all logs
+    disagreements: dict[float, list[tuple[str, int]]]  # pfa: (log, moving frame) forked
+    frames_stepped: int  # by all the estimators, over all logs
+    frames: int  # the logs' frames
 
 
 def sweep(jobs: Sequence[ReplayJob], probabilities: Sequence[float], pool: Pool,
@@ -307,7 +483,9 @@ def sweep(jobs: Sequence[ReplayJob], probabilities: Sequence[float], pool: Pool,
     for job, found in zip(jobs, per_log, strict=True):
         for p, frame in found.disagreements.items():
             disagreements.setdefault(p, []).append((job.log, frame))
-    return Sweep(rows, sum(f.replays for f in per_log), disagreements)
+    stepped = sum(f.frames_stepped for f in per_log)
+    return Sweep(rows, sum(f.replays for f in per_log), disagreements, stepped,
+                 sum(f.frames for f in per_log))  # fmt: skip
 
 
 def distance_gate(jobs: Sequence[ReplayJob], pool: Pool, desc: str = "tune-gate") -> Score:
@@ -316,7 +494,7 @@ def distance_gate(jobs: Sequence[ReplayJob], pool: Pool, desc: str = "tune-gate"
                        desc=f"{desc} (distance gate)", unit="log")  # fmt: skip
     total = Score(math.nan)
     for result in results:
-        total.add(result.score)
+        total.add(result)
     return total
 
 
