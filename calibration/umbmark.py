@@ -11,8 +11,8 @@ centre of gravity of the five errors is
           r_{c.g.} = \sqrt{x_{c.g.}^2 + y_{c.g.}^2}
 
 and the benchmark is :math:`E_{max,syst} = \max(r_{c.g.,cw},\ r_{c.g.,ccw})`.
-:func:`plot_umbmark` draws the return points of both directions and their centres of
-gravity (the thesis's Figs. 14/15).
+``trimouse.umbmark_plot`` draws the return points of both directions and their centres
+of gravity (the thesis's Figs. 14/15).
 """
 
 from __future__ import annotations
@@ -20,10 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from trimouse.estimator.atomic import atomic_write
 
 
 @dataclass(frozen=True)
@@ -100,31 +98,3 @@ def format_umbmark(result: UmbmarkResult) -> str:
     )
     lines.append(f"E_max = {result.e_max_mm:.2f} mm")
     return "\n".join(lines)
-
-
-def plot_umbmark(result: UmbmarkResult, path: str | Path, *, title: str = "UMBmark") -> None:
-    """Return points of both directions and their centres of gravity, as a PNG (atomic)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 6))
-    for direction, marker, colour in (("cw", "o", "tab:blue"), ("ccw", "s", "tab:red")):
-        pts = np.array([r.error_mm for r in result.runs if r.direction == direction])
-        if pts.size:
-            ax.scatter(pts[:, 0], pts[:, 1], marker=marker, color=colour, label=f"{direction} runs")
-        cg = result.cg_cw if direction == "cw" else result.cg_ccw
-        ax.scatter([cg[0]], [cg[1]], marker="X", s=160, color=colour, edgecolor="k",
-                   label=f"c.g. {direction}")
-    ax.axhline(0.0, color="0.6", lw=0.8)
-    ax.axvline(0.0, color="0.6", lw=0.8)
-    ax.set_xlabel("return error x (mm)")
-    ax.set_ylabel("return error y (mm)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(f"{title}: E_max = {result.e_max_mm:.1f} mm")
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    with atomic_write(path, "wb") as handle:
-        fig.savefig(handle, format="png", dpi=100)
-    plt.close(fig)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
+from figures import assert_figure
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +77,7 @@ def test_replay_plot_draws_path_and_heading_and_no_bar_off_a_terminal(
     texts = {"".join(e.itertext()) for e in svg.iter() if e.tag.endswith("text")}
     assert {"x (m)", "y (m)", "t (s)", "heading φ (deg)"} <= texts
     assert len([e for e in svg.iter() if e.tag.endswith("path")]) > 10
+    assert_figure(plot, ["x (m)", "y (m)", "t (s)", "heading φ (deg)"])  # and run.png beside
 
 
 def test_a_png_plot_is_a_png(tmp_path: Path) -> None:

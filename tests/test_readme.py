@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
+from figures import assert_figure
 from trimouse.devices.tum import read_tum
 
 from trimouse.cli import COMMAND_MODULES, build_parser, command_name
@@ -74,6 +75,7 @@ def test_the_main_job_runs(tmp_path):
         assert 0.0 <= error_mm < 1000.0  # a 16 m square on a flat floor, true parameters
     png = tmp_path / "demo" / "paths.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert_figure(png, ["x (m)", "y (m)"])  # and paths.svg beside it
 
 
 def test_the_python_api_example_runs_and_gives_the_replays_poses(tmp_path):

@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-from trimouse.calibration.umbmark import plot_umbmark, return_error, umbmark_from_errors
+from figures import assert_figure
+from trimouse.calibration.umbmark import return_error, umbmark_from_errors
+
+from trimouse.umbmark_plot import plot_umbmark
 
 
 def test_e_max_against_hand_calculation() -> None:
@@ -66,7 +69,7 @@ def test_cli_umbmark_on_small_squares(tmp_path: Path) -> None:
                         tmp_path / "cw" / "params.toml", "--method", "thesis", "--plot", plot)
     assert proc.returncode == 0, proc.stderr
     assert "E_max" in proc.stdout and "centre of gravity cw" in proc.stdout
-    assert plot.exists()
+    assert_figure(plot, ["return error x (mm)", "return error y (mm)"])
 
 
 def test_cli_umbmark_missing_run_exit_2(tmp_path: Path, nominal_params_file: Path) -> None:

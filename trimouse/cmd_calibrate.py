@@ -4,7 +4,7 @@
 standard deviations and warnings for what the runs leave undetermined. ``--method
 thesis``: the thesis's closed form, eqs. 1-10 (:mod:`calibration.closed_form`). Writes the
 parameters TOML with ``*_std`` keys (atomically), prints a table like the thesis's Table II
-(value +- %), and with ``--report DIR`` a PNG of the residuals per run and a text report.
+(value +- %), and with ``--report DIR`` the residuals per run (PNG and SVG) and a text report.
 Progress goes to stderr.
 """
 
@@ -23,6 +23,7 @@ from trimouse.estimator.errors import InputError
 from trimouse.estimator.params import RobotParams, to_thesis_view
 from trimouse.estimator.params_toml import params_to_toml, parse_params, save_params
 from trimouse.output import check_output_directory, check_outputs
+from trimouse.plot_style import figure_paths, label_axes, pyplot, save_figure
 from trimouse.progress import bar
 
 NAME = "calibrate"
@@ -33,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("manifest", metavar="MANIFEST", help="calibration manifest TOML")
     parser.add_argument("--out", required=True, metavar="P.toml", help="parameters to write")
     parser.add_argument("--method", choices=("lsq", "thesis"), default="lsq")
-    parser.add_argument("--report", metavar="DIR", help="write residuals.png and report.txt")
+    parser.add_argument("--report", metavar="DIR", help="write residuals.png/.svg and report.txt")
     parser.add_argument("--loss", choices=("linear", "soft_l1"), default="linear",
                         help="robust loss of the least squares (soft_l1 against outliers)")
     low, high, _ = options.CALIBRATION_FRAME_S
@@ -91,34 +92,32 @@ def table(params: RobotParams) -> str:
 
 
 def _plot_residuals(result: object, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     runs = result.runs  # type: ignore[attr-defined]
     names = [r.name for r in runs]
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(max(6, 0.45 * len(runs) + 2), 9))
-    x = np.arange(len(runs))
-    axes[0].bar(x, [r.count_rms for r in runs], color="tab:blue")
-    axes[0].set_ylabel("count residual rms")
-    e = np.array([r.end_error for r in runs]).reshape(-1, 3)
-    axes[1].bar(x - 0.2, e[:, 0], 0.4, label="x")
-    axes[1].bar(x + 0.2, e[:, 1], 0.4, label="y")
-    axes[1].set_ylabel("truth - integrated (mm)")
-    axes[1].legend(fontsize=8)
-    axes[2].bar(x, e[:, 2], color="tab:green")
-    axes[2].set_ylabel("heading: truth - integrated (deg)")
-    for ax in axes:
-        ax.set_xticks(x)
-        ax.set_xticklabels(names, rotation=60, fontsize=7)
-        ax.axhline(0.0, color="0.5", lw=0.8)
-    fig.suptitle("calibration residuals per run")
-    fig.tight_layout()
-    with atomic_write(path, "wb") as handle:
-        fig.savefig(handle, format="png", dpi=100)
-    plt.close(fig)
+    try:
+        x = np.arange(len(runs))
+        axes[0].bar(x, [r.count_rms for r in runs], color="tab:blue")
+        label_axes(axes[0], "run", "count residual rms (counts)", categories_x=True)
+        e = np.array([r.end_error for r in runs]).reshape(-1, 3)
+        axes[1].bar(x - 0.2, e[:, 0], 0.4, label="x")
+        axes[1].bar(x + 0.2, e[:, 1], 0.4, label="y")
+        label_axes(axes[1], "run", "truth - integrated (mm)", categories_x=True)
+        axes[1].legend()
+        axes[2].bar(x, e[:, 2], color="tab:green")
+        label_axes(axes[2], "run", "heading: truth - integrated (deg)", categories_x=True)
+        for ax in axes:
+            ax.set_xticks(x)
+            ax.set_xticklabels(names, rotation=60, fontsize=7)
+            ax.axhline(0.0, color="0.5", lw=0.8)
+        fig.suptitle("calibration residuals per run")
+        fig.tight_layout()
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -128,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
     outputs = [("--out", args.out)]
     if args.report:
         check_output_directory("--report", args.report)
-        outputs += [("--report", Path(args.report) / n) for n in ("report.txt", "residuals.png")]
+        names = ("report.txt", *(p.name for p in figure_paths("residuals.png")))
+        outputs += [("--report", Path(args.report) / n) for n in names]
     inputs = [("MANIFEST", args.manifest), ("the manifest's params", manifest.params_path)]
     inputs += [(f"run {run.name}", run.file) for run in manifest.runs]
     check_outputs(outputs, inputs)

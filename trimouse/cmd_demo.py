@@ -2,8 +2,9 @@
 
 Simulates the UMBmark 4 m square on the chosen floor, replays it through the thesis's
 algorithm and the EKF (with the robot's calibrated, i.e. true, parameters, as the thesis
-did after calibrating), prints each method's return-position error and writes a PNG of
-the true and estimated paths. The simulated run is kept in --out for ``trimouse replay``.
+did after calibrating), prints each method's return-position error and draws the true
+and estimated paths (``paths.png`` and ``paths.svg``). The simulated run is kept in --out
+for ``trimouse replay``.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from trimouse import options
 from trimouse.devices.reports_csv import write_reports_csv
 from trimouse.devices.simulator import SimConfig, simulate
 from trimouse.devices.tum import read_tum, write_tum
-from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.methods import Method, default_gate
 from trimouse.estimator.params_toml import save_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import replay_to_files
+from trimouse.plot_style import figure_paths, label_axes, pyplot, save_figure
 
 NAME = "demo"
 HELP = "simulate a UMBmark square, replay it with the thesis's method and the EKF, plot"
@@ -40,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     scenario = f"umbmark-{args.direction}"
     check_output_directory("--out", out)
     written = ("reports.csv", "truth.tum", "params.toml", "params_nominal.toml",
-               *(f"{m.value}.tum" for m in (Method.THESIS, Method.EKF)), "paths.png")
+               *(f"{m.value}.tum" for m in (Method.THESIS, Method.EKF)),
+               *(p.name for p in figure_paths("paths.png")))
     check_outputs([("--out", out / name) for name in written])
     out.mkdir(parents=True, exist_ok=True)
     result = simulate(scenario, SimConfig.for_surface(args.surface), seed=args.seed)
@@ -69,26 +71,20 @@ def run(args: argparse.Namespace) -> int:
             f"{dphi:7.2f} deg"
         )
     plot_paths(out / "paths.png", result.truth_array(), paths, title=f"{scenario}, {args.surface}")
-    print(f"plot: {out}/paths.png")
+    print(f"plot: {out}/paths.png, {out}/paths.svg")
     return 0
 
 
 def plot_paths(path: Path, truth: np.ndarray, estimates: dict[str, np.ndarray], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(truth[:, 1] / 1000, truth[:, 2] / 1000, "k-", lw=2.5, alpha=0.4, label="true")
-    for name, est in estimates.items():
-        ax.plot(est[:, 1] / 1000, est[:, 2] / 1000, lw=1, label=name)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    with atomic_write(path, "wb") as handle:
-        fig.savefig(handle, format="png", dpi=110)
-    plt.close(fig)
+    try:
+        ax.plot(truth[:, 1] / 1000, truth[:, 2] / 1000, "k-", lw=2.5, alpha=0.4, label="true")
+        for name, est in estimates.items():
+            ax.plot(est[:, 1] / 1000, est[:, 2] / 1000, label=name)
+        ax.set_aspect("equal")
+        label_axes(ax, "x (m)", "y (m)", title)
+        ax.legend()
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)

@@ -33,6 +33,7 @@ from trimouse.estimator.params import nominal
 from trimouse.estimator.params_toml import load_params
 from trimouse.live import LivePipeline, PacedSource, SimulatedMice
 from trimouse.output import check_outputs
+from trimouse.plot_style import STYLE, figure_paths, label_axes, pyplot, save_figure
 
 NAME = "live"
 HELP = "estimate the pose live from three USB mice (a simulated robot when none is present)"
@@ -61,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="?",
         const="live.png",
         metavar="PNG",
-        help="live plot (a PNG refreshed each second without a display)",
+        help="live plot (PNG, and SVG beside it, refreshed each second without a display)",
     )
     parser.add_argument(
         "--device",
@@ -110,13 +111,8 @@ class _Plotter:
     def __init__(self, target: str) -> None:
         import os
 
-        import matplotlib
-
         self.interactive = bool(os.environ.get("DISPLAY")) and target == "live.png"
-        if not self.interactive:
-            matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
+        plt = pyplot(display=self.interactive)
         self.plt = plt
         self.target = target
         self.fig, self.ax = plt.subplots(figsize=(6, 6))
@@ -144,17 +140,13 @@ class _Plotter:
                 *zip(*self.alarms, strict=True), "rx", ms=4, label="gate: sensor left out / coast"
             )
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.grid(alpha=0.3)
+        label_axes(ax, "x (m)", "y (m)")
+        ax.grid(alpha=STYLE["grid.alpha"])  # ax.clear() took the style's grid too
         ax.legend(loc="upper right")
         if self.interactive:
             self.plt.pause(0.001)
         else:
-            from trimouse.estimator.atomic import atomic_write
-
-            with atomic_write(self.target, "wb") as handle:
-                self.fig.savefig(handle, format="png", dpi=90)
+            save_figure(self.fig, self.target)
 
 
 def _simulated_source(scenario: str, tap: object | None):
@@ -166,8 +158,8 @@ def _simulated_source(scenario: str, tap: object | None):
 
 def run(args: argparse.Namespace) -> int:
     check_outputs(
-        [("--out", args.out), ("--record", args.record), ("--plot", args.plot),
-         ("--bag", args.bag)],
+        [("--out", args.out), ("--record", args.record), ("--bag", args.bag),
+         *(("--plot", str(p)) for p in (figure_paths(args.plot) if args.plot else []))],
         [("--params", args.params), ("--mapping", args.mapping)],
     )
     params = load_params(args.params) if args.params else None

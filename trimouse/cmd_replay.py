@@ -23,6 +23,7 @@ from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params
 from trimouse.output import check_output_directory, check_outputs
 from trimouse.pipeline import ReplaySummary, replay_to_files
+from trimouse.plot_style import figure_paths
 from trimouse.progress import LogTimeBar
 from trimouse.trajectory_plot import plot_format, plot_paths
 from trimouse.work_pool import SchedulerError, open_pool
@@ -87,7 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     out.add_argument(
         "--plot",
         metavar="FILE",
-        help="the path (m) and the heading (deg) over time, PNG or SVG by the extension",
+        help="the path (m) and the heading (deg) over time: FILE (.png or .svg) and the "
+        "same figure in the other format beside it",
     )
 
 
@@ -170,7 +172,7 @@ def _check_files(args: argparse.Namespace, plan: list[Files]) -> None:
         for flag, path in zip(("--out", "--gate-log", "--covariance"), files, strict=True)
     ]
     if args.plot is not None:
-        outputs.append(("--plot", args.plot))
+        outputs += [("--plot", str(path)) for path in figure_paths(args.plot)]
     check_outputs(outputs, inputs)
 
 

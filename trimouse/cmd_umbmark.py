@@ -5,7 +5,8 @@ Each RUN is a directory written by ``trimouse simulate umbmark-cw|umbmark-ccw`` 
 truth beside it (``<stem>.truth.tum`` or ``truth.tum`` in the same directory); without a
 truth the square is taken as closed (true end = start) and the direction from the
 estimated turn. Prints the return errors, the centres of gravity and E_max;
-``--plot FILE`` writes the thesis's Figs. 14/15 (return points, centres of gravity).
+``--plot FILE`` writes the thesis's Figs. 14/15 (return points, centres of gravity), as
+FILE and in the other format beside it (PNG and SVG).
 """
 
 from __future__ import annotations
@@ -17,14 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from trimouse.calibration.umbmark import UmbRun, format_umbmark, plot_umbmark, return_error, umbmark
+from trimouse.calibration.umbmark import UmbRun, format_umbmark, return_error, umbmark
 from trimouse.devices.tum import read_tum
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method
 from trimouse.estimator.params_toml import load_params
 from trimouse.estimator.se2 import between
 from trimouse.output import check_outputs
+from trimouse.plot_style import figure_paths
 from trimouse.progress import bar
+from trimouse.umbmark_plot import plot_umbmark
 
 NAME = "umbmark"
 HELP = "UMBmark: return errors, centres of gravity and E_max from cw/ccw square runs"
@@ -36,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", choices=("ekf", "thesis", "lsq"), default="ekf")
     parser.add_argument("--gate", choices=("auto", "parity", "distance", "none"), default="auto",
                         help="fault gate (auto: distance for thesis, parity otherwise)")
-    parser.add_argument("--plot", metavar="FILE.png", help="plot of the return points")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="plot of the return points (and FILE.svg beside it)")
 
 
 def _locate(run: str) -> tuple[Path, Path | None]:
@@ -78,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     inputs = [("--params", args.params)]
     for run_arg, (reports, truth_path) in zip(args.runs, located, strict=True):
         inputs += [(f"RUN {run_arg}", reports), (f"RUN {run_arg}'s truth", truth_path)]
-    check_outputs([("--plot", args.plot)], inputs)
+    plots = figure_paths(args.plot) if args.plot else []
+    check_outputs([("--plot", str(path)) for path in plots], inputs)
     runs = []
     progress = bar("umbmark", total=len(args.runs), unit="run")
     for k, run_arg in enumerate(args.runs, 1):
@@ -117,6 +122,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"method {args.method}, params {args.params}; end headings (deg): "
           + ", ".join(f"{math.degrees(r.end_estimate[2]):.1f}" for r in result.runs))
     if args.plot:
-        plot_umbmark(result, args.plot, title=f"UMBmark ({args.method})")
-        print(f"trimouse umbmark: plot in {args.plot}", file=sys.stderr)
+        written = plot_umbmark(result, args.plot, title=f"UMBmark ({args.method})")
+        print(f"trimouse umbmark: plot in {' and '.join(map(str, written))}", file=sys.stderr)
     return 0

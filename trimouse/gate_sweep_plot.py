@@ -1,6 +1,6 @@
 """``tune-gate --plot PREFIX``: the sweep's ROC curve and its pose error against the
-false-alarm probability, drawn by matplotlib without a display (Agg), each as PNG and SVG:
-``PREFIX_roc.png``/``.svg`` and ``PREFIX_error.png``/``.svg``."""
+false-alarm probability, in the figures' style (:mod:`trimouse.plot_style`), each as PNG
+and SVG: ``PREFIX_roc.png``/``.svg`` and ``PREFIX_error.png``/``.svg``."""
 
 from __future__ import annotations
 
@@ -8,36 +8,25 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from trimouse.estimator.atomic import atomic_write
 from trimouse.gate_sweep import Score
+from trimouse.plot_style import FIGSIZE, figure_paths, label_axes, pyplot, save_figure
 
-FORMATS = ("png", "svg")
+KINDS = ("roc", "error")
 
 
 def plot_files(prefix: str | Path) -> list[Path]:
     """The four files ``plot_sweep`` writes for ``prefix``."""
-    return [Path(f"{prefix}_{kind}.{fmt}") for kind in ("roc", "error") for fmt in FORMATS]
-
-
-def _save(fig, prefix: str | Path, kind: str) -> None:
-    for fmt in FORMATS:
-        with atomic_write(f"{prefix}_{kind}.{fmt}", "wb") as handle:
-            fig.savefig(handle, format=fmt, dpi=100)
+    return [path for kind in KINDS for path in figure_paths(f"{prefix}_{kind}.png")]
 
 
 def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None,
                recommended: Score) -> None:  # fmt: skip
     """The ROC curve (detection against false-alarm rate, one point per probability) and
     the ATE and end error against the probability, the distance rule beside both."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    plt.rcParams["svg.fonttype"] = "none"  # SVG text as text: searchable, testable
+    plt = pyplot()
     fa = [r.false_alarm for r in rows]
     smallest = min((f for f in fa if f > 0), default=1e-6)
-    fig, ax = plt.subplots(figsize=(6.5, 5))
+    fig, ax = plt.subplots(figsize=FIGSIZE)
     try:
         ax.plot(fa, [100 * r.detection for r in rows], "o-", lw=1, label="parity gate")
         for r in rows:
@@ -50,16 +39,15 @@ def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None
                     label="thesis ±0.5 mm rule")  # fmt: skip
         # symlog: a setting with no false alarm at all still has a place on the axis
         ax.set_xscale("symlog", linthresh=smallest)
-        ax.set_xlabel("false-alarm rate (alarms per fault-free moving frame)")
-        ax.set_ylabel("detection rate (% of faulty frames)")
-        ax.set_title("ROC of the parity gate (labels: false-alarm probability)")
-        ax.grid(alpha=0.3)
+        label_axes(ax, "false-alarm rate (alarms per fault-free moving frame)",
+                   "detection rate (% of faulty frames)",
+                   "ROC of the parity gate (labels: false-alarm probability)")  # fmt: skip
         ax.legend(loc="lower right")
         fig.tight_layout()
-        _save(fig, prefix, "roc")
+        save_figure(fig, f"{prefix}_roc.png")
     finally:
         plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6.5, 5))
+    fig, ax = plt.subplots(figsize=FIGSIZE)
     try:
         p = [r.pfa for r in rows]
         ax.plot(p, [r.ate_mm for r in rows], "o-", lw=1, label="ATE (RMS)")
@@ -68,12 +56,10 @@ def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None
             ax.axhline(distance.ate_mm, ls="--", color="C2", label="ATE, thesis ±0.5 mm rule")
         ax.axvline(recommended.pfa, ls=":", color="k", label="recommended")
         ax.set_xscale("log")
-        ax.set_xlabel("false-alarm probability per frame")
-        ax.set_ylabel("position error (mm)")
-        ax.set_title("pose error against the gate's threshold")
-        ax.grid(alpha=0.3)
+        label_axes(ax, "false-alarm probability per frame (1)", "position error (mm)",
+                   "pose error against the gate's threshold")  # fmt: skip
         ax.legend(loc="best")
         fig.tight_layout()
-        _save(fig, prefix, "error")
+        save_figure(fig, f"{prefix}_error.png")
     finally:
         plt.close(fig)
