@@ -54,6 +54,7 @@ class Family:
     nominal_params: bool = False  # give the estimator the nominal, not the true, robot
     floor: dict = field(default_factory=dict)  # [estimator] keys describing the floor
     umbmark: bool = False  # cw and ccw squares: E_max applies
+    exact_positions: bool = False  # the sensors sit where the parameters say (axes still off)
     description: str = ""
 
     def scenario(self, seed: int) -> str:
@@ -74,6 +75,12 @@ FAMILIES: dict[str, Family] = {
                description="UMBmark on carpet, nominal parameters (resolutions off by up to 12 %)"),
         Family("umbmark-flat-nominal", _UMB, umbmark=True, nominal_params=True,
                description="UMBmark flat, nominal parameters"),
+        Family("umbmark-flat-nominal-exact-positions", _UMB, umbmark=True, nominal_params=True,
+               exact_positions=True,
+               description="the same, the sensors mounted exactly at their nominal positions "
+                           "(a diagnosis: what the mice cannot tell from a radius error)"),
+        Family("agile-nominal", ("agile",), nominal_params=True,
+               description="agile drives, nominal parameters: self-calibration from the start"),
         Family("long", ("long",), description="600 s agile drives with stops"),
         Family("stop-and-go", ("stop-and-go",), description="60 s, 1.5-3 m/s^2, 5-15 rad/s^2"),
         Family("holonomic", ("holonomic",), description="60 s translation-only squares"),
@@ -135,7 +142,10 @@ def nominal_given(result: SimulationResult) -> RobotParams:
 
 
 def drive_config(family: Family) -> SimConfig:
-    return SimConfig.for_surface(family.surface).with_rates(family.rates_hz)
+    config = SimConfig.for_surface(family.surface).with_rates(family.rates_hz)
+    if family.exact_positions:
+        config = replace(config, mount=replace(config.mount, radius_std_mm=0.0, delta_std_rad=0.0))
+    return config
 
 
 def score_drive(family_name: str, seed: int) -> DriveScore:

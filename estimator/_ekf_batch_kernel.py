@@ -201,7 +201,7 @@ def run_frames(
     j0, n, t_start, t_end, counts, present, intervals,
     x, p, st, cf, prev, reduce, zsum, szz, ring_szz, ring_blocks, ring_st, g_buf, ks_buf,
     self_cal, rip_on, gate_kind,
-    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,
+    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
     zhat_buf, r_buf, ratios_buf, out, default_intervals,
     o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib,
     o_twist, o_twist_cov,
@@ -231,7 +231,7 @@ def run_frames(
         code = frame_step(
             x, p, z, dt, iv, self_cal, rip_on, gate_kind, all_present,
             st[ST_HAVE_PREV] != 0.0, prev,
-            k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,
+            k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
             zhat_buf, r_buf, ratios_buf, out,
         )  # fmt: skip
         if code != ACCEPTED:

@@ -70,14 +70,34 @@ def add_process_noise(p, x, dt, self_cal, qcal, accel_max, alpha_max, radius_mm)
 
 
 @njit(cache=CACHE)
-def count_jacobian_into(hv, k, signs, zhat, dt, self_cal, rip_on, g):
-    """G (6, motion) into ``g`` (zeroed): d zhat / d (twist, calibration, ripple)."""
+def linearisation_counts_into(hv, x, dt, tau, zhat, lin_twist, zlin):
+    """The counts predicted at the calibration Jacobian's linearisation point into ``zlin``
+    (EkfOdometry._linearisation_counts): the twist ``lin_twist`` averaged over ``tau``
+    seconds, updated in place, or the frame's own ``zhat`` when ``tau`` is 0."""
+    if tau <= 0.0:
+        for a in range(N_TWIST):
+            lin_twist[a] = x[TWIST + a]
+        for i in range(N_AXES):
+            zlin[i] = zhat[i]
+        return
+    lam = math.exp(-dt / tau)
+    for a in range(N_TWIST):
+        lin_twist[a] = lam * lin_twist[a] + (1.0 - lam) * x[TWIST + a]
+    for i in range(N_AXES):
+        zlin[i] = (hv[i, 0] * lin_twist[0] + hv[i, 1] * lin_twist[1]
+                   + hv[i, 2] * lin_twist[2]) * dt
+
+
+@njit(cache=CACHE)
+def count_jacobian_into(hv, k, signs, zhat, zlin, dt, self_cal, rip_on, g):
+    """G (6, motion) into ``g`` (zeroed): d zhat / d (twist, calibration, ripple); the
+    calibration's columns at the linearisation point's counts ``zlin``."""
     for i in range(N_AXES):
         for j in range(N_TWIST):
             g[i, TWIST - MOTION + j] = hv[i, j] * dt
     if self_cal:
         for i in range(N_SENSORS):
-            zx, zy = zhat[2 * i], zhat[2 * i + 1]
+            zx, zy = zlin[2 * i], zlin[2 * i + 1]
             ratio = k[i, 0] / k[i, 1]
             b = misalign_index(i) - MOTION
             g[2 * i, res_index(i, 0) - MOTION] = zx

@@ -36,6 +36,7 @@ from trimouse.estimator._ekf_kernel_predict import (
     count_jacobian_into,
     count_variance_into,
     decay_ripple,
+    linearisation_counts_into,
     predict_residual,
     residual_process_variance_into,
 )
@@ -67,8 +68,8 @@ GATE_NONE, GATE_PARITY, GATE_OTHER = 0, 1, 2  # frame_step's gate_kind
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
 C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP = 0, 1, 2, 3, 4, 5
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
-C_CHANGE_MEMORY = 14
-N_CFG = 15
+C_CHANGE_MEMORY, C_LIN_TAU = 14, 15
+N_CFG = 16
 # Layout of ``out`` (float64 vector).
 O_STAT, O_NIS, O_HEALTH = 0, 1, 2
 N_OUT = 3
@@ -113,7 +114,7 @@ def _healthy(x, p):
 
 @njit(cache=CACHE)
 def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, psi0, signs,
-             jp, qcal, dist_c2, cfg, k, psi, hv, zhat_out, r_out):  # fmt: skip
+             jp, qcal, dist_c2, cfg, lin_twist, k, psi, hv, zhat_out, r_out):  # fmt: skip
     """The process model: ripple, calibration and H_v (into ``k``, ``psi``, ``hv``), the
     process noise, the predicted counts (into ``zhat_out``), their variance (``r_out``)
     and the count residual's prediction."""
@@ -126,8 +127,10 @@ def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, 
     count_rate_into(hv, x, zrate)
     for i in range(N_AXES):
         zhat_out[i] = zrate[i] * dt
+    zlin = np.empty(N_AXES)
+    linearisation_counts_into(hv, x, dt, cfg[C_LIN_TAU], zhat_out, lin_twist, zlin)
     g = np.zeros((N_AXES, N_MOTION))
-    count_jacobian_into(hv, k, signs, zhat_out, dt, self_cal, rip_on, g)
+    count_jacobian_into(hv, k, signs, zhat_out, zlin, dt, self_cal, rip_on, g)
     q_rho = np.empty(N_AXES)
     residual_process_variance_into(zhat_out, k0, dist_c2, q_rho)
     use_interp = have_prev and cfg[C_INTERP] != 0.0 and dt > 0
@@ -141,7 +144,7 @@ def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, 
 @njit(cache=CACHE)
 def frame_step(
     x, p, z, dt, interval, self_cal, rip_on, gate_kind, all_present, have_prev, prev_rate,
-    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,
+    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
     zhat_out, r_out, ratios_out, out,
 ):  # fmt: skip
     """One frame; returns ACCEPTED or FALLBACK (module docstring).
@@ -156,7 +159,7 @@ def frame_step(
     psi = np.empty(N_SENSORS)
     hv = np.empty((N_AXES, N_TWIST))
     _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, psi0, signs,
-             jp, qcal, dist_c2, cfg, k, psi, hv, zhat_out, r_out)  # fmt: skip
+             jp, qcal, dist_c2, cfg, lin_twist, k, psi, hv, zhat_out, r_out)  # fmt: skip
     if gate_kind == GATE_OTHER or not all_present:
         return FALLBACK
     y = np.empty(N_AXES)

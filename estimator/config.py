@@ -144,6 +144,19 @@ class EstimatorConfig:
         "projected so that the common orientation of the three sensors stays at its prior.",
         (0.0, 1.0),
     )
+    calib_linearisation_s: float = _setting(
+        0.0,
+        "s",
+        "Time constant of the twist at which the calibration states' Jacobian is taken; 0 "
+        "takes the frame's prior twist. A frame's twist carries its counts' quantisation "
+        "noise, and the next frame's counts share that noise; taken as the linearisation "
+        "point it gives a calibration direction the motion does not excite (in a straight "
+        "run, the sensors' scales that read as a turn) information that is only noise, so "
+        "that with a loose prior (self-calibration from nominal parameters) it drifts. The "
+        "recent mean twist (0.1 s) stops most of that drift but lags hard accelerations, "
+        "which slows re-learning after a calibration step.",
+        (0.0, 10.0),
+    )
     res_prior_std: float = _setting(
         1.0e-4,
         "1",

@@ -53,7 +53,7 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
             ekf.x, ekf.P, st, cf, prev, ekf._reduce, ekf._step_zsum, ekf._step_szz,
             ekf._ring_szz, ekf._ring_blocks, ekf._ring_st, g_buf, ks_buf,
             ekf.self_calibration, ekf.ripple, ekf._gate_kind,
-            *ekf._k_args, filtered, ekf._slow_ratios, ekf._twist_change2,
+            *ekf._k_args, filtered, ekf._slow_ratios, ekf._twist_change2, ekf._lin_twist,
             ekf._zhat_buf, ekf._r_buf, ekf._ratios_buf, ekf._out_buf, ekf._default_intervals,
             out.t_s, out.pose, out.cov, out.statistic, out.threshold, out.decision, out.nis,
             out.health_ok, out.calibration, out.has_calibration, out.twist, out.twist_cov,

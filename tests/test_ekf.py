@@ -384,3 +384,42 @@ def test_the_floor_ripple_is_tracked_and_keeps_its_turns_out_of_the_heading() ->
     rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errs.items()}
     assert rms["ripple"] < 0.6 * rms["none"], rms
     assert rms["ripple"] < 0.6 * rms["thesis"], rms
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_the_calibration_linearisation_point_is_the_same_on_every_path() -> None:
+    # GIVEN a loose calibration prior (self-calibration from nominal parameters) and the
+    # calibration Jacobian taken at the twist averaged over 0.1 s, WHEN the same drive
+    # (with a fault and an absent sensor: the kernel's fallbacks) runs on the numpy path,
+    # the compiled kernel frame by frame, the compiled batch and filterpy, THEN all four
+    # agree to 1e-9, and differ from the filter linearised at each frame's prior twist
+    from trimouse.estimator.records import FrameBatch
+    from trimouse.estimator.step_batch import run_batch
+
+    loose = {"res_prior_std": 0.02, "misalign_prior_std_rad": 0.01}
+    p = robot(calib_linearisation_s=0.1, **loose)
+    _, run = _run(seed=3)
+    frames = list(run.frames)
+    z = frames[600].counts.copy()
+    z[2] += 40.0
+    frames[600] = Frame(frames[600].t_start_s, frames[600].t_end_s, z, frames[600].present)
+    for k in range(900, 910):
+        f = frames[k]
+        counts = f.counts.copy()
+        counts[1] = 0.0
+        frames[k] = Frame(f.t_start_s, f.t_end_s, counts, np.array([True, False, True]))
+    ests = {b: EkfOdometry(p, backend=b) for b in ("numpy", "numba", "filterpy")}
+    for f in frames:
+        for est in ests.values():
+            est.update(f)
+    batch = EkfOdometry(p, backend="numba")
+    run_batch(batch, FrameBatch.from_frames(frames))
+    ref = ests["numpy"]
+    scale = np.abs(ref.P).max()
+    for est in (ests["numba"], ests["filterpy"], batch):
+        np.testing.assert_allclose(est.x, ref.x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(est.P, ref.P, rtol=1e-9, atol=1e-9 * scale)
+    at_prior = EkfOdometry(robot(calib_linearisation_s=0.0, **loose), backend="numba")
+    for f in frames:
+        at_prior.update(f)
+    assert np.abs(at_prior.x[S.calib] - ref.x[S.calib]).max() > 1e-5

@@ -49,6 +49,7 @@ class KernelStep:
         c[kn.C_RIP_VAR], c[kn.C_RIP_LEN] = self._ripple_var, self._ripple_len_mm
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         c[kn.C_CHANGE_MEMORY] = CHANGE_MEMORY_S
+        c[kn.C_LIN_TAU] = cfg.calib_linearisation_s
         # the kernel runs the parity gate's accept branch only; its other decisions, and
         # every other gate, stay with the gate object (kind 2: kernel for the process only)
         if self._gate is None:
@@ -114,6 +115,7 @@ class KernelStep:
             filtered,
             self._slow_ratios,
             self._twist_change2,
+            self._lin_twist,
             self._zhat_buf,
             self._r_buf,
             self._ratios_buf,

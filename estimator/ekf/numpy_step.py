@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 from trimouse.estimator import se2
+from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf.model import MeasurementModel
 from trimouse.estimator.method_types import StepResult
 from trimouse.estimator.noise import CountNoise
@@ -28,8 +29,10 @@ class NumpyStep:
     P: np.ndarray
     self_calibration: bool
     ripple: bool
+    config: EstimatorConfig
     _model: MeasurementModel
     _noise: CountNoise
+    _lin_twist: np.ndarray
     _kf: Any
     _rho_idx: np.ndarray
     _r_buf: np.ndarray
@@ -48,6 +51,20 @@ class NumpyStep:
             r = self._integrate_counts(z, dt, k, hv, frame.report_interval_s)
         return self._gate_update(frame, z, dt, k, psi, hv, r)
 
+    def _linearisation_counts(self, hv: np.ndarray, dt: float, zhat: np.ndarray) -> np.ndarray:
+        """The counts predicted at the calibration Jacobian's linearisation point: the twist
+        averaged over ``calib_linearisation_s`` (this frame's prior included), or the
+        frame's own prediction ``zhat`` when that is 0."""
+        lin = self._lin_twist
+        tau = self.config.calib_linearisation_s
+        if tau <= 0.0:
+            lin[:] = self.x[S.twist]
+            return zhat
+        lam = math.exp(-dt / tau)
+        lin *= lam
+        lin += (1.0 - lam) * self.x[S.twist]
+        return hv @ lin * dt
+
     def _integrate_counts(
         self,
         z: np.ndarray,
@@ -64,9 +81,10 @@ class NumpyStep:
         zhat = zhat_rate * dt
         g = np.zeros((2 * N_SENSORS, S.motion.stop - S.motion.start))
         g[:, : S.twist.stop - S.twist.start] = hv * dt
+        zlin = self._linearisation_counts(hv, dt, zhat)
         if self.self_calibration:
             g[:, S.calib.start - S.motion.start : S.calib.stop - S.motion.start] = (
-                model.calib_jacobian(zhat, k)
+                model.calib_jacobian(zlin, k)
             )
         if self.ripple:
             g[:, S.ripple.start - S.motion.start :] = model.ripple_jacobian(zhat)
