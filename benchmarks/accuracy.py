@@ -55,6 +55,7 @@ from families import (  # noqa: E402
     score_drive,
 )
 from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
+from trimouse.estimator.config import EstimatorConfig  # noqa: E402
 from trimouse.estimator.method_types import Decision, Gate, Method  # noqa: E402
 
 from trimouse.work_pool import open_pool  # noqa: E402
@@ -63,14 +64,15 @@ from trimouse.work_pool import open_pool  # noqa: E402
 _COST = {"long": 10.0, "agile-1ms": 2.5}
 
 
-def _job(args: tuple[str, int]) -> DriveScore:
+def _job(args: tuple[str, int, tuple]) -> DriveScore:
     return score_drive(*args)
 
 
 def run_families(
-    names: list[str], seeds: int, jobs: int, scheduler: str | None = None
+    names: list[str], seeds: int, jobs: int, scheduler: str | None = None,
+    settings: tuple = (),
 ) -> dict[str, list[DriveScore]]:
-    work = sorted(((f, s) for f in names for s in range(seeds)),
+    work = sorted(((f, s, settings) for f in names for s in range(seeds)),
                   key=lambda j: -_COST.get(j[0], 1.0))
     out: dict[str, list[DriveScore]] = defaultdict(list)
     if scheduler is not None:
@@ -173,14 +175,20 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5, help="UMBmark runs each way (faults)")
     ap.add_argument("--alarm-runs", type=int, default=20,
                     help="fault-free UMBmark runs each way for the false-alarm rate")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an [estimator] setting for every drive of the families and the "
+                         "resolution step (repeatable), e.g. --set calib_linearisation_s=0.1")
     args = ap.parse_args()
+    settings = _settings(ap, args.set)
     names = [n for n in args.families.split(",") if n]
     unknown = [n for n in names if n not in FAMILIES]
     if unknown:
         ap.error(f"unknown families: {', '.join(unknown)}")
     seeds = 4 if args.quick else args.seeds
     t0 = time.monotonic()
-    results = run_families(names, seeds, args.jobs, args.scheduler)
+    if settings:
+        print("settings: " + ", ".join(f"{k} = {v}" for k, v in settings))
+    results = run_families(names, seeds, args.jobs, args.scheduler, settings)
     for name in names:
         print(family_table(name, results[name]))
     summary, worst = summary_table({n: results[n] for n in names})
@@ -210,7 +218,7 @@ def main() -> None:
     if not args.no_faults:
         main_faults(args.runs, max(args.alarm_runs, args.runs))
     if not args.no_step:
-        main_resolution_step()
+        main_resolution_step(settings)
 
 
 def umbmark(surface: str, runs: int, faults: FaultConfig | None = None):
@@ -349,7 +357,23 @@ def main_faults(runs: int, alarm_runs: int = 20) -> None:
 
 
 
-def main_resolution_step() -> None:
+def _settings(ap: argparse.ArgumentParser, items: list[str]) -> tuple:
+    """--set KEY=VALUE items as (key, value) pairs, each checked by EstimatorConfig."""
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in EstimatorConfig.__dataclass_fields__:
+            ap.error(f"--set {item!r}: expected KEY=VALUE with KEY an [estimator] setting")
+        try:
+            value = type(getattr(EstimatorConfig(), key))(text)
+            replace(EstimatorConfig(), **{key: value})
+        except ValueError as err:
+            ap.error(f"--set {item!r}: {err}")
+        out.append((key, value))
+    return tuple(out)
+
+
+def main_resolution_step(settings: tuple = ()) -> None:
     print("\n== +8 % resolution step of sensor 2 at 20 s, flat, random drive ==")
     rows = []
     step_t = 20.0
@@ -359,6 +383,8 @@ def main_resolution_step() -> None:
         sim = run_sim("random", cfg, 100 + seed)
         true_res = np.array([sim.params.sensors[1].res_x_mm, sim.params.sensors[1].res_y_mm])
         true_after = true_res * 1.08
+        sim.params = replace(sim.params, estimator=replace(sim.params.estimator,
+                                                           **dict(settings)))
         traj, steps, est = estimate(Method.EKF, sim, keep=True)
         t_conv = None
         for fr, r in zip(sim.frames, steps, strict=True):

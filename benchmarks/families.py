@@ -148,14 +148,15 @@ def drive_config(family: Family) -> SimConfig:
     return config
 
 
-def score_drive(family_name: str, seed: int) -> DriveScore:
-    """Simulate, frame and replay one seeded drive of the family through every method."""
+def score_drive(family_name: str, seed: int, settings: tuple = ()) -> DriveScore:
+    """Simulate, frame and replay one seeded drive of the family through every method;
+    ``settings``: (key, value) pairs of the [estimator] table over the family's own."""
     family = FAMILIES[family_name]
     scenario = family.scenario(seed)
     result = simulate(scenario, drive_config(family), seed)
     given = nominal_given(result) if family.nominal_params else result.true_params
     estimator = replace(result.config.nominal.estimator,
-                        frame_period_s=family.frame_period_s, **family.floor)
+                        frame_period_s=family.frame_period_s, **family.floor, **dict(settings))
     params = replace(given, estimator=estimator)
     frames = list(frames_from_items(result.reports, family.frame_period_s,
                                     result.source().report_interval_s))
