@@ -32,9 +32,6 @@ OUTSIDE = tuple(
 # empties this list once those splits are merged and their references are repointed.
 NOT_YET_REPOINTED = frozenset(
     {
-        "estimator/ekf.py",
-        "estimator/thesis.py",
-        "calibration/lsq.py",
         "devices/simulator.py",
         "devices/recording.py",
     }

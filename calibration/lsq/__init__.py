@@ -41,7 +41,7 @@ Standard deviations: :math:`(J^\top J)^{-1}` at the optimum, times the residual
 variance, marginalised over the run effects.
 
 Gauge freedoms: from the mice alone the global scale, the common orientation and the
-reference point are not observable (DESIGN.md). Here the translation runs' known distance
+reference point are not observable (docs/model.md, "Observability"). Here the translation runs' known distance
 fixes the scale, their known direction in the body frame the common orientation, and the
 rotation run fixes the reference point (the point that stays still) and, with the scale,
 the radii. The minimum run set that determines all twelve (fifteen) parameters:

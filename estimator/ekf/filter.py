@@ -42,7 +42,7 @@ has taken a sensor whose counts no robot can make as absent for the frame):
    \alpha_{max}^2)\,T^2`; the calibration random walk :math:`P_{cc} \mathrel{+}= \Pi Q_c
    \Pi\, s` (s the metres driven, :math:`\Pi` the projector that keeps noise out of the
    unobservable directions, see "Observability"); then the residual integrates the
-   frame's predicted counts (exact model, DESIGN.md) :math:`\rho \mathrel{+}= \hat z`,
+   frame's predicted counts (exact model, docs/model.md) :math:`\rho \mathrel{+}= \hat z`,
    :math:`\hat z_i = \mathrm{diag}(k_{x,i}, s_i k_{y,i})\,R(-\psi_i)\,(v + \omega J
    p_i)\,T`, with Jacobians :math:`\partial \hat z/\partial\xi = H_v T`,
    :math:`\partial \hat z_{x,i}/\partial a_{x,i} = \hat z_{x,i}`, :math:`\partial \hat

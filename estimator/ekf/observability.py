@@ -1,6 +1,6 @@
 r"""What the mice cannot observe, and the EKF's initial covariance built around it.
 
-From the mice alone three kinds of direction are not observable (DESIGN.md): the global
+From the mice alone three kinds of direction are not observable (docs/model.md): the global
 scale (all resolutions together against the speed: :math:`a \to a + \epsilon`,
 :math:`\xi \to e^{-\epsilon}\xi` leaves every count unchanged), the common orientation of
 the sensors together with their positions (a rotation of the whole rig: :math:`\psi_i \to

@@ -23,7 +23,7 @@ from sensor 2 at 210° and sensor 3 at 330°).
 
 The thesis's rotation :math:`\varphi` is **clockwise positive**: eqs. 22/24 give
 :math:`\varphi = \pi/6 - \tan^{-1}(y'/x') - \delta`, which *decreases* when the sensor's new
-position turns counter-clockwise. Our field frame F is CCW positive (DESIGN.md), so the
+position turns counter-clockwise. Our field frame F is CCW positive (docs/frames.md), so the
 output heading is :math:`\phi = -\varphi`. Eq. 18's matrix
 :math:`[[\cos\varphi, \sin\varphi], [-\sin\varphi, \cos\varphi]]` is then exactly our
 :math:`R(\phi)` (body to field): the thesis is self-consistent and eq. 18 maps unchanged.
