@@ -14,7 +14,6 @@ from figures import assert_figure
 from trimouse.devices.tum import read_tum
 
 from trimouse.cli import COMMAND_MODULES, build_parser, command_name
-from trimouse.cmd_params import settings_markdown
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
@@ -25,10 +24,10 @@ INSTALL = (
 TEST = ".venv/bin/python -m pytest"
 
 
-def test_settings_table_is_the_generated_one():
-    start = README.index("<!-- settings:start -->\n") + len("<!-- settings:start -->\n")
-    end = README.index("<!-- settings:end -->")
-    assert README[start:end] == settings_markdown(), "run: trimouse params settings"
+def test_the_settings_are_listed_once_in_docs_not_here():
+    # the table lives in docs/formats.md (tests/test_docs.py keeps it generated)
+    assert "<!-- settings:start -->" not in README
+    assert "trimouse params settings" in README and "docs/formats.md" in README
 
 
 def test_the_two_setup_commands_are_there_and_ci_runs_the_test_command():
