@@ -7,7 +7,7 @@ mice), and optionally ``RecordingWriter.events`` / ``tick`` (MCAP, zstd chunks f
 0.1 s). Reads are batched as the kernel hands them over at the loop's pace (``--batch``
 reports per read). Printed: CPU per event, per report, and CPU share per 1000 reports/s
 per mouse (100 % = one core). The OS part (select + read syscalls) is measured on the
-rig (tests/test_hil.py writes it to its results JSON).
+rig (tests/test_hil_recorder.py writes it to its results JSON).
 
 ``--read-paths`` also pushes every read through a pipe and reads it back two ways, each
 with the recorder: ``os.read`` of the bytes as the live loop does, and python-evdev's own

@@ -1,7 +1,7 @@
 """The evdev reader's logic on real files and recorded-form event streams.
 
 The parts that need a kernel (open, EVIOCSCLOCKID, EVIOCGRAB, unplug) run in the QEMU rig
-(tests/test_hil.py); here: SYN_REPORT accumulation and SYN_DROPPED on event streams in the
+(tests/test_hil_recorder.py); here: SYN_REPORT accumulation and SYN_DROPPED on event streams in the
 kernel's own binary layout, discovery and classification over a sysfs tree made of real
 files, the mapping file, time ordering across mice, the permission message, and our codes,
 event layout and ioctl number against python-evdev and the kernel's headers.

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
+from hil.prerequisites import missing_prerequisite, unreachable_interpreter
 from trimouse.estimator.params import nominal
 from trimouse.estimator.params_toml import save_params
 
 ROWS = "t,sensor,dx,dy\n0.001,1,3,-2\n0.002,2,0,1\n0.003,3,1,1\n"
-HIL = Path(__file__).resolve().parent / "hil"
 
 
 @pytest.fixture
@@ -366,11 +366,6 @@ def test_a_full_disk_is_one_line_not_a_bug():
 # -- the HIL rig's interpreter ---------------------------------------------------------------
 
 def test_rig_names_an_interpreter_the_guest_cannot_see():
-    sys.path.insert(0, str(HIL))
-    try:
-        from rig import missing_prerequisite, unreachable_interpreter
-    finally:
-        sys.path.remove(str(HIL))
     why = unreachable_interpreter("/tmp/elsewhere/venv/bin/python")
     assert why is not None and "/tmp/elsewhere/venv/bin/python" in why and "tmpfs" in why
     assert "absolute" in unreachable_interpreter("venv/bin/python")
@@ -381,7 +376,7 @@ def test_rig_names_an_interpreter_the_guest_cannot_see():
 def test_rig_tests_skip_saying_which_interpreter_is_missing():
     env = {**os.environ, "TRIMOUSE_HIL_PYTHON": "/tmp/elsewhere/venv/bin/python"}
     result = subprocess.run(
-        [sys.executable, "-m", "pytest", str(Path(__file__).parent / "test_hil.py"), "-q",
+        [sys.executable, "-m", "pytest", str(Path(__file__).parent / "test_hil_devices.py"), "-q",
          "-rs", "-k", "three_mice", "-p", "no:cacheprovider"],
         capture_output=True, text=True, env=env, timeout=120,
     )

@@ -88,7 +88,7 @@ def test_a_mouse_lost_and_back_while_moving_is_taken_back_at_no_cost():
     # on the spot, a quarter arc), and the same drives with sensor 3 unplugged halfway
     # through the straight (the simulator's unplug: its reports stop, the ENODEV comes
     # MouseConfig.unplug_notice_s later) and plugged back in the middle of the spin. The
-    # HIL rig replugs in a rest (tests/test_hil_motion.py): a return in motion is tested here.
+    # HIL rig replugs in a rest (tests/hil/motion_plan.py): a return in motion is tested here.
     scenario = Scenario(
         "replug", (translate(1000.0), sim_spin(math.pi / 2), arc(400.0, math.pi / 2))
     )

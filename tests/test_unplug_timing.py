@@ -3,7 +3,7 @@ reaches the guest at its next 8 ms xHCI poll (after an injection lateness of up 
 against a 32 ms report interval. With one mouse gone, the heading rests on the two left
 (104 mm apart), whose reports are then mis-timed against each other by up to a poll: 1.6 mm
 of travel at the slowed 200 mm/s, 25 counts. That, not a few counts, sets the floor of the
-rig's unplug check (tests/test_hil_motion.py, UNPLUG_PHI_FLOOR_DEG); this test measures it
+rig's unplug check (tests/hil/motion_tolerances.py, UNPLUG_PHI_FLOOR_DEG); this test measures it
 on every run, also where QEMU is missing."""
 
 from __future__ import annotations
@@ -12,15 +12,9 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from test_hil_motion import (
-    METHOD,
-    UNPLUG_PHI_FLOOR_DEG,
-    UNPLUG_POS_FLOOR_MM,
-    _pose_errors,
-    motion,
-    slowed_params,
-    slowed_reports,
-)
+from hil.motion_plan import METHOD, motion, slowed_params, slowed_reports
+from hil.motion_tolerances import UNPLUG_PHI_FLOOR_DEG, UNPLUG_POS_FLOOR_MM
+from hil.pose_errors import pose_errors
 from trimouse.devices.source import ListSource
 from trimouse.estimator.methods import default_gate
 from trimouse.estimator.records import Report, SensorStatus
@@ -70,7 +64,7 @@ def test_two_mice_under_the_rigs_timing_stay_within_the_unplug_floor() -> None:
     def errors(items: list) -> np.ndarray:
         steps = replay_steps(ListSource(items), params, METHOD, default_gate(METHOD))
         est = np.array([(s.pose.t_s, s.pose.x_mm, s.pose.y_mm, s.pose.phi_rad) for s in steps])
-        return _pose_errors(est, result, 0.0)
+        return pose_errors(est, result, 0.0)
 
     worst = np.zeros(2)
     for _ in range(8):

@@ -1,6 +1,6 @@
 #!/bin/sh
 # Guest entry (hilcmd=): runs the RPC agent with the interpreter the host's tests run
-# (kernel command line hilpy=PATH, see rig.guest_python).
+# (kernel command line hilpy=PATH, see hil.prerequisites.guest_python).
 cd "$(dirname "$0")/../.." || exit 1
 PY=$(tr ' ' '\n' < /proc/cmdline | sed -n 's/^hilpy=//p')
 if [ -z "$PY" ] || [ ! -x "$PY" ]; then
