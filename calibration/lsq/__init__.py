@@ -42,12 +42,12 @@ variance, marginalised over the run effects.
 
 Gauge freedoms: from the mice alone the global scale, the common orientation and the
 reference point are not observable (docs/model.md, "Observability"). Here the translation
-runs' known distance fixes the scale, their known direction in the body frame the common orientation, and the
-rotation run fixes the reference point (the point that stays still) and, with the scale,
-the radii. The minimum run set that determines all twelve (fifteen) parameters:
-translation runs along at least two non-parallel directions (each sensor then sees two
-independent directions, giving both of its resolutions and its orientation) plus one
-rotation about the reference point (or a pose run that turns with a known end position,
+runs' known distance fixes the scale, their known direction in the body frame the common
+orientation, and the rotation run fixes the reference point (the point that stays still)
+and, with the scale, the radii. The minimum run set that determines all twelve (fifteen)
+parameters: translation runs along at least two non-parallel directions (each sensor then
+sees two independent directions, giving both of its resolutions and its orientation) plus
+one rotation about the reference point (or a pose run that turns with a known end position,
 not a whole number of turns). Without a rotation the positions are undetermined; with one
 direction of translation each sensor's (k_x, k_y, psi) are tied together.
 
