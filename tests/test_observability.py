@@ -151,3 +151,59 @@ def test_long_drive_keeps_unobservable_at_prior_and_learns_the_observable() -> N
     err = proj @ est - proj @ delta
     assert np.abs(err).max() < 0.003, err  # observable: converged (prior std 0.01)
     assert ekf.health_failures == 0
+
+
+def _turn_pattern_residual(g: Geometry, twists: np.ndarray) -> float:
+    """How well the counts tell the x-axis scale pattern that reads as a turn from the
+    radii: sensor i's x-axis log resolution + e_i with e = (1, -1/2, -1/2), its position
+    scaled by 1 - e_i (so that its turning counts stay), the y axes' scales and every
+    frame's twist free. The smallest count change this can make, relative to the change
+    the scale pattern alone makes (0: the mice cannot tell it)."""
+    info_cols = 15 + 3 * len(twists)
+    e = np.array([1.0, -0.5, -0.5])
+    d = np.zeros(info_cols)
+    for i in range(3):
+        d[5 * i] = e[i]
+        d[5 * i + 3 : 5 * i + 5] = -e[i] * g.positions_mm[i]
+    jac = _jacobian(g, twists)
+    free = [5 * i + 1 for i in range(3)] + list(range(15, info_cols))
+    fixed = jac @ d
+    coef, *_ = np.linalg.lstsq(jac[:, free], -fixed, rcond=None)
+    scale_only = np.zeros(info_cols)
+    scale_only[[0, 5, 10]] = e
+    return float(np.linalg.norm(fixed + jac[:, free] @ coef) / np.linalg.norm(jac @ scale_only))
+
+
+def _jacobian(g: Geometry, twists: np.ndarray) -> np.ndarray:
+    """d counts / d (per sensor a_x, a_y, psi, p_x, p_y; every frame's twist), unit noise."""
+    m = len(twists)
+    jac = np.zeros((6 * m, 15 + 3 * m))
+    hv = twist_jacobian(g)
+    for f, u in enumerate(twists):
+        cj = calibration_jacobian(g, u, 1.0)
+        rows = slice(6 * f, 6 * f + 6)
+        block = cj.copy()
+        for i in range(3):
+            block[:, 5 * i] *= g.counts_per_mm[i, 0]  # d/d log k = k d/dk
+            block[:, 5 * i + 1] *= g.counts_per_mm[i, 1]
+        jac[rows, :15] = block
+        jac[rows, 15 + 3 * f : 18 + 3 * f] = hv
+    return jac
+
+
+def test_a_robot_that_never_moves_sideways_cannot_tell_scale_errors_from_radius_errors() -> None:
+    # GIVEN a differential-drive robot (straights, arcs and turns, never a sideways
+    # motion), WHEN the resolutions and the sensors' radii are both uncertain (nominal
+    # parameters), THEN the x-axis scale pattern that makes a straight run read as a turn,
+    # together with radii that keep the turning counts, changes no count: in a straight
+    # it is a turn, in a turn a radius. So the heading a straight run picks up from it is
+    # the same for every estimator of the mice alone, the thesis method's and the EKF's
+    # (which takes the radius error into the scales it learns in turns). One sideways
+    # motion in the drive tells them apart.
+    g = Geometry.from_params(robot())
+    rng = np.random.default_rng(4)
+    diff_drive = _frames(rng)
+    diff_drive[:, 1] = 0.0
+    assert _turn_pattern_residual(g, diff_drive) < 1e-9
+    holonomic = _frames(rng)
+    assert _turn_pattern_residual(g, holonomic) > 0.05
