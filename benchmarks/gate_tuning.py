@@ -10,7 +10,7 @@ sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, swe
 ``--thresholds`` probabilities (log-spaced over 1e-6..1e-2) over the faulty logs as
 ``trimouse tune-gate`` does, and replays the held-out logs at the recommended one. Prints
 the cost of the sweep against one replay of the same logs (the same pool in the same
-process, after a warm-up: ``gate_sweep.replay`` of each log at one probability, reading,
+process, after a warm-up: ``gate_scores.replay`` of each log at one probability, reading,
 framing, estimating and scoring it, as each of the sweep's jobs does once), and
 with ``--dask`` the sweep's time in one local process, in two, and on a
 ``dask.distributed.LocalCluster`` of 2 worker processes (and whether their rows are the
@@ -35,7 +35,10 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trimouse.cli import main as trimouse  # noqa: E402
-from trimouse.gate_sweep import ReplayJob, recommend, replay, sweep  # noqa: E402
+from trimouse.gate_labels import ReplayJob  # noqa: E402
+from trimouse.gate_recommendation import recommend  # noqa: E402
+from trimouse.gate_scores import replay  # noqa: E402
+from trimouse.gate_sweep import sweep  # noqa: E402
 from trimouse.work_pool import DaskPool, LocalPool  # noqa: E402
 
 

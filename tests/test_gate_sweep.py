@@ -16,17 +16,10 @@ from trimouse.devices.tum import read_tum
 from trimouse.estimator.params_toml import load_params, save_params
 from trimouse.estimator.step_batch import run_batch
 
-from trimouse.gate_sweep import (
-    LabelledLog,
-    ReplayJob,
-    Rows,
-    copy_estimator,
-    first_differences,
-    frame_rows,
-    replay,
-    set_false_alarm_prob,
-    sweep_log,
-)
+from trimouse.estimator_fork import copy_estimator, set_false_alarm_prob
+from trimouse.gate_labels import LabelledLog, ReplayJob
+from trimouse.gate_scores import Rows, replay
+from trimouse.gate_sweep import first_differences, frame_rows, sweep_log
 
 PROBABILITIES = (1e-6, 1e-5, 1e-4, 1e-3, 3e-3, 1e-2)
 

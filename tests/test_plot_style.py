@@ -51,7 +51,7 @@ def test_the_other_figures_are_written_as_png_and_svg_with_units(tmp_path: Path)
     from trimouse.cmd_calibrate import _plot_residuals
     from trimouse.cmd_demo import plot_paths
     from trimouse.cmd_live import _Plotter
-    from trimouse.gate_sweep import Score
+    from trimouse.gate_scores import Score
     from trimouse.gate_sweep_plot import plot_sweep
     from trimouse.umbmark_plot import plot_umbmark
 

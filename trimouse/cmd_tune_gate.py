@@ -31,7 +31,10 @@ from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.config import setting_range
 from trimouse.estimator.method_types import Gate
 from trimouse.estimator.params_toml import load_params
-from trimouse.gate_sweep import COUNTS, ReplayJob, Score, distance_gate, recommend, sweep
+from trimouse.gate_labels import ReplayJob
+from trimouse.gate_recommendation import recommend
+from trimouse.gate_scores import COUNTS, Score
+from trimouse.gate_sweep import distance_gate, sweep
 from trimouse.output import check_outputs
 from trimouse.work_pool import SchedulerError, open_pool
 

@@ -8,7 +8,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from trimouse.gate_sweep import Score
+from trimouse.gate_scores import Score
 from trimouse.plot_style import FIGSIZE, figure_paths, label_axes, pyplot, save_figure
 
 KINDS = ("roc", "error")
