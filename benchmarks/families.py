@@ -1,8 +1,8 @@
 """The families of drives the accuracy benchmark measures, and one drive's scoring.
 
 A family is a kind of driving (a scenario of :mod:`devices.simulator`, whose drive
-families live in :mod:`devices.drives`), a floor, the mice, the frame period and what the
-estimator is given (the true parameters, or the nominal ones the true robot was drawn
+families live in :mod:`devices.simulator.drives`), a floor, the mice, the frame period and
+what the estimator is given (the true parameters, or the nominal ones the true robot was drawn
 from). Each drive is seeded; :func:`score_drive` simulates one, frames it and replays it
 through every method, and returns only numbers (no frames cross a process boundary).
 

@@ -1,4 +1,4 @@
-"""Twist schedules and the drive families (devices/motion.py, devices/drives.py)."""
+"""Twist schedules and the drive families (devices/simulator/motion.py and drives.py)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from trimouse.devices.drives import DRIVES, SENSOR_SPEED_LIMIT_MM_S, capped
-from trimouse.devices.motion import Scenario, TwistSegment, plan_twist_segments
 from trimouse.devices.simulator import FaultKind, SimConfig, build_scenario, simulate
+from trimouse.devices.simulator.drives import DRIVES, SENSOR_SPEED_LIMIT_MM_S, capped
+from trimouse.devices.simulator.motion import Scenario, TwistSegment, plan_twist_segments
 from trimouse.estimator.params import nominal
 
 NOMINAL = nominal(60.0, 400.0)

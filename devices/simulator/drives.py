@@ -1,7 +1,7 @@
 """Families of seeded drives for the simulator: how real robots move, not only UMBmark squares.
 
 Each builder takes the nominal parameters and a generator and returns a :class:`Scenario`
-of twist segments (:mod:`devices.motion`), so one drive blends an arc into a turn or stops
+of twist segments (:mod:`devices.simulator.motion`), so one drive blends an arc into a turn or stops
 dead, as a real robot does. The figures are those of agile small robots (the thesis's
 RoboCup robots accelerate at several m/s²):
 
@@ -28,7 +28,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from trimouse.devices.motion import Scenario, TwistSegment
+from trimouse.devices.simulator.motion import Scenario, TwistSegment
 from trimouse.estimator.params import RobotParams
 
 SENSOR_SPEED_LIMIT_MM_S = 950.0
