@@ -42,7 +42,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from trimouse.devices.source import open_reports
+from trimouse.devices.report_files import open_reports
 from trimouse.estimator.errors import InputError, parse_toml, quoted, read_text
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.params_toml import load_params

@@ -10,10 +10,8 @@ same way).
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from pathlib import Path
 from typing import Protocol, runtime_checkable
 
-from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import SourceItem
 
 
@@ -41,17 +39,6 @@ class ReportSource(Protocol):
     def __enter__(self) -> ReportSource: ...
 
     def __exit__(self, *exc: object) -> None: ...
-
-
-def open_reports(path: str | Path) -> ReportSource:
-    """A reports CSV or a native recording as a source, told apart by content (not suffix)."""
-    from trimouse.devices.recording import RecordingSource, is_recording
-    from trimouse.devices.reports_csv import ReportsCsvSource
-
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "no such file")
-    return RecordingSource(path) if is_recording(path) else ReportsCsvSource(path)
 
 
 class SourceBase:

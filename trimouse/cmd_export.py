@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from trimouse.devices.source import open_reports
+from trimouse.devices.report_files import open_reports
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method, default_gate
 from trimouse.estimator.params_toml import load_params

@@ -56,7 +56,7 @@ def _locate(run: str) -> tuple[Path, Path | None]:
 
 
 def _end_pose(reports: Path, params: object, method: Method, gate: Gate) -> np.ndarray:
-    from trimouse.devices.source import open_reports
+    from trimouse.devices.report_files import open_reports
     from trimouse.pipeline import replay_steps
 
     last = None

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from trimouse.devices.columnar_framer import ColumnarFramer
-from trimouse.devices.source import open_reports
+from trimouse.devices.report_files import open_reports
 from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import read_tum
 from trimouse.estimator.chi2 import chi2_upper_quantile

@@ -19,7 +19,8 @@ import numpy as np
 
 from trimouse.devices.columnar_framer import ColumnarFramer
 from trimouse.devices.framer import Framer
-from trimouse.devices.source import ReportSource, open_reports
+from trimouse.devices.report_files import open_reports
+from trimouse.devices.source import ReportSource
 from trimouse.devices.source_columns import frame_batches
 from trimouse.devices.tum import NonFiniteOutput
 from trimouse.estimator.atomic import atomic_write
