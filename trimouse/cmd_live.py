@@ -13,7 +13,7 @@ through the same recorder, as raw evdev events.
 
 A recording (``--record``) also carries each frame's estimate: the pose as Foxglove's
 ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``, the counts and the gate, JSON
-with schemas (devices/recording_estimate.py).
+with schemas (devices/recording/estimate.py).
 """
 
 from __future__ import annotations
