@@ -31,8 +31,6 @@ What it does, and the walls it avoids:
   ``struct.iter_unpack``; no per-event I/O (under emulation, per-event I/O overflows the
   kernel buffer). A tap (the recorder, :class:`devices.recording.RecordingWriter`) gets the
   raw bytes of each read.
-
-The names of those modules that callers use are importable from here too.
 """
 
 from __future__ import annotations
@@ -44,106 +42,27 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Protocol
 
 from evdev import InputDevice
-from evdev.ecodes import EV_KEY
 from trimouse.devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
-    EV_REL,
-    EV_SYN,
     EVENT_SIZE,
-    EVENT_STRUCT,
-    REL_X,
-    REL_Y,
-    SYN_DROPPED,
-    SYN_REPORT,
     EventAccumulator,
     SensorStats,
     TimeMerger,
 )
-from trimouse.devices.evdev_device import (
-    EVIOCSCLOCKID,
-    can_grab_all,
-    open_device_fds,
-    open_mouse,
-    release,
-)
-from trimouse.devices.evdev_discovery import (
-    KEYBOARD_KEYS,
-    DeviceInfo,
-    list_input_devices,
-    list_mice,
-)
-from trimouse.devices.evdev_mapping import (
-    SensorMapping,
-    best_identity,
-    format_mapping,
-    load_mapping,
-    resolve_mapping,
-)
-from trimouse.devices.evdev_permissions import UDEV_RULE_PATH, permission_message
+from trimouse.devices.evdev_device import open_mouse, release
+from trimouse.devices.evdev_discovery import DeviceInfo, list_input_devices, list_mice
+from trimouse.devices.evdev_mapping import resolve_mapping
+from trimouse.devices.evdev_tap import ReaderTap
 from trimouse.devices.source import SourceBase
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import SensorStatus, SourceItem, Watermark
-
-__all__ = [
-    "CLOCK_MONOTONIC",
-    "EVENT_SIZE",
-    "EVENT_STRUCT",
-    "EVIOCSCLOCKID",
-    "EV_KEY",
-    "EV_REL",
-    "EV_SYN",
-    "KEYBOARD_KEYS",
-    "READ_BYTES",
-    "REL_X",
-    "REL_Y",
-    "SYN_DROPPED",
-    "SYN_REPORT",
-    "UDEV_RULE_PATH",
-    "DeviceInfo",
-    "EvdevReader",
-    "EventAccumulator",
-    "ReaderTap",
-    "SensorMapping",
-    "SensorStats",
-    "TimeMerger",
-    "best_identity",
-    "can_grab_all",
-    "format_mapping",
-    "list_input_devices",
-    "list_mice",
-    "load_mapping",
-    "open_device_fds",
-    "permission_message",
-    "resolve_mapping",
-]
 
 READ_BYTES = EVENT_SIZE * 1024  # larger than any evdev client buffer: one read empties it
 
 
 # --- the live reader ------------------------------------------------------------------------
-
-
-class ReaderTap(Protocol):
-    """What the reader tells a recorder (:class:`devices.recording.RecordingWriter`)."""
-
-    def start(self, mapping: Mapping[int, str], clock_id: int, reorder_s: float) -> None: ...
-
-    def device_attached(
-        self, sensor: int, info: DeviceInfo, t_s: float, watermark_s: float, initial: bool
-    ) -> None: ...
-
-    def events(self, sensor: int, data: bytes, read_ns: int, watermark_s: float) -> None: ...
-
-    def status(
-        self, item: SensorStatus, watermark_s: float, kind: str, info: DeviceInfo | None
-    ) -> None: ...
-
-    def tick(self, now_s: float) -> None: ...
-
-    def finish(self, stats: Mapping[int, SensorStats]) -> None: ...
 
 
 class _Open:
@@ -175,8 +94,8 @@ class EvdevReader(SourceBase):
     Parameters
     ----------
     mapping : {sensor: identity}, optional
-        Which mouse is which sensor (see :func:`load_mapping`). Default: ``devices`` in
-        order, else the first three mice by stable name.
+        Which mouse is which sensor (see :func:`devices.evdev_mapping.load_mapping`).
+        Default: ``devices`` in order, else the first three mice by stable name.
     devices : identities, optional
         Sensors 1, 2, 3 in order, when no mapping is given (``--device NAME``).
     grab : bool
@@ -378,7 +297,6 @@ class EvdevReader(SourceBase):
         tap = self.tap
         reorder = self.reorder_s
         monotonic = time.monotonic
-        read = os.read
         start = monotonic()
         deadline = start + self.duration_s if self.duration_s is not None else float("inf")
         next_poll = start + self.poll_s
@@ -392,35 +310,8 @@ class EvdevReader(SourceBase):
                 if earliest is not None:
                     timeout = min(timeout, max(0.0, earliest + reorder - before + 1e-4))
                 timeout = min(timeout, max(0.0, deadline - before))
-                ready = sel.select(timeout)
                 got: list[SourceItem] = []
-                read_ns = 0
-                for key, _ in ready:
-                    dev = key.data
-                    if dev is None:
-                        try:
-                            read(self._wake_r, 64)
-                        except BlockingIOError:
-                            pass
-                        continue
-                    # One os.read of the fd python-evdev opened, not InputDevice.read(): the
-                    # recorder stores these bytes as they are, while read() makes an object
-                    # per event that the recorder must pack again (1.5-2 us more per report:
-                    # benchmarks/reader_cost.py --read-paths) and takes 64 events per call.
-                    try:
-                        data = read(dev.fd, READ_BYTES)
-                    except BlockingIOError:
-                        continue
-                    except OSError as err:
-                        self._detach(dev, err, watermark)
-                        continue
-                    if not data:
-                        self._detach(dev, None, watermark)
-                        continue
-                    if tap is not None:
-                        read_ns = read_ns or time.monotonic_ns()
-                        tap.events(dev.sensor, data, read_ns, watermark)
-                    dev.acc.feed(data, got)
+                self._read_ready(sel.select(timeout), watermark, got)
                 if got:
                     merger.push(got)
                 now = monotonic()
@@ -441,6 +332,40 @@ class EvdevReader(SourceBase):
             yield from merger.flush()
         finally:
             self.close()
+
+    def _read_ready(self, ready: list[tuple[selectors.SelectorKey, int]], watermark: float,
+                    got: list[SourceItem]) -> None:
+        """One read of each ready fd: its reports into ``got``, its raw bytes to the tap; a
+        failed or empty read detaches that mouse, a byte on the self-pipe is drained."""
+        tap = self.tap
+        read = os.read
+        read_ns = 0
+        for key, _ in ready:
+            dev = key.data
+            if dev is None:
+                try:
+                    read(self._wake_r, 64)
+                except BlockingIOError:
+                    pass
+                continue
+            # One os.read of the fd python-evdev opened, not InputDevice.read(): the
+            # recorder stores these bytes as they are, while read() makes an object
+            # per event that the recorder must pack again (1.5-2 us more per report:
+            # benchmarks/reader_cost.py --read-paths) and takes 64 events per call.
+            try:
+                data = read(dev.fd, READ_BYTES)
+            except BlockingIOError:
+                continue
+            except OSError as err:
+                self._detach(dev, err, watermark)
+                continue
+            if not data:
+                self._detach(dev, None, watermark)
+                continue
+            if tap is not None:
+                read_ns = read_ns or time.monotonic_ns()
+                tap.events(dev.sensor, data, read_ns, watermark)
+            dev.acc.feed(data, got)
 
 
 if __name__ == "__main__":  # pragma: no cover - a quick look: python -m devices.evdev_reader

@@ -17,30 +17,30 @@ from pathlib import Path
 
 import pytest
 from evdev import ecodes
+from evdev.ecodes import EV_KEY
 from evdev.eventio import EventIO
 from trimouse.devices import evdev_accumulator
-from trimouse.devices.evdev_device import EVIOCSCLOCKID, classify_capabilities, open_mouse
-from trimouse.devices.evdev_reader import (
+from trimouse.devices.evdev_accumulator import (
     CLOCK_MONOTONIC,
-    EV_KEY,
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
-    KEYBOARD_KEYS,
     REL_X,
     REL_Y,
     SYN_DROPPED,
     SYN_REPORT,
-    DeviceInfo,
     EventAccumulator,
     TimeMerger,
-    format_mapping,
-    list_input_devices,
-    load_mapping,
-    open_device_fds,
-    permission_message,
-    resolve_mapping,
 )
+from trimouse.devices.evdev_device import (
+    EVIOCSCLOCKID,
+    classify_capabilities,
+    open_device_fds,
+    open_mouse,
+)
+from trimouse.devices.evdev_discovery import KEYBOARD_KEYS, DeviceInfo, list_input_devices
+from trimouse.devices.evdev_mapping import format_mapping, load_mapping, resolve_mapping
+from trimouse.devices.evdev_permissions import permission_message
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report, SensorStatus
 
@@ -133,7 +133,7 @@ def test_merger_releases_in_time_order_up_to_the_watermark():
 
 
 def test_an_item_older_than_one_released_keeps_order_and_is_counted():
-    from trimouse.devices.evdev_reader import SensorStats
+    from trimouse.devices.evdev_accumulator import SensorStats
 
     stats = {1: SensorStats(), 2: SensorStats()}
     m = TimeMerger(stats)

@@ -17,17 +17,17 @@ from pathlib import Path
 
 import pytest
 from conftest import run_trimouse
-from trimouse.devices.evdev_reader import (
+from trimouse.devices.evdev_accumulator import (
     EV_REL,
     EV_SYN,
     REL_X,
     REL_Y,
     SYN_DROPPED,
     SYN_REPORT,
-    DeviceInfo,
     EventAccumulator,
     TimeMerger,
 )
+from trimouse.devices.evdev_discovery import DeviceInfo
 from trimouse.devices.recording import (
     RECORDED_EVENT,
     RecordingReader,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from trimouse.devices.evdev_reader import list_input_devices
+from trimouse.devices.evdev_discovery import list_input_devices
 
 NAME = "devices"
 HELP = "list the mice (stable names) and why other input devices are left out"

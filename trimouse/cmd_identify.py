@@ -20,7 +20,9 @@ import sys
 import threading
 
 from trimouse import options
-from trimouse.devices.evdev_reader import EvdevReader, best_identity, format_mapping, list_mice
+from trimouse.devices.evdev_discovery import list_mice
+from trimouse.devices.evdev_mapping import best_identity, format_mapping
+from trimouse.devices.evdev_reader import EvdevReader
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report
 from trimouse.output import atomic_write, check_outputs

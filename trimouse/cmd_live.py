@@ -26,7 +26,9 @@ import time
 from pathlib import Path
 
 from trimouse import options
-from trimouse.devices.evdev_reader import EvdevReader, list_mice, load_mapping
+from trimouse.devices.evdev_discovery import list_mice
+from trimouse.devices.evdev_mapping import load_mapping
+from trimouse.devices.evdev_reader import EvdevReader
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.methods import Gate, Method, StepResult, default_gate
 from trimouse.estimator.params import nominal

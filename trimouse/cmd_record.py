@@ -16,7 +16,8 @@ import sys
 from types import FrameType
 
 from trimouse import options
-from trimouse.devices.evdev_reader import EvdevReader, load_mapping
+from trimouse.devices.evdev_mapping import load_mapping
+from trimouse.devices.evdev_reader import EvdevReader
 from trimouse.devices.recording import RecordingWriter
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report, SensorStatus

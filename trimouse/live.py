@@ -28,7 +28,7 @@ from typing import IO
 
 import numpy as np
 
-from trimouse.devices.evdev_reader import (
+from trimouse.devices.evdev_accumulator import (
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,

@@ -34,14 +34,9 @@ import tty
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from trimouse.devices.evdev_reader import (  # noqa: E402
-    EV_REL,
-    EVENT_STRUCT,
-    can_grab_all,
-    list_input_devices,
-    list_mice,
-    open_device_fds,
-)
+from trimouse.devices.evdev_accumulator import EV_REL, EVENT_STRUCT  # noqa: E402
+from trimouse.devices.evdev_device import can_grab_all, open_device_fds  # noqa: E402
+from trimouse.devices.evdev_discovery import list_input_devices, list_mice  # noqa: E402
 
 OUT = next(
     (a.split("=", 1)[1] for a in open("/proc/cmdline").read().split() if a.startswith("hilout=")),

@@ -8,7 +8,8 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from trimouse.devices.evdev_reader import EvdevReader, load_mapping  # noqa: E402
+from trimouse.devices.evdev_mapping import load_mapping  # noqa: E402
+from trimouse.devices.evdev_reader import EvdevReader  # noqa: E402
 from trimouse.estimator.records import Report  # noqa: E402
 
 
