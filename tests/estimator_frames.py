@@ -1,6 +1,6 @@
 """Constructed frames for the estimator's tests: exact kinematics plus quantisation.
 
-Not the simulator (devices/simulator.py is the world): a small, independent generator so
+Not the simulator (devices/simulator/ is the world): a small, independent generator so
 the estimator's tests do not depend on it. Each frame is integrated in ``substeps``
 pieces of constant twist (the twist varies inside a frame), each sensor's cumulative
 motion is quantised to whole counts (a mouse reports the integer part of what it has
