@@ -28,15 +28,6 @@ OUTSIDE = tuple(
         ("/work", "/shared"),
     )
 )
-# Files being split by other work in progress, which still hold such references: the lead
-# empties this list once those splits are merged and their references are repointed.
-NOT_YET_REPOINTED = frozenset(
-    {
-        "devices/simulator.py",
-        "devices/recording.py",
-    }
-)
-
 DOC_REFERENCE = re.compile(r"docs/([A-Za-z0-9_-]+\.md)")
 # "formats.md section 7", "docs/formats.md section 7", "[formats.md](formats.md) section 7"
 SECTION_REFERENCE = re.compile(r"formats\.md\)?,?\s+sections?\s+(\d+)")
@@ -71,17 +62,10 @@ def test_no_file_points_outside_the_repository() -> None:
     found = [
         f"{name}: {outside}"
         for name, text in tracked_texts().items()
-        if name not in NOT_YET_REPOINTED
         for outside in OUTSIDE
         if outside in text
     ]
     assert not found, "references to documents outside the repository: " + "; ".join(found)
-
-
-def test_the_not_yet_repointed_files_still_exist() -> None:
-    # An allowance for a file that no longer exists (split, renamed) is a stale one.
-    missing = sorted(name for name in NOT_YET_REPOINTED if not (ROOT / name).is_file())
-    assert not missing, f"remove from NOT_YET_REPOINTED: {', '.join(missing)}"
 
 
 def test_every_referenced_document_exists() -> None:

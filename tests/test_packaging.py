@@ -70,16 +70,6 @@ def test_the_application_imports_the_library_by_its_installed_names() -> None:
 
 
 PACKAGES = (*LIBRARY, "trimouse")  # source folders; ``trimouse`` is the application
-# Cycles known when this test was written, each allowed only as long as it stays within these
-# modules: devices/source.py imports recording and reports_csv, which import source back.
-# Its fix is under way on another branch; delete this entry once it is merged.
-KNOWN_CYCLES: dict[str, frozenset[str]] = {
-    "devices": frozenset(
-        {"trimouse.devices.source", "trimouse.devices.recording", "trimouse.devices.reports_csv"}
-    ),
-}
-
-
 def _installed_name(package: str) -> str:
     return "trimouse" if package == "trimouse" else f"trimouse.{package}"
 
@@ -224,12 +214,7 @@ def _report(
 def test_no_import_cycle_inside_a_package(package: str) -> None:
     modules = _modules(REPO / package, _installed_name(package))
     graph = _import_graph(modules)
-    known = KNOWN_CYCLES.get(package, frozenset())
-    found = [
-        _report(graph, c, modules, REPO)
-        for c in _strongly_connected(graph)
-        if not c <= known
-    ]
+    found = [_report(graph, c, modules, REPO) for c in _strongly_connected(graph)]
     assert not found, "import cycles:\n" + "\n".join(found)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from trimouse.devices.source import open_reports
+from trimouse.devices.report_files import open_reports
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.factory import default_gate
 from trimouse.estimator.method_types import Gate, Method

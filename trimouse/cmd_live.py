@@ -13,7 +13,7 @@ through the same recorder, as raw evdev events.
 
 A recording (``--record``) also carries each frame's estimate: the pose as Foxglove's
 ``foxglove.PoseInFrame`` and ``foxglove.FrameTransform``, the counts and the gate, JSON
-with schemas (devices/recording_estimate.py).
+with schemas (devices/recording/estimate.py).
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ import time
 from pathlib import Path
 
 from trimouse import options
-from trimouse.devices.evdev_reader import EvdevReader, list_mice, load_mapping
+from trimouse.devices.evdev_discovery import list_mice
+from trimouse.devices.evdev_mapping import load_mapping
+from trimouse.devices.evdev_reader import EvdevReader
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.factory import default_gate
 from trimouse.estimator.method_types import Gate, Method, StepResult

@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from trimouse.devices.evdev_reader import (
+from trimouse.devices.evdev_accumulator import (
     EV_REL,
     EV_SYN,
     EVENT_STRUCT,
