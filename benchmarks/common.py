@@ -10,13 +10,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trimouse.devices.framer import frames_from_items  # noqa: E402
-from trimouse.devices.simulator import SimConfig, simulate  # noqa: E402
-from trimouse.estimator.factory import make_estimator  # noqa: E402
-from trimouse.estimator.method_types import Gate, Method, StepResult  # noqa: E402
-from trimouse.estimator.params import RobotParams  # noqa: E402
-from trimouse.estimator.records import Frame, FrameBatch  # noqa: E402
-from trimouse.estimator.step_batch import run_batch  # noqa: E402
+from trimouse.devices.framer import frames_from_items
+from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.method_types import Gate, Method, StepResult
+from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import Frame, FrameBatch
+from trimouse.estimator.step_batch import run_batch
 
 METHODS = (Method.THESIS, Method.LSQ, Method.EKF)
 

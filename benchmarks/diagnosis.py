@@ -47,7 +47,7 @@ _START_S = 0.25
 _ACCEL_MM_S2, _ALPHA_RAD_S2 = 200.0, 1.0
 
 
-def classify(t0: np.ndarray, t1: np.ndarray, twist_at) -> np.ndarray:  # noqa: ANN001
+def classify(t0: np.ndarray, t1: np.ndarray, twist_at) -> np.ndarray:
     """Phase index (into PHASES) of each frame (t0, t1]."""
     a, b = twist_at(t0), twist_at(t1)
     mid = twist_at(0.5 * (t0 + t1))

@@ -227,7 +227,7 @@ class ReportsCsvSource(SourceBase):
     def __iter__(self) -> Iterator[SourceItem]:
         path = self.path
         try:
-            handle = open(path, encoding="utf-8", newline="")  # noqa: SIM115 - closed in close()
+            handle = open(path, encoding="utf-8", newline="")
         except FileNotFoundError:
             raise InputError(path, "no such file") from None
         except OSError as err:

@@ -51,7 +51,7 @@ def read_columns(path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[I
     (memory flat in the file's length); refuses bad input as the streaming reader does."""
     path = Path(path)
     try:
-        handle = open(path, "rb")  # noqa: SIM115 - closed in the finally below
+        handle = open(path, "rb")
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
     except OSError as err:
@@ -63,7 +63,7 @@ def read_columns(path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[I
 
 
 class _Reader:
-    def __init__(self, path: Path, handle, chunk_bytes: int) -> None:  # noqa: ANN001
+    def __init__(self, path: Path, handle, chunk_bytes: int) -> None:
         self.path = path
         self.handle = handle
         self.chunk_bytes = int(chunk_bytes)

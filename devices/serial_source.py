@@ -156,7 +156,7 @@ class SerialSource(SourceBase):
         if cancel is not None:
             try:
                 cancel()
-            except Exception:  # noqa: BLE001 - best effort wake-up
+            except Exception:
                 pass
 
     def close(self) -> None:
@@ -186,7 +186,7 @@ class SerialSource(SourceBase):
                 )
             try:
                 chunk = ser.read(max(1, getattr(ser, "in_waiting", 0) or 0))
-            except Exception as err:  # noqa: BLE001 - pyserial raises SerialException/OSError
+            except Exception as err:
                 raise InputError(self.port, f"serial read failed ({err})") from None
             if not chunk:
                 continue

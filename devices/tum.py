@@ -59,7 +59,7 @@ def read_tum(path: str | Path) -> np.ndarray:
     path = Path(path)
     rows = []
     try:
-        handle = open(path, encoding="utf-8")  # noqa: SIM115
+        handle = open(path, encoding="utf-8")
     except FileNotFoundError:
         raise InputError(path, "no such file") from None
     with handle:

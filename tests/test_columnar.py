@@ -138,7 +138,7 @@ FAULTY = FaultConfig(
 )
 
 
-def _faulty_drive(seed: int, rates=MIXED, period: float = 0.008):  # noqa: ANN202
+def _faulty_drive(seed: int, rates=MIXED, period: float = 0.008):
     config = replace(SimConfig.for_surface("flat").with_rates(rates), faults=FAULTY)
     result = simulate("random", config, seed)
     params = result.true_params
@@ -195,7 +195,7 @@ def _with_implausible_counts(items: list) -> list:
     """Sensor 1 at ~2500x its speed over 6.0-6.2 s, every sensor over 9.5-9.7 s (counts
     held to what a 16-bit report can carry)."""
 
-    def hostile(it) -> bool:  # noqa: ANN001
+    def hostile(it) -> bool:
         return isinstance(it, Report) and (
             (it.sensor == 1 and 6.0 <= it.t_s < 6.2) or 9.5 <= it.t_s < 9.7
         )
@@ -303,7 +303,7 @@ CSV_CASES = {
 }
 
 
-def _read(reader, path: Path):  # noqa: ANN001, ANN202
+def _read(reader, path: Path):
     try:
         return reader(path), None
     except InputError as err:

@@ -195,7 +195,7 @@ def test_the_pose_writers_refuse_nan_and_infinity():
     cov = np.zeros((2, 3, 3))
     cov[1, 0, 1] = math.nan  # a covariance partly unknown is no covariance
     with pytest.raises(NonFiniteOutput):
-        write_covariance_rows(open("/dev/null", "w"), np.array([0.1, 0.2]), cov)  # noqa: SIM115
+        write_covariance_rows(open("/dev/null", "w"), np.array([0.1, 0.2]), cov)
 
 
 def test_the_gate_log_is_strict_json_where_the_filter_coasts(tmp_path):
@@ -417,13 +417,13 @@ def test_tune_gate_refuses_a_truth_that_does_not_exist(tmp_path, log):
 def test_every_typed_option_of_every_subcommand_is_validated_by_trimouse_options():
     parser = cli.build_parser()
     checked = 0
-    for sub in parser._subparsers._group_actions[0].choices.values():  # noqa: SLF001
+    for sub in parser._subparsers._group_actions[0].choices.values():
         parsers = [sub]
-        for action in sub._actions:  # noqa: SLF001 - params has sub-subcommands
+        for action in sub._actions:
             if action.choices and isinstance(action.choices, dict):
                 parsers += list(action.choices.values())
         for p in parsers:
-            for action in p._actions:  # noqa: SLF001
+            for action in p._actions:
                 if action.type is not None:
                     assert action.type.__module__ == "trimouse.options", (p.prog, action.dest)
                     checked += 1

@@ -100,7 +100,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _stop_on_signals(pipeline: LivePipeline) -> dict:
-    def handler(signum, frame):  # noqa: ARG001 - signal signature
+    def handler(signum, frame):
         pipeline.stop()
 
     old = {}

@@ -64,7 +64,7 @@ class RecordingReader:
     def __iter__(self) -> Iterator[RawBatch | StatusEntry]:
         path = self.path
         try:
-            handle = open(path, "rb")  # noqa: SIM115
+            handle = open(path, "rb")
         except FileNotFoundError:
             raise InputError(path, "no such file") from None
         except OSError as err:
@@ -93,7 +93,7 @@ class RecordingReader:
                 start, pos = pos, pos + 9 + length
                 try:
                     records = self._parse(opcode, body)
-                except Exception as err:  # noqa: BLE001 - decide: torn tail or corruption
+                except Exception as err:
                     if pos >= size or _zeros_from(handle, pos, size):
                         self.truncated = True
                         return

@@ -84,7 +84,7 @@ class RecordingWriter:
     def _create(self) -> None:
         """Create the file (at :meth:`start`, once the devices are open)."""
         try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+            self._file = open(self.path, "wb")
         except OSError as err:
             raise InputError(self.path, f"cannot write ({err.strerror})") from None
         self._writer = Writer(

@@ -34,9 +34,9 @@ import tty
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from trimouse.devices.evdev_accumulator import EV_REL, EVENT_STRUCT  # noqa: E402
-from trimouse.devices.evdev_device import can_grab_all, open_device_fds  # noqa: E402
-from trimouse.devices.evdev_discovery import list_input_devices, list_mice  # noqa: E402
+from trimouse.devices.evdev_accumulator import EV_REL, EVENT_STRUCT
+from trimouse.devices.evdev_device import can_grab_all, open_device_fds
+from trimouse.devices.evdev_discovery import list_input_devices, list_mice
 
 OUT = next(
     (a.split("=", 1)[1] for a in open("/proc/cmdline").read().split() if a.startswith("hilout=")),
@@ -195,7 +195,7 @@ def main() -> None:
     def handle(req: dict) -> None:
         try:
             res = OPS[req["op"]](req)
-        except Exception as err:  # noqa: BLE001 - reported to the host
+        except Exception as err:
             res = {"error": f"{type(err).__name__}: {err}"}
         res["id"] = req.get("id")
         send(res)

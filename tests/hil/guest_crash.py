@@ -8,9 +8,9 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from trimouse.devices.evdev_mapping import load_mapping  # noqa: E402
-from trimouse.devices.evdev_reader import EvdevReader  # noqa: E402
-from trimouse.estimator.records import Report  # noqa: E402
+from trimouse.devices.evdev_mapping import load_mapping
+from trimouse.devices.evdev_reader import EvdevReader
+from trimouse.estimator.records import Report
 
 
 def main() -> None:
