@@ -10,7 +10,7 @@ number divided by the closed form's):
     1000 mm per sensor, one 5 x 360 deg rotation) on the flat floor. Both calibrators run on
     the same runs; per parameter kind (resolution in %, orientation in deg, position in mm)
     the max and the RMS of |recovered - true| over all sensors and seeds, and LSQ/CF.
-    ``--outliers`` also injects wild frames (as tests/test_calibration.py does) and adds
+    ``--outliers`` also injects wild frames (as tests/calibration/test_calibration.py does) and adds
     the robust (soft_l1) calibrator.
 
 (b) Simulated UMBmark (Borenstein and Feng): for the robot of each seed, 5 clockwise and

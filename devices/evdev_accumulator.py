@@ -2,7 +2,7 @@
 
 Pure (no I/O), shared by the live reader and the replay of a recording. Replaying needs no
 python-evdev (it installs on Linux only), so the few codes of the Linux input ABI that the
-parser filters on are written here; tests/test_evdev_reader.py checks them against
+parser filters on are written here; tests/devices/test_evdev_reader.py checks them against
 ``evdev.ecodes``.
 
 - **One report per SYN_REPORT** (:class:`EventAccumulator`): REL_X / REL_Y are summed until

@@ -5,7 +5,7 @@ times per run. scipy.special.chdtri does it, but importing scipy.special costs e
 command about 0.4 s and 11 MB before its first report (its array-API layer loads
 numpy.f2py and numpy.testing), a quarter of a 600 s log's whole replay. For integer k the
 survival function has a closed form (Abramowitz & Stegun 26.4.4-5), and bisection on it
-gives the quantile to the last bits; tests/test_chi2.py holds it to scipy's chdtri.
+gives the quantile to the last bits; tests/estimator/test_chi2.py holds it to scipy's chdtri.
 
 .. math::
 

@@ -304,7 +304,7 @@ def test_the_wheel_installs_one_top_level_name(installed_wheel: tuple[Path, Path
 
 
 # the ecosystem's readers (rosbags, mcap with the schemas, evo) on a non-editable install
-ECOSYSTEM_TESTS = ("test_export.py", "test_foxglove.py", "test_evo.py")
+ECOSYSTEM_TESTS = ("trimouse/test_export.py", "devices/test_foxglove.py", "trimouse/test_evo.py")
 
 
 def test_the_ecosystem_tests_pass_on_the_installed_wheel(
@@ -313,7 +313,8 @@ def test_the_ecosystem_tests_pass_on_the_installed_wheel(
     _, site = installed_wheel
     tests = tmp_path / "tests"
     tests.mkdir()
-    for name in ("conftest.py", *ECOSYSTEM_TESTS):
+    for name in ("conftest.py", *ECOSYSTEM_TESTS):  # in the repository's layout
+        (tests / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(REPO / "tests" / name, tests / name)
     shutil.copy(REPO / "README.md", tmp_path / "README.md")  # test_evo reads its commands
     run = subprocess.run(

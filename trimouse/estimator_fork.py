@@ -51,7 +51,7 @@ def set_false_alarm_prob(estimator: FrameEstimator, pfa: float) -> None:
     """Make ``estimator`` (the EKF or lsq, with the parity gate) test at false-alarm
     probability ``pfa`` from its next frame on, its state untouched: every value the
     probability sets at construction (``ParityGate.__init__``, the kernels' constants)
-    as a fresh estimator at ``pfa`` has them (``tests/test_gate_sweep.py`` compares the
+    as a fresh estimator at ``pfa`` has them (``tests/trimouse/test_gate_sweep.py`` compares the
     two attribute by attribute)."""
     gate = getattr(estimator, "_gate", None)
     if type(gate) is not ParityGate:

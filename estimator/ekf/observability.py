@@ -11,7 +11,7 @@ unobservable in its state; the common misalignment :math:`\bar b` is then observ
 only through the positions it was given (a rotation of the rig without its positions),
 i.e. no better than the positions are known, and is treated as unobservable too.
 :func:`unobservable_calibration_directions` gives the two directions (mean log
-resolution, mean misalignment); ``tests/test_observability.py`` shows the rank of the
+resolution, mean misalignment); ``tests/estimator/test_observability.py`` shows the rank of the
 mice's Fisher information and its null space.
 
 Handling: the calibration random walk is projected onto the complement of these two

@@ -43,7 +43,7 @@ The OCR of eq. 17 (and 19, 36-38) prints the resolutions multiplying the compone
 consistent with the thesis's own calibration (eqs. 2-3 measure :math:`r_{x,i}, r_{y,i}`
 along the sensor's own axes) when :math:`r_{x,i} = r_{y,i}`; the default
 (:attr:`ResolutionAxes.SENSOR`) applies them on the sensor's axes, the literal print is
-available as :attr:`ResolutionAxes.BODY` (see ``tests/test_thesis.py`` for its size).
+available as :attr:`ResolutionAxes.BODY` (see ``tests/estimator/test_thesis.py`` for its size).
 
 Eq. 17: the centre's displacement is the mean :math:`x_c = \tfrac13\sum_i d_i` (exact only
 when the reference point is the sensors' centroid).
@@ -78,7 +78,7 @@ about the centroid (a mouse integrates its arc along its own turning axes, so
 The translation is the first-order :math:`x_c = vT` instead of :math:`V(\omega T)vT`: a
 departure of about :math:`\tfrac12\,\omega T\,|v| T` per frame. With the reference point
 off the centroid by :math:`\bar c`, :math:`x_c` gains :math:`\omega T J\bar c` (the thesis
-tracks the centroid). ``tests/test_thesis.py`` measures all three.
+tracks the centroid). ``tests/estimator/test_thesis.py`` measures all three.
 
 Appendix I, the distance gate (:attr:`Gate.DISTANCE`), is :mod:`estimator.thesis.distance_gate`.
 :attr:`Gate.PARITY` is not a thesis gate: asking for it raises :class:`ValueError`

@@ -19,7 +19,7 @@ be injected from ``device_add`` until QEMU has moved its input focus to the new 
 mouse at its own last report, a stop-and-go no robot makes (measured on the host replay of
 such a pause at 5.5 s: 0.56 mm / 0.13 deg at the end against 0.15 mm / 0.03 deg without
 it). Hence the replug in the rest; re-attaching a mouse in motion is tested on the host
-(tests/test_live.py).
+(tests/trimouse/test_live.py).
 """
 
 from __future__ import annotations

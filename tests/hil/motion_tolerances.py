@@ -14,7 +14,7 @@
   rig runs' stalls differ): error <= 2 x + 3 mm / 0.3 deg. The heading floor is the two
   remaining mice's timing: their reports are mis-timed against each other by up to a poll
   (1.6 mm of travel, 25 counts, on a 104 mm baseline), which the three mice of the clean run
-  average out and two cannot (tests/test_unplug_timing.py measures it on the host); the
+  average out and two cannot (tests/devices/test_unplug_timing.py measures it on the host); the
   position floor is that heading over the arc's 566 mm chord.
 """
 

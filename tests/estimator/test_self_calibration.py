@@ -15,7 +15,7 @@ from trimouse.estimator.state import S
 
 # the benchmarks' helpers, loaded by path (benchmarks/ on sys.path would shadow packages)
 _spec = importlib.util.spec_from_file_location(
-    "_bench_common", Path(__file__).resolve().parents[1] / "benchmarks" / "common.py"
+    "_bench_common", Path(__file__).resolve().parents[2] / "benchmarks" / "common.py"
 )
 _common = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = _common  # its dataclasses look their module up

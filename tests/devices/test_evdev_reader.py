@@ -303,7 +303,7 @@ def test_permission_message_names_node_group_mode_membership_and_rule(tmp_path: 
     assert "mode 0640" in msg and "in group" in msg
     assert "70-trimouse.rules" in msg and "udevadm" in msg
     assert "\n" not in msg
-    rule = Path(__file__).resolve().parent.parent / "devices/udev/70-trimouse.rules"
+    rule = Path(__file__).resolve().parents[2] / "devices/udev/70-trimouse.rules"
     assert 'ENV{ID_INPUT_KEYBOARD}!="1"' in rule.read_text()
 
 

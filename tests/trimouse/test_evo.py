@@ -16,7 +16,7 @@ evo_sync = pytest.importorskip("evo.core.sync", reason="evo is in the test extra
 from evo.core import metrics  # noqa: E402
 from evo.tools import file_interface  # noqa: E402
 
-README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
 SAME_TIME_S = 1e-6  # TUM times are written to the nanosecond
 
 

@@ -13,7 +13,7 @@ from figures import assert_figure
 
 from trimouse.plot_style import pyplot, save_figure
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_only_the_style_module_writes_figures_or_chooses_a_backend() -> None:

@@ -11,7 +11,7 @@ from conftest import run_trimouse
 
 import trimouse
 
-DECLARED = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())[
+DECLARED = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())[
     "project"
 ]["version"]
 
