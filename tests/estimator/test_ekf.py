@@ -27,6 +27,21 @@ def _run(seed: int = 1, n: int = 1500):
     return p, make_run(p, smooth_twists(rng, n, dt), dt, rng=rng)
 
 
+def _with_fault_and_absent_sensor(run_frames: list[Frame]) -> list[Frame]:
+    """The frames with a fault on sensor 3 at frame 600 (isolation) and sensor 2 absent
+    over frames 900-909 (the kernel's fallbacks)."""
+    frames = list(run_frames)
+    z = frames[600].counts.copy()
+    z[2] += 40.0
+    frames[600] = Frame(frames[600].t_start_s, frames[600].t_end_s, z, frames[600].present)
+    for k in range(900, 910):
+        f = frames[k]
+        counts = f.counts.copy()
+        counts[1] = 0.0
+        frames[k] = Frame(f.t_start_s, f.t_end_s, counts, np.array([True, False, True]))
+    return frames
+
+
 @pytest.mark.parametrize("self_cal", [True, False])
 def test_fast_path_matches_filterpy(self_cal: bool) -> None:
     p, run = _run()
@@ -229,15 +244,7 @@ def test_numba_kernel_matches_numpy_path(self_cal: bool, gate: Gate) -> None:
     p, run = _run(seed=3)
     fast = EkfOdometry(p, self_calibration=self_cal, gate=gate, backend="numba")
     ref = EkfOdometry(p, self_calibration=self_cal, gate=gate, backend="numpy")
-    frames = list(run.frames)
-    z = frames[600].counts.copy()
-    z[2] += 40.0
-    frames[600] = Frame(frames[600].t_start_s, frames[600].t_end_s, z, frames[600].present)
-    for k in range(900, 910):
-        f = frames[k]
-        counts = f.counts.copy()
-        counts[1] = 0.0
-        frames[k] = Frame(f.t_start_s, f.t_end_s, counts, np.array([True, False, True]))
+    frames = _with_fault_and_absent_sensor(run.frames)
     for f in frames:
         a, b = fast.update(f), ref.update(f)
         if b.gate is not None:
@@ -399,15 +406,7 @@ def test_the_calibration_linearisation_point_is_the_same_on_every_path() -> None
     loose = {"res_prior_std": 0.02, "misalign_prior_std_rad": 0.01}
     p = robot(calib_linearisation_s=0.1, **loose)
     _, run = _run(seed=3)
-    frames = list(run.frames)
-    z = frames[600].counts.copy()
-    z[2] += 40.0
-    frames[600] = Frame(frames[600].t_start_s, frames[600].t_end_s, z, frames[600].present)
-    for k in range(900, 910):
-        f = frames[k]
-        counts = f.counts.copy()
-        counts[1] = 0.0
-        frames[k] = Frame(f.t_start_s, f.t_end_s, counts, np.array([True, False, True]))
+    frames = _with_fault_and_absent_sensor(run.frames)
     ests = {b: EkfOdometry(p, backend=b) for b in ("numpy", "numba", "filterpy")}
     for f in frames:
         for est in ests.values():
