@@ -72,17 +72,23 @@ def add_process_noise(p, x, dt, self_cal, qcal, accel_max, alpha_max, radius_mm)
 @njit(cache=CACHE)
 def linearisation_counts_into(hv, x, dt, tau, zhat, lin_twist, zlin):
     """The counts predicted at the calibration Jacobian's linearisation point into ``zlin``
-    (EkfOdometry._linearisation_counts): the twist ``lin_twist`` averaged over ``tau``
-    seconds, updated in place, or the frame's own ``zhat`` when ``tau`` is 0."""
-    if tau <= 0.0:
+    (EkfOdometry._linearisation_counts): ``lin_twist`` (6,), the twist smoothed over
+    ``tau`` seconds and its trend per second, updated in place; or the frame's own
+    ``zhat`` when ``tau`` is 0."""
+    if tau <= 0.0 or dt <= 0.0:
         for a in range(N_TWIST):
             lin_twist[a] = x[TWIST + a]
+            lin_twist[N_TWIST + a] = 0.0
         for i in range(N_AXES):
             zlin[i] = zhat[i]
         return
     lam = math.exp(-dt / tau)
     for a in range(N_TWIST):
-        lin_twist[a] = lam * lin_twist[a] + (1.0 - lam) * x[TWIST + a]
+        prev = lin_twist[a]
+        trend = lin_twist[N_TWIST + a]
+        level = lam * (prev + trend * dt) + (1.0 - lam) * x[TWIST + a]
+        lin_twist[N_TWIST + a] = lam * trend + (1.0 - lam) * (level - prev) / dt
+        lin_twist[a] = level
     for i in range(N_AXES):
         zlin[i] = (hv[i, 0] * lin_twist[0] + hv[i, 1] * lin_twist[1]
                    + hv[i, 2] * lin_twist[2]) * dt

@@ -145,16 +145,17 @@ class EstimatorConfig:
         (0.0, 1.0),
     )
     calib_linearisation_s: float = _setting(
-        0.0,
+        0.1,
         "s",
-        "Time constant of the twist at which the calibration states' Jacobian is taken; 0 "
-        "takes the frame's prior twist. A frame's twist carries its counts' quantisation "
-        "noise, and the next frame's counts share that noise; taken as the linearisation "
-        "point it gives a calibration direction the motion does not excite (in a straight "
-        "run, the sensors' scales that read as a turn) information that is only noise, so "
-        "that with a loose prior (self-calibration from nominal parameters) it drifts. The "
-        "recent mean twist (0.1 s) stops most of that drift but lags hard accelerations, "
-        "which slows re-learning after a calibration step.",
+        "Time constant of the smoothed twist at which the calibration states' Jacobian is "
+        "taken; 0 takes the frame's prior twist. A frame's twist carries its counts' "
+        "quantisation noise, and the next frame's counts share that noise; taken as the "
+        "linearisation point it gives a calibration direction the motion does not excite "
+        "(in a straight run, the sensors' scales that read as a turn) information that is "
+        "only noise, so that with a loose prior (self-calibration from nominal parameters) "
+        "it drifts. The twist is smoothed with its trend (Holt's linear smoothing), so that "
+        "the point does not lag a steady acceleration. Chosen on umbmark-flat-nominal "
+        "(benchmarks/accuracy.py --set), held on the other families.",
         (0.0, 10.0),
     )
     res_prior_std: float = _setting(

@@ -40,9 +40,9 @@ class MotionPrior:
         qc[S.calib_misalign_offsets()] = cfg.misalign_walk_rad_per_sqrt_m**2
         self._q_calib_per_m = proj @ np.diag(qc) @ proj
         self._twist_change2 = (self._twist_limits * cfg.frame_period_s) ** 2  # limits at first
-        # the calibration Jacobian's linearisation point (calib_linearisation_s), updated in
-        # place by the numpy step and the kernels alike
-        self._lin_twist = np.zeros(3)
+        # the calibration Jacobian's linearisation point (calib_linearisation_s): the smoothed
+        # twist and its trend per second, updated in place by the numpy step and the kernels
+        self._lin_twist = np.zeros(6)
 
     def _process_noise(self, dt: float) -> None:
         """Step 1a: the twist within the robot's limits over the frame, the calibration's

@@ -53,17 +53,21 @@ class NumpyStep:
 
     def _linearisation_counts(self, hv: np.ndarray, dt: float, zhat: np.ndarray) -> np.ndarray:
         """The counts predicted at the calibration Jacobian's linearisation point: the twist
-        averaged over ``calib_linearisation_s`` (this frame's prior included), or the
-        frame's own prediction ``zhat`` when that is 0."""
+        smoothed over ``calib_linearisation_s`` with its trend (``_lin_twist``: level, then
+        trend per second; this frame's prior included), so that it does not lag a steady
+        acceleration; or the frame's own prediction ``zhat`` when that is 0."""
         lin = self._lin_twist
         tau = self.config.calib_linearisation_s
-        if tau <= 0.0:
-            lin[:] = self.x[S.twist]
+        if tau <= 0.0 or dt <= 0.0:
+            lin[:3] = self.x[S.twist]
+            lin[3:] = 0.0
             return zhat
         lam = math.exp(-dt / tau)
-        lin *= lam
-        lin += (1.0 - lam) * self.x[S.twist]
-        return hv @ lin * dt
+        prev = lin[:3].copy()
+        level = lam * (prev + lin[3:] * dt) + (1.0 - lam) * self.x[S.twist]
+        lin[3:] = lam * lin[3:] + (1.0 - lam) * (level - prev) / dt
+        lin[:3] = level
+        return hv @ lin[:3] * dt
 
     def _integrate_counts(
         self,

@@ -312,7 +312,9 @@ def test_calibration_learns_from_the_rigs_rigidity_only() -> None:
     # plus H_v du: what a wrong motion prior would make of it), THEN the calibration and
     # ripple states are updated exactly alike (their gain sees the parity relations only),
     # while the twist and pose are not
-    p = robot(res_prior_std=0.02, misalign_prior_std_rad=0.01)
+    # (linearised at the frame's own prior twist: the smoothed twist also damps the full
+    # gain's dependence on the motion, which the comparison at the end shows)
+    p = robot(res_prior_std=0.02, misalign_prior_std_rad=0.01, calib_linearisation_s=0.0)
     _, run = _run(seed=6, n=400)
     base = EkfOdometry(p, backend="numpy")
     for f in run.frames[:300]:
