@@ -33,6 +33,7 @@ from trimouse.devices.tum import tum_line
 from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.ekf import EkfOdometry
 from trimouse.estimator.factory import make_estimator
+from trimouse.estimator.kinematics import Geometry, predicted_counts
 from trimouse.estimator.method_types import Decision, Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem
@@ -144,9 +145,18 @@ class LivePipeline:
         if self._warm:
             return
         period = self.params.estimator.frame_period_s
-        make_estimator(
+        estimator = make_estimator(
             self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
-        ).update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), np.ones(N_SENSORS, bool)))
+        )
+        # a frame at rest, then a second of a straight run: long enough for every kernel a
+        # drive calls (the step detector's closes its first chunk after half a second)
+        present = np.ones(N_SENSORS, bool)
+        estimator.update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), present))
+        counts = predicted_counts(
+            Geometry.from_params(self.params), np.array([200.0, 0.0, 0.0]), period
+        ).reshape(N_SENSORS, 2)
+        for k in range(1, int(round(1.0 / period)) + 2):
+            estimator.update(Frame(k * period, (k + 1) * period, counts, present))
         self._warm = True
 
     def stop(self) -> None:
