@@ -41,6 +41,7 @@ from common import (  # noqa: E402
     e_max,
     estimate,
     markdown_table,
+    parse_settings,
     return_error,
     run_sim,
     table,
@@ -55,7 +56,6 @@ from families import (  # noqa: E402
     score_drive,
 )
 from trimouse.devices.simulator import FaultConfig, Interval, ResolutionStep, SimConfig  # noqa: E402
-from trimouse.estimator.config import EstimatorConfig  # noqa: E402
 from trimouse.estimator.method_types import Decision, Gate, Method  # noqa: E402
 
 from trimouse.work_pool import open_pool  # noqa: E402
@@ -358,19 +358,11 @@ def main_faults(runs: int, alarm_runs: int = 20) -> None:
 
 
 def _settings(ap: argparse.ArgumentParser, items: list[str]) -> tuple:
-    """--set KEY=VALUE items as (key, value) pairs, each checked by EstimatorConfig."""
-    out = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or key not in EstimatorConfig.__dataclass_fields__:
-            ap.error(f"--set {item!r}: expected KEY=VALUE with KEY an [estimator] setting")
-        try:
-            value = type(getattr(EstimatorConfig(), key))(text)
-            replace(EstimatorConfig(), **{key: value})
-        except ValueError as err:
-            ap.error(f"--set {item!r}: {err}")
-        out.append((key, value))
-    return tuple(out)
+    """--set KEY=VALUE items as (key, value) pairs (common.parse_settings)."""
+    try:
+        return tuple(parse_settings(items).items())
+    except ValueError as err:
+        ap.error(f"--set {err}")
 
 
 def main_resolution_step(settings: tuple = ()) -> None:

@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SimConfig, simulate
+from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.method_types import Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
@@ -81,3 +82,22 @@ def table(rows: list[list[str]], head: list[str]) -> str:
     w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
     line = lambda r: "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
     return "\n".join([line(head), "  ".join("-" * x for x in w), *map(line, rows)])
+
+
+def parse_settings(items: list[str]) -> dict:
+    """KEY=VALUE items as [estimator] settings, each checked by EstimatorConfig (its type
+    and range); ValueError names the item."""
+    out = {}
+    defaults = EstimatorConfig()
+    for item in items:
+        key, sep, text = item.strip().partition("=")
+        key = key.strip()
+        if not sep or key not in EstimatorConfig.__dataclass_fields__:
+            raise ValueError(f"{item!r}: expected KEY=VALUE with KEY an [estimator] setting")
+        try:
+            value = type(getattr(defaults, key))(text)
+            replace(defaults, **{key: value})
+        except ValueError as err:
+            raise ValueError(f"{item!r}: {err}") from None
+        out[key] = value
+    return out

@@ -35,7 +35,7 @@ from dataclasses import replace  # noqa: E402
 from multiprocessing import Pool  # noqa: E402
 
 import numpy as np  # noqa: E402
-from common import table  # noqa: E402
+from common import parse_settings, table  # noqa: E402
 from families import FAMILIES, drive_config, nominal_given  # noqa: E402
 from trimouse.devices.framer import frames_from_items  # noqa: E402
 from trimouse.devices.simulator import simulate  # noqa: E402
@@ -131,11 +131,7 @@ def drive_budget(args: tuple[str, int, dict, dict[str, dict]]) -> dict:
 
 
 def _parse_settings(text: str) -> dict:
-    out = {}
-    for item in filter(None, text.split(",")):
-        key, _, value = item.partition("=")
-        out[key.strip()] = float(value)
-    return out
+    return parse_settings([item for item in text.split(",") if item])
 
 
 def main() -> None:
