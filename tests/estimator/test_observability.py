@@ -22,32 +22,38 @@ def _frames(rng: np.random.Generator) -> np.ndarray:
     )
 
 
-def _fisher(g: Geometry, twists: np.ndarray, with_positions: bool) -> np.ndarray:
+def _fisher(g: Geometry, twists: np.ndarray, positions: str) -> np.ndarray:
     """Information of (calibration, u_1..u_M) from M frames, unit count noise.
 
-    Calibration per sensor: (a_x, a_y, psi[, p_x, p_y]) with a = log counts per mm.
+    Calibration per sensor: (a_x, a_y, psi) with a = log counts per mm, and with
+    ``positions`` "radius" the log radius r (p = p_0 e^r), with "free"
+    (p_x, p_y); "held": none.
     """
-    m = len(twists)
-    per = 5 if with_positions else 3
-    n_cal = 3 * per
-    jac = np.zeros((6 * m, n_cal + 3 * m))
-    hv = twist_jacobian(g)
-    for f, u in enumerate(twists):
-        cj = calibration_jacobian(g, u, 1.0)  # (6, 15): k_x, k_y, psi, p_x, p_y per sensor
-        rows = slice(6 * f, 6 * f + 6)
-        for i in range(3):
-            c = 5 * i
-            cols = [c, c + 1, c + 2] + ([c + 3, c + 4] if with_positions else [])
-            block = cj[:, cols].copy()
-            block[:, 0] *= g.counts_per_mm[i, 0]  # d/d log k = k d/dk
-            block[:, 1] *= g.counts_per_mm[i, 1]
-            jac[rows, per * i : per * i + per] = block
-        jac[rows, n_cal + 3 * f : n_cal + 3 * f + 3] = hv
+    jac = _jacobian(g, twists) @ _columns(g, positions, len(twists))
     return jac.T @ jac
 
 
-def _predicted_null(g: Geometry, twists: np.ndarray, with_positions: bool) -> np.ndarray:
-    per = 5 if with_positions else 3
+def _columns(g: Geometry, positions: str, m: int) -> np.ndarray:
+    """T (15 + 3M, n): _jacobian's columns (a_x, a_y, psi, p_x, p_y per sensor; twists)
+    to the parameterisation ``positions`` (see _fisher)."""
+    per = _PER[positions]
+    t = np.zeros((15 + 3 * m, 3 * per + 3 * m))
+    for i in range(3):
+        for a in range(3):
+            t[5 * i + a, per * i + a] = 1.0
+        if positions == "radius":  # d/dr = p . d/dp
+            t[5 * i + 3 : 5 * i + 5, per * i + 3] = g.positions_mm[i]
+        elif positions == "free":
+            t[5 * i + 3, per * i + 3] = t[5 * i + 4, per * i + 4] = 1.0
+    t[15:, 3 * per :] = np.eye(3 * m)
+    return t
+
+
+_PER = {"held": 3, "radius": 4, "free": 5}
+
+
+def _predicted_null(g: Geometry, twists: np.ndarray, positions: str) -> np.ndarray:
+    per = _PER[positions]
     n_cal = 3 * per
     m = len(twists)
     dirs = []
@@ -57,7 +63,14 @@ def _predicted_null(g: Geometry, twists: np.ndarray, with_positions: bool) -> np
         d[per * i : per * i + 2] = 1.0
     d[n_cal:] = -twists.reshape(-1)
     dirs.append(d)
-    if with_positions:
+    if positions == "radius":
+        # the rig's size against the turn rate: every r + 1, omega scaled by -1
+        d = np.zeros(n_cal + 3 * m)
+        for i in range(3):
+            d[per * i + 3] = 1.0
+        d[n_cal + 2 :: 3] = -twists[:, 2]
+        dirs.append(d)
+    if positions == "free":
         # a rotation of the whole rig: psi_i + 1, p_i + J p_i, v + J v
         d = np.zeros(n_cal + 3 * m)
         for i in range(3):
@@ -92,8 +105,8 @@ def test_fisher_null_space_with_positions_contains_scale_rotation_and_reference_
     # matter for the offline calibrator, and the filter holds them.)
     g = Geometry.from_params(robot())
     tw = _frames(np.random.default_rng(1))
-    info = _fisher(g, tw, with_positions=True)
-    pred = _predicted_null(g, tw, with_positions=True)
+    info = _fisher(g, tw, "free")
+    pred = _predicted_null(g, tw, "free")
     size = np.zeros(pred.shape[0])
     for i in range(3):
         size[5 * i + 3 : 5 * i + 5] = g.positions_mm[i]
@@ -110,14 +123,36 @@ def test_fisher_null_space_of_the_filter_state_is_the_global_scale() -> None:
     # unobservable; the common misalignment is then observable only through the positions.
     g = Geometry.from_params(robot())
     tw = _frames(np.random.default_rng(2))
-    info = _fisher(g, tw, with_positions=False)
-    null = _null_space(info)
+    null = _null_space(_fisher(g, tw, "held"))
     assert null.shape[1] == 1
-    assert np.max(subspace_angles(null, _predicted_null(g, tw, False))) < 1e-6
+    assert np.max(subspace_angles(null, _predicted_null(g, tw, "held"))) < 1e-6
     # the filter's two held directions are the scale and the common misalignment
     u = unobservable_calibration_directions()
     assert np.allclose(u.T @ u, np.eye(2))
     assert np.allclose(observable_projector() @ u, 0.0)
+
+
+def test_the_sensors_radii_are_not_told_from_their_calibration() -> None:
+    # GIVEN varied frames (sideways motion too), WHEN each sensor's radius is unknown
+    # besides its resolutions and orientation, THEN the information's null space holds the
+    # global scale and the common radius against the turn rate, and more: on the nominal
+    # rig (each sensor's x axis tangential) the radii add nothing the mice can tell apart
+    # from a calibration change (3 parameters, 3 more null directions), on a generic rig one
+    # combination. So radius states would hold the positions' prior, not learn them: the
+    # positions are the offline calibrator's (trimouse calibrate), and an error in them
+    # the filter cannot find turns a straight run into a turn.
+    tw = _frames(np.random.default_rng(2))
+    nominal = Geometry.from_params(robot())
+    rng = np.random.default_rng(0)
+    generic = Geometry(nominal.positions_mm + rng.normal(0, 5, (3, 2)),
+                       nominal.orientations_rad + rng.normal(0, 0.2, 3),
+                       nominal.counts_per_mm, nominal.y_signs)
+    for g, radius_null in ((nominal, 4), (generic, 3)):
+        null = _null_space(_fisher(g, tw, "radius"))
+        assert null.shape[1] == radius_null
+        pred = _predicted_null(g, tw, "radius")  # the scale and the common radius
+        assert np.max(subspace_angles(pred, null)) < 1e-6
+        assert _null_space(_fisher(g, tw, "held")).shape[1] == 1
 
 
 def test_long_drive_keeps_unobservable_at_prior_and_learns_the_observable() -> None:
