@@ -36,9 +36,7 @@ from multiprocessing import Pool  # noqa: E402
 
 import numpy as np  # noqa: E402
 from common import parse_settings, table  # noqa: E402
-from families import FAMILIES, drive_config, nominal_given  # noqa: E402
-from trimouse.devices.framer import frames_from_items  # noqa: E402
-from trimouse.devices.simulator import simulate  # noqa: E402
+from families import FAMILIES, drive_config, simulate_drive  # noqa: E402
 from trimouse.estimator.factory import default_gate, make_estimator  # noqa: E402
 from trimouse.estimator.method_types import Decision, Method  # noqa: E402
 
@@ -97,12 +95,8 @@ def drive_budget(args: tuple[str, int, dict, dict[str, dict]]) -> dict:
     family_name, seed, common_set, variants = args
     family = FAMILIES[family_name]
     cfg = replace(drive_config(family), truth_rate_hz=1000.0)
-    result = simulate(family.scenario(seed), cfg, seed)
-    given = nominal_given(result) if family.nominal_params else result.true_params
-    base = replace(result.config.nominal.estimator, frame_period_s=family.frame_period_s,
-                   **family.floor)
-    frames = list(frames_from_items(result.reports, family.frame_period_s,
-                                    result.source().report_interval_s))
+    result, given, frames = simulate_drive(family, seed, config=cfg)
+    base = given.estimator
     t0 = np.array([f.t_start_s for f in frames])
     t1 = np.array([f.t_end_s for f in frames])
     phase = classify(t0, t1, result.plan.twist_at)

@@ -26,6 +26,7 @@ from trimouse.devices.simulator import SimConfig, SimulationResult, simulate
 from trimouse.estimator.factory import default_gate, make_estimator
 from trimouse.estimator.method_types import Decision, Method
 from trimouse.estimator.params import NOMINAL_ORIENTATION_STD_RAD, NOMINAL_RES_STD_FRAC, RobotParams
+from trimouse.estimator.records import Frame
 
 METHODS = (Method.THESIS, Method.LSQ, Method.EKF)
 NIS_EVERY = 25  # frames between NIS samples, so that they are nearly independent
@@ -148,18 +149,27 @@ def drive_config(family: Family) -> SimConfig:
     return config
 
 
+def simulate_drive(
+    family: Family, seed: int, settings: dict | None = None, config: SimConfig | None = None
+) -> tuple[SimulationResult, RobotParams, list[Frame]]:
+    """One seeded drive of the family (on ``config``, default :func:`drive_config`): the
+    simulation, the parameters the estimators are given (the family's floor and frame
+    period, then ``settings`` over them) and its frames."""
+    result = simulate(family.scenario(seed), config or drive_config(family), seed)
+    given = nominal_given(result) if family.nominal_params else result.true_params
+    estimator = replace(result.config.nominal.estimator, frame_period_s=family.frame_period_s,
+                        **family.floor, **(settings or {}))
+    frames = list(frames_from_items(result.reports, family.frame_period_s,
+                                    result.source().report_interval_s))
+    return result, replace(given, estimator=estimator), frames
+
+
 def score_drive(family_name: str, seed: int, settings: tuple = ()) -> DriveScore:
     """Simulate, frame and replay one seeded drive of the family through every method;
     ``settings``: (key, value) pairs of the [estimator] table over the family's own."""
     family = FAMILIES[family_name]
     scenario = family.scenario(seed)
-    result = simulate(scenario, drive_config(family), seed)
-    given = nominal_given(result) if family.nominal_params else result.true_params
-    estimator = replace(result.config.nominal.estimator,
-                        frame_period_s=family.frame_period_s, **family.floor, **dict(settings))
-    params = replace(given, estimator=estimator)
-    frames = list(frames_from_items(result.reports, family.frame_period_s,
-                                    result.source().report_interval_s))
+    result, params, frames = simulate_drive(family, seed, dict(settings))
     truth = result.truth_array()
     final = result.final_pose
     scores = {}

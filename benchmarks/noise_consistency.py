@@ -25,14 +25,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from multiprocessing import Pool  # noqa: E402
 
 import numpy as np  # noqa: E402
 from common import parse_settings, table  # noqa: E402
-from families import FAMILIES, drive_config, nominal_given  # noqa: E402
-from trimouse.devices.framer import frames_from_items  # noqa: E402
-from trimouse.devices.simulator import simulate  # noqa: E402
+from families import FAMILIES, simulate_drive  # noqa: E402
 from trimouse.estimator.factory import default_gate, make_estimator  # noqa: E402
 from trimouse.estimator.method_types import Decision, Method  # noqa: E402
 
@@ -50,14 +47,7 @@ def drive_statistics(args: tuple[str, int, dict]) -> tuple[np.ndarray, float]:
     """((speed mm/s, parity statistic per dof, alarm) of each tested frame of one drive,
     the gate's false-alarm probability)."""
     family_name, seed, settings = args
-    family = FAMILIES[family_name]
-    result = simulate(family.scenario(seed), drive_config(family), seed)
-    given = nominal_given(result) if family.nominal_params else result.true_params
-    estimator = replace(result.config.nominal.estimator, frame_period_s=family.frame_period_s,
-                        **family.floor, **settings)
-    params = replace(given, estimator=estimator)
-    frames = list(frames_from_items(result.reports, family.frame_period_s,
-                                    result.source().report_interval_s))
+    result, params, frames = simulate_drive(FAMILIES[family_name], seed, settings)
     est = make_estimator(Method.EKF, params, gate=default_gate(Method.EKF))
     rows = []
     for f in frames:
@@ -69,7 +59,7 @@ def drive_statistics(args: tuple[str, int, dict]) -> tuple[np.ndarray, float]:
     out = np.array(rows, dtype=float).reshape(-1, 3)
     twists = np.asarray(result.plan.twist_at(out[:, 0]), dtype=float)
     out[:, 0] = sensor_speed_mm_s(twists, result.true_params.positions_mm())
-    return out, estimator.gate_false_alarm_prob
+    return out, params.estimator.gate_false_alarm_prob
 
 
 def main() -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from trimouse.devices.source import SourceBase
 from trimouse.estimator.atomic import atomic_write
-from trimouse.estimator.errors import InputError, quoted
+from trimouse.estimator.errors import InputError, open_input, quoted
 from trimouse.estimator.records import Report, SensorStatus, SourceItem
 
 REQUIRED_COLUMNS = ("t", "sensor", "dx", "dy")
@@ -226,12 +226,7 @@ class ReportsCsvSource(SourceBase):
 
     def __iter__(self) -> Iterator[SourceItem]:
         path = self.path
-        try:
-            handle = open(path, encoding="utf-8", newline="")
-        except FileNotFoundError:
-            raise InputError(path, "no such file") from None
-        except OSError as err:
-            raise InputError(path, f"cannot read ({err.strerror})") from None
+        handle = open_input(path, "r", encoding="utf-8", newline="")
         self._handle = handle
         try:
             yield from self._rows(handle, path)

@@ -37,7 +37,7 @@ from trimouse.devices.reports_csv import (
     ReportsCsvSource,
     RowParser,
 )
-from trimouse.estimator.errors import InputError
+from trimouse.estimator.errors import InputError, open_input
 
 CHUNK_BYTES = 1 << 20  # ~40,000 rows
 _STATUS_BYTES = STATUS_PREFIX.encode()
@@ -50,12 +50,7 @@ def read_columns(path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator[I
     """The file's reports and status changes as :class:`ItemColumns`, one chunk at a time
     (memory flat in the file's length); refuses bad input as the streaming reader does."""
     path = Path(path)
-    try:
-        handle = open(path, "rb")
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror})") from None
+    handle = open_input(path)
     try:
         yield from _Reader(path, handle, chunk_bytes).chunks()
     finally:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from trimouse.estimator.atomic import atomic_write
-from trimouse.estimator.errors import InputError
+from trimouse.estimator.errors import InputError, open_input
 from trimouse.estimator.records import PoseSample
 
 MM_PER_M = 1000.0
@@ -58,11 +58,7 @@ def read_tum(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     rows = []
-    try:
-        handle = open(path, encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    with handle:
+    with open_input(path, "r", encoding="utf-8") as handle:
         for number, line in enumerate(handle, start=1):
             text = line.strip()
             if not text or text.startswith("#"):

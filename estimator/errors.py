@@ -7,6 +7,7 @@ Every reader (reports CSV, parameters TOML, manifests, recordings) raises
 from __future__ import annotations
 
 from pathlib import Path
+from typing import IO, Any
 
 QUOTE_LIMIT = 80  # characters of a quoted value an error line shows
 REASON_LIMIT = 400  # of a path or a reason (a forgotten quoted() cut short all the same)
@@ -63,6 +64,17 @@ class InputError(ValueError):
 
 def _rebuild(path: str | None, reason: str, line: int | None, field: str | None) -> InputError:
     return InputError(path, reason, line=line, field=field)
+
+
+def open_input(path: str | Path, mode: str = "rb", **kwargs: Any) -> IO[Any]:
+    """``open(path, mode, **kwargs)`` of an input file, or :class:`InputError` saying why
+    it cannot be opened."""
+    try:
+        return open(path, mode, **kwargs)  # the caller closes it
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror})") from None
 
 
 def read_text(path: str | Path) -> str:

@@ -79,34 +79,26 @@ def _finite_float(value: object, path: Path, line: int | None, key: str) -> floa
     return number
 
 
+def _sensor_error(path: Path, where: _Locator, index: int, key: str, reason: str,
+                  at: str | None = None) -> InputError:
+    """The error of sensor ``index``'s ``key``, on the line of ``at`` (default ``key``)."""
+    line = where.sensor_key(index, key if at is None else at)
+    return InputError(path, reason, line=line, field=f"sensor[{index + 1}].{key}")
+
+
 def _parse_sensor(table: dict, index: int, path: Path, where: _Locator) -> SensorParams:
-    name = f"sensor[{index + 1}]"
     for key in table:
         if key not in _SENSOR_KEYS:
-            raise InputError(
-                path, "unknown key", line=where.sensor_key(index, key), field=f"{name}.{key}"
-            )
+            raise _sensor_error(path, where, index, key, "unknown key")
     for key in sorted(_REQUIRED - table.keys()):
-        raise InputError(
-            path, "missing", line=where.sensor_key(index, "[[sensor]]"), field=f"{name}.{key}"
-        )
+        raise _sensor_error(path, where, index, key, "missing", at="[[sensor]]")
     values = _sensor_numbers(table, index, path, where)
     flip_y = table.get("flip_y", True)
     if not isinstance(flip_y, bool):
-        raise InputError(
-            path,
-            "expected true or false",
-            line=where.sensor_key(index, "flip_y"),
-            field=f"{name}.flip_y",
-        )
+        raise _sensor_error(path, where, index, "flip_y", "expected true or false")
     device = table.get("device")
     if device is not None and not isinstance(device, str):
-        raise InputError(
-            path,
-            "expected a string",
-            line=where.sensor_key(index, "device"),
-            field=f"{name}.device",
-        )
+        raise _sensor_error(path, where, index, "device", "expected a string")
     orientation_std = values.get("orientation_deg_std")
     return SensorParams(
         x_mm=values["x_mm"],
@@ -136,30 +128,20 @@ def _sensor_numbers(table: dict, index: int, path: Path, where: _Locator) -> dic
                 table[std_key], path, where.sensor_key(index, std_key), f"{name}.{std_key}"
             )
             if std < 0.0:
-                raise InputError(
-                    path,
-                    "must not be negative",
-                    line=where.sensor_key(index, std_key),
-                    field=f"{name}.{std_key}",
-                )
+                raise _sensor_error(path, where, index, std_key, "must not be negative")
             values[std_key] = std
     for key in ("res_x_mm", "res_y_mm"):
         if values[key] <= 0.0:
-            raise InputError(
-                path,
-                f"resolution must be positive, got {values[key]}",
-                line=where.sensor_key(index, key),
-                field=f"{name}.{key}",
+            raise _sensor_error(
+                path, where, index, key, f"resolution must be positive, got {values[key]}"
             )
     for key, (low, high, unit) in SENSOR_RANGES.items():
         for checked, bottom in ((key, low), (f"{key}_std", 0.0)):
             value = values.get(checked)
             if value is not None and not bottom <= value <= high:
-                raise InputError(
-                    path,
+                raise _sensor_error(
+                    path, where, index, checked,
                     f"{value!r} is outside its range {bottom:g}..{high:g} {unit}",
-                    line=where.sensor_key(index, checked),
-                    field=f"{name}.{checked}",
                 )
     return values
 

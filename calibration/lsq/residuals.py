@@ -61,10 +61,14 @@ def solve_twists(h: np.ndarray, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarra
     return np.linalg.solve(a, b[:, :, None])[:, :, 0], a
 
 
+def twist_matrix_at(u: np.ndarray, base: RobotParams, g: np.ndarray) -> np.ndarray:
+    """H_v (6, 3) of the rig at the unknowns ``u`` (with a run's scale ``g``)."""
+    return kinematics.twist_jacobian(geometry(u, base, g))
+
+
 def run_residual(u: np.ndarray, g: np.ndarray, data: RunData, base: RobotParams) -> np.ndarray:
     """One run's count residuals (weighted, flattened) and its truth residuals."""
-    geo = geometry(u, base, g)
-    h = kinematics.twist_jacobian(geo)
+    h = twist_matrix_at(u, base, g)
     xi, _ = solve_twists(h, data.counts, data.twist_weights())
     count_res = (data.counts - xi @ h.T) * np.sqrt(data.weights)
     path = integrate_path(xi)

@@ -5,17 +5,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from trimouse.calibration.lsq.residuals import Problem, integrate_path, solve_twists, truth_error
+from trimouse.calibration.lsq.residuals import (
+    Problem,
+    integrate_path,
+    solve_twists,
+    truth_error,
+    twist_matrix_at,
+)
 from trimouse.calibration.lsq.uncertainty import covariance, describe, undetermined
 from trimouse.calibration.lsq.unknowns import (
     N_MAIN,
     PARAM_NAMES,
     PER_SENSOR,
-    geometry,
     physical,
     to_params,
 )
-from trimouse.estimator import kinematics
 from trimouse.estimator.params import RobotParams
 from trimouse.estimator.records import N_SENSORS
 
@@ -90,8 +94,7 @@ def _run_residuals(u: np.ndarray, problem: Problem, base: RobotParams) -> list[R
     runs = []
     for r, d in enumerate(problem.runs):
         g = problem.g_of(u, r)
-        geo = geometry(u, base, g)
-        h = kinematics.twist_jacobian(geo)
+        h = twist_matrix_at(u, base, g)
         xi, _ = solve_twists(h, d.counts, d.twist_weights())
         res = d.counts - xi @ h.T
         path = integrate_path(xi)

@@ -13,16 +13,13 @@ import math
 
 import numpy as np
 from trimouse.calibration.lsq.residuals import Problem, jacobian, n_data, residuals, solve_twists
-from trimouse.calibration.lsq.unknowns import geometry
 from trimouse.calibration.lsq.weights import (
     count_noise,
-    count_variance,
     inflated_weights,
     lag_one_correlation,
-    present_counts,
+    run_count_model,
     set_truth_std,
 )
-from trimouse.estimator import kinematics
 from trimouse.estimator.records import N_SENSORS
 
 ROBUST_F_SCALE = 1.0  # residuals are in units of their (robustly estimated) noise
@@ -102,10 +99,7 @@ def set_robust_weights(u: np.ndarray, problem: Problem) -> None:
     """
     noise = count_noise(problem)
     for r, d in enumerate(problem.runs):
-        geo = geometry(u, problem.base, problem.g_of(u, r))
-        h = kinematics.twist_jacobian(geo)
-        base_var = count_variance(d, noise)
-        present = present_counts(d)
+        h, base_var, present = run_count_model(u, problem, r, noise)
         d.scale_c = max(_mad_scale(h, d.counts, base_var, present), 1e-3)
         w = present / (base_var * d.scale_c)
         xi, _, _ = robust_twists(h, d.counts, w)

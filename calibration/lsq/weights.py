@@ -20,9 +20,12 @@ import math
 
 import numpy as np
 from trimouse.calibration.lsq.data import RunData
-from trimouse.calibration.lsq.residuals import Problem, integrate_path, solve_twists
-from trimouse.calibration.lsq.unknowns import geometry
-from trimouse.estimator import kinematics
+from trimouse.calibration.lsq.residuals import (
+    Problem,
+    integrate_path,
+    solve_twists,
+    twist_matrix_at,
+)
 from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
 
 
@@ -30,6 +33,16 @@ def count_noise(problem: Problem) -> CountNoise:
     """The estimator's noise model for the starting parameters (their settings and
     resolutions, as the estimator takes them from its parameters)."""
     return CountNoise(problem.base.estimator, 1.0 / problem.base.resolutions_mm())
+
+
+def run_count_model(
+    u: np.ndarray, problem: Problem, r: int, noise: CountNoise
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``r``'s H_v at the unknowns ``u``, its counts' variance before the run's scale
+    (:func:`count_variance`) and which counts were read (:func:`present_counts`)."""
+    d = problem.runs[r]
+    h = twist_matrix_at(u, problem.base, problem.g_of(u, r))
+    return h, count_variance(d, noise), present_counts(d)
 
 
 def count_variance(d: RunData, noise: CountNoise) -> np.ndarray:
@@ -65,10 +78,7 @@ def set_weights(u: np.ndarray, problem: Problem, first: bool) -> None:
     ``first``: no residuals yet, the scale and correlation stay as they are."""
     noise = count_noise(problem)
     for r, d in enumerate(problem.runs):
-        geo = geometry(u, problem.base, problem.g_of(u, r))
-        h = kinematics.twist_jacobian(geo)
-        base_var = count_variance(d, noise)
-        present = present_counts(d)
+        h, base_var, present = run_count_model(u, problem, r, noise)
         if not first:
             w = present / base_var
             xi, _ = solve_twists(h, d.counts, w)

@@ -23,7 +23,7 @@ from trimouse.devices.recording.format import (
     STATUS_TOPIC,
     WATERMARK,
 )
-from trimouse.estimator.errors import InputError
+from trimouse.estimator.errors import InputError, open_input
 
 _OPCODES = frozenset(int(o) for o in Opcode)
 
@@ -63,12 +63,7 @@ class RecordingReader:
 
     def __iter__(self) -> Iterator[RawBatch | StatusEntry]:
         path = self.path
-        try:
-            handle = open(path, "rb")
-        except FileNotFoundError:
-            raise InputError(path, "no such file") from None
-        except OSError as err:
-            raise InputError(path, f"cannot read ({err.strerror})") from None
+        handle = open_input(path)
         with handle:
             size = os.fstat(handle.fileno()).st_size
             if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from estimator_frames import EDGE_QUANTISED_RMS, make_run, mouse_reports, robot, smooth_twists
@@ -136,12 +134,17 @@ def _false_alarm_rate(estimator, frames) -> float:
     return alarms / tested
 
 
-def test_chi2_law_on_constructed_fault_free_frames() -> None:
+def _fault_free_frames(seed: int, n_frames: int) -> tuple[RobotParams, list]:
+    """A robot whose noise model matches the constructed counts, and its fault-free frames."""
     p = robot(quantisation_count_rms=EDGE_QUANTISED_RMS)
     dt = p.estimator.frame_period_s
-    rng = np.random.default_rng(3)
-    run = make_run(p, smooth_twists(rng, 20000, dt), dt, rng=rng)
-    rate = _false_alarm_rate(EkfOdometry(p), run.frames)
+    rng = np.random.default_rng(seed)
+    return p, make_run(p, smooth_twists(rng, n_frames, dt), dt, rng=rng).frames
+
+
+def test_chi2_law_on_constructed_fault_free_frames() -> None:
+    p, frames = _fault_free_frames(3, 20000)
+    rate = _false_alarm_rate(EkfOdometry(p), frames)
     assert rate < 2.0 * p.estimator.gate_false_alarm_prob
 
 
@@ -166,13 +169,9 @@ def test_timing_of_mixed_mice_raises_no_false_alarms() -> None:
 
 
 def test_lsq_with_gate_runs_fault_free() -> None:
-    p = robot(quantisation_count_rms=EDGE_QUANTISED_RMS)
-    dt = p.estimator.frame_period_s
-    rng = np.random.default_rng(5)
-    run = make_run(p, smooth_twists(rng, 5000, dt), dt, rng=rng)
-    rate = _false_alarm_rate(LeastSquaresOdometry(p), run.frames)
+    p, frames = _fault_free_frames(5, 5000)
+    rate = _false_alarm_rate(LeastSquaresOdometry(p), frames)
     assert rate < 2.0 * p.estimator.gate_false_alarm_prob
-    assert replace  # keep import used
 
 
 @pytest.mark.parametrize("sensor", [1, 2, 3])
