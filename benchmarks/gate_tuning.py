@@ -3,7 +3,7 @@ rate on held-out fault-free logs within 2x of its target, and what does the swee
 
     .venv/bin/python benchmarks/gate_tuning.py [--logs 4] [--held-out 4] [--thresholds 20]
                                                [--scenario random] [--faults 0.5]
-                                               [--jobs N] [--dask]
+                                               [--jobs N] [--repeat 3] [--dask]
 
 Simulates ``--logs`` runs of one robot with random-reading bursts (``--faults`` Hz per
 sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, sweeps
@@ -11,7 +11,10 @@ sensor) and ``--held-out`` fault-free runs of the same robot on other seeds, swe
 ``trimouse tune-gate`` does, and replays the held-out logs at the recommended one. Prints
 the cost of the sweep against one replay of the same logs (the same pool in the same
 process, after a warm-up: ``gate_scores.replay`` of each log at one probability, reading,
-framing, estimating and scoring it, as each of the sweep's jobs does once), and
+framing, estimating and scoring it, as each of the sweep's jobs does once; each timed
+``--repeat`` times, interleaved, the fastest kept: a process pool's start and the machine's
+other load make single runs of a second vary by a third), the thesis's distance rule at
+0.5 mm against the same replay (``tune-gate`` runs it once per ``--mm`` limit), and
 with ``--dask`` the sweep's time in one local process, in two, and on a
 ``dask.distributed.LocalCluster`` of 2 worker processes (and whether their rows are the
 same).
@@ -25,6 +28,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -38,7 +42,7 @@ from trimouse.cli import main as trimouse  # noqa: E402
 from trimouse.gate_labels import ReplayJob  # noqa: E402
 from trimouse.gate_recommendation import recommend  # noqa: E402
 from trimouse.gate_scores import replay  # noqa: E402
-from trimouse.gate_sweep import sweep  # noqa: E402
+from trimouse.gate_sweep import distance_gate, sweep  # noqa: E402
 from trimouse.work_pool import DaskPool, LocalPool  # noqa: E402
 
 
@@ -64,6 +68,7 @@ def main() -> int:
     parser.add_argument("--scenario", default="random")
     parser.add_argument("--faults", type=float, default=0.5)
     parser.add_argument("--jobs", type=int, default=None)
+    parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--dask", action="store_true")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="gate-tuning-") as tmp:
@@ -76,19 +81,27 @@ def main() -> int:
         tuning = _jobs(faulty, params)
         pool.map(replay, tuning[:1], desc="warm-up")  # numba's compiled kernels, loaded once
 
-        start = time.perf_counter()
-        pool.map(replay, tuning, desc="one replay")
-        one_replay_s = time.perf_counter() - start
-        start = time.perf_counter()
-        result = sweep(tuning, probabilities, pool)
-        sweep_s = time.perf_counter() - start
+        one_replay_s = sweep_s = distance_s = math.inf
+        for _ in range(max(args.repeat, 1)):
+            start = time.perf_counter()
+            pool.map(replay, tuning, desc="one replay")
+            one_replay_s = min(one_replay_s, time.perf_counter() - start)
+            start = time.perf_counter()
+            result = sweep(tuning, probabilities, pool)
+            sweep_s = min(sweep_s, time.perf_counter() - start)
+            start = time.perf_counter()
+            distance_gate(tuning, [0.5], pool)
+            distance_s = min(distance_s, time.perf_counter() - start)
+        print(f"the thesis's distance rule at 0.5 mm (one replay of the logs at one limit, as "
+              f"tune-gate runs per --mm value): {distance_s:.2f} s, "
+              f"{distance_s / one_replay_s:.2f}x one replay")  # fmt: skip
         best, reason = recommend(result.rows, 1.5, 0.99)
         print(f"{args.logs} faulty logs ({args.scenario}, {args.faults:g} Hz bursts per "
               f"sensor), {args.thresholds} probabilities 1e-6..1e-2")  # fmt: skip
-        print(f"sweep: {sweep_s:.1f} s, {result.replays} estimators for "
+        print(f"sweep: {sweep_s:.2f} s, {result.replays} estimators for "
               f"{args.thresholds * args.logs} (probabilities x logs), stepping "
               f"{result.frames_stepped / result.frames:.2f}x the logs' frames; one replay of "
-              f"the same logs: {one_replay_s:.1f} s; "
+              f"the same logs: {one_replay_s:.2f} s; "
               f"ratio {sweep_s / one_replay_s:.2f}x")  # fmt: skip
         print(f"recommended {best.pfa:.3g}: {reason}")
         print(f"  on the tuning logs: detection {best.detection:.4f}, false alarms "

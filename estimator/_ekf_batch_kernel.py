@@ -2,10 +2,11 @@
 
 :func:`run_frames` does what :meth:`estimator.ekf.EkfOdometry.update` does for the
 common frames, frame after frame, with the same arithmetic: the standstill rules (zero
-frames, the twist's test, the forgotten phase, the held pose), :func:`frame_step` on
-moving frames, the step detector's sums and the health check (the Cholesky test every
-``pd_check_every_frames`` updates included); it writes each frame's row. It returns at
-the first frame it cannot finish (``EV_*``), for the Python path to do that one.
+frames, the twist's test, the forgotten phase, the held pose), a coasted frame's counts
+measured with the next frame's, :func:`frame_step` on moving frames (the parity gate's
+decisions included), the step detector's sums and the health check (the Cholesky test
+every ``pd_check_every_frames`` updates included); it writes each frame's row. It returns
+at the first frame it cannot finish (``EV_*``), for the Python path to do that one.
 """
 
 from __future__ import annotations
@@ -19,10 +20,18 @@ from trimouse.estimator._ekf_kernel_model import (
 )
 from trimouse.estimator._ekf_kernels import (
     ACCEPTED,
+    ALARM,
+    GATE_DISTANCE,
     GATE_PARITY,
+    KIND_ACCEPT,
+    KIND_ISOLATE,
     O_HEALTH,
+    O_KIND,
     O_NIS,
+    O_PENDING,
+    O_SENSOR,
     O_STAT,
+    alarm_step,
     frame_step,
 )
 from trimouse.estimator._jit import CACHE, njit
@@ -42,26 +51,27 @@ from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from trimouse.estimator.records import N_SENSORS
 
 EV_DONE = 0  # every frame done
-EV_PYTHON = 1  # a deferred frame's counts pending: the whole frame on the Python path
-EV_FALLBACK = 2  # frame_step returned FALLBACK: the process model done, Python finishes
-EV_CHUNK = 3  # accepted, the step detector sees a candidate step: Python tests it, finishes
+EV_FALLBACK = 1  # frame_step returned FALLBACK: the process model done, Python finishes
+EV_CHUNK = 2  # accepted, the step detector sees a candidate step: Python tests it, finishes
 
 # Layout of ``st`` (float64, the filter's per-frame bookkeeping, read and written)
 ST_ZERO_RUN, ST_STANDING, ST_HAVE_PREV, ST_UPDATES, ST_HEALTH_FAIL = 0, 1, 2, 3, 4
 ST_STEP_N, ST_STEP_BLOCKS, ST_CHUNK_T0, ST_T, ST_NIS, ST_PENDING = 5, 6, 7, 8, 9, 10
-N_ST = 11
+ST_MERGED = 11  # the frame last begun measures a coasted frame's counts with its own
+N_ST = 12
 # Layout of ``cf`` (float64, constants)
 CF_STANDSTILL_FRAMES, CF_STANDSTILL_COUNTS, CF_PD_EVERY, CF_STEP_BLOCK = 0, 1, 2, 3
 CF_CHUNK_S, CF_WATCH, CF_IDLE, CF_ACCEPT, CF_THR3, CF_MIN_RATE2, CF_STEP_MIN = 4, 5, 6, 7, 8, 9, 10
-N_CF = 11
+CF_ISOLATE, CF_COAST = 11, 12
+N_CF = 13
 
 
 @njit(cache=CACHE)
-def _write_row(j, t, x, p, stat, thr, dec, nis, ok, with_calib, rows):
+def _write_row(j, t, x, p, stat, thr, dec, sensor, nis, ok, with_calib, rows):
     """Row ``j`` of the output ``rows`` (the arrays of run_frames' ``o_*``, as a tuple):
     pose, twist and their covariances, the gate's numbers, the calibration if estimated."""
-    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib = rows[:10]
-    o_twist, o_twist_cov = rows[10:]
+    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_sensor, o_nis, o_health = rows[:9]
+    o_calib, o_has_calib, o_twist, o_twist_cov = rows[9:]
     pose_row(j, t, x, p, POSE, o_t, o_pose, o_cov)
     for a in range(N_TWIST):
         o_twist[j, a] = x[TWIST + a]
@@ -70,6 +80,7 @@ def _write_row(j, t, x, p, stat, thr, dec, nis, ok, with_calib, rows):
     o_stat[j] = stat
     o_thr[j] = thr
     o_dec[j] = dec
+    o_sensor[j] = sensor
     o_nis[j] = nis
     o_health[j] = ok
     if with_calib:
@@ -199,31 +210,42 @@ def _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on, g_b
 @njit(cache=CACHE)
 def run_frames(
     j0, n, t_start, t_end, counts, present, intervals,
-    x, p, st, cf, prev, reduce, zsum, szz, ring_szz, ring_blocks, ring_st, g_buf, ks_buf,
-    self_cal, rip_on, gate_kind,
+    x, p, st, cf, prev, pending, merged_z, reduce, zsum, szz, ring_szz, ring_blocks, ring_st,
+    g_buf, ks_buf, self_cal, rip_on, gate_kind,
     k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
     zhat_buf, r_buf, ratios_buf, out, default_intervals,
-    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib,
+    o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_sensor, o_nis, o_health, o_calib, o_has_calib,
     o_twist, o_twist_cov,
 ):  # fmt: skip
-    """Frames ``j0`` to ``n - 1``; returns (the frame it stopped at, EV_*)."""
-    rows = (o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_nis, o_health, o_calib, o_has_calib,
-            o_twist, o_twist_cov)  # fmt: skip
+    """Frames ``j0`` to ``n - 1``; returns (the frame it stopped at, EV_*). ``pending``: a
+    coasted frame's counts while ``st[ST_PENDING]``; ``merged_z``: a frame's counts with
+    them (what frame_step measured when ``st[ST_MERGED]``)."""
+    rows = (o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_sensor, o_nis, o_health, o_calib,
+            o_has_calib, o_twist, o_twist_cov)  # fmt: skip
     ring = (ring_szz, ring_blocks, ring_st)
-    parity = gate_kind == GATE_PARITY
+    gated = gate_kind == GATE_PARITY or gate_kind == GATE_DISTANCE  # rows with a statistic
     for j in range(j0, n):
-        if st[ST_PENDING] != 0.0:
-            return j, EV_PYTHON
         dt = t_end[j] - t_start[j]
-        z = counts[j]
         st[ST_T] = t_end[j]
-        if not has_motion(z):
-            if _standing(x, p, st, cf, dt, self_cal, rip_on, k0, psi0, signs, jp):
-                _write_row(j, t_end[j], x, p, 0.0, 0.0, cf[CF_IDLE], np.nan, True, False, rows)
-                continue
-        else:
+        merged = st[ST_PENDING] != 0.0
+        st[ST_MERGED] = 1.0 if merged else 0.0
+        z = counts[j]
+        if merged:  # a coasted frame's counts, measured with this frame's
+            for i in range(counts.shape[1]):
+                merged_z[i] = counts[j, i] + pending[i]
+            z = merged_z
+            st[ST_PENDING] = 0.0
             st[ST_ZERO_RUN] = 0.0
             st[ST_STANDING] = 0.0
+        else:
+            if not has_motion(z):
+                if _standing(x, p, st, cf, dt, self_cal, rip_on, k0, psi0, signs, jp):
+                    _write_row(j, t_end[j], x, p, 0.0, 0.0, cf[CF_IDLE], 0, np.nan, True, False,
+                               rows)  # fmt: skip
+                    continue
+            else:
+                st[ST_ZERO_RUN] = 0.0
+                st[ST_STANDING] = 0.0
         all_present = present[j, 0] and present[j, 1] and present[j, 2]
         iv = intervals[j]
         if np.isnan(iv[0]):
@@ -234,16 +256,33 @@ def run_frames(
             k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
             zhat_buf, r_buf, ratios_buf, out,
         )  # fmt: skip
+        if code == ALARM:
+            code = alarm_step(
+                x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
+                cfg, filtered, slow, change2, r_buf, prev, ratios_buf, out,
+            )  # fmt: skip
         if code != ACCEPTED:
             return j, EV_FALLBACK
         st[ST_HAVE_PREV] = 1.0
         st[ST_NIS] = out[O_NIS]
-        if cf[CF_WATCH] != 0.0 and all_present:
-            if _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on,
-                            g_buf, ks_buf):  # fmt: skip
-                return j, EV_CHUNK
+        sensor = 0.0
+        if out[O_KIND] == KIND_ACCEPT:
+            dec = cf[CF_ACCEPT]
+            if cf[CF_WATCH] != 0.0 and all_present:
+                if _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on,
+                                g_buf, ks_buf):  # fmt: skip
+                    return j, EV_CHUNK
+        else:
+            if out[O_KIND] == KIND_ISOLATE:
+                dec, sensor = cf[CF_ISOLATE], out[O_SENSOR]
+            else:
+                dec = cf[CF_COAST]
+            if out[O_PENDING] != 0.0:
+                for i in range(z.shape[0]):
+                    pending[i] = z[i]
+                st[ST_PENDING] = 1.0
         ok = _health(p, reduce, st, cf, out[O_HEALTH] != 0.0)
-        stat = out[O_STAT] if parity else 0.0
-        thr = cf[CF_THR3] if parity else 0.0
-        _write_row(j, t_end[j], x, p, stat, thr, cf[CF_ACCEPT], out[O_NIS], ok, self_cal, rows)
+        stat = out[O_STAT] if gated else 0.0
+        thr = cf[CF_THR3] if gated else 0.0
+        _write_row(j, t_end[j], x, p, stat, thr, dec, sensor, out[O_NIS], ok, self_cal, rows)
     return n, EV_DONE

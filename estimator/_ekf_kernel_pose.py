@@ -50,8 +50,11 @@ def _carry_rows(p, fp, ft, ds, fr):
 
 
 @njit(cache=CACHE)
-def _carry_columns(p, fp, ft, ds, fr):
-    """P[:, pose] likewise from the right (with the new rows), then P symmetrised."""
+def _carry_columns(p, fp, ft, ds, fr, symmetric_rest):
+    """P[:, pose] likewise from the right (with the new rows), then P symmetrised: only
+    its pose rows and columns when the rest is symmetric already (``symmetric_rest``:
+    the frame's update wrote every other entry as the mean of itself and its mirror, so
+    the full symmetrisation would give the same matrix)."""
     n = p.shape[0]
     col = np.empty((n, N_POSE))
     for i in range(n):
@@ -67,6 +70,13 @@ def _carry_columns(p, fp, ft, ds, fr):
     for i in range(n):
         for j in range(N_POSE):
             p[i, POSE + j] = col[i, j]
+    if symmetric_rest:
+        for i in range(POSE, POSE + N_POSE):
+            for j in range(n):  # a pair of two pose entries twice: the mean is kept then
+                v = 0.5 * (p[i, j] + p[j, i])
+                p[i, j] = v
+                p[j, i] = v
+        return
     for i in range(n):
         for j in range(i + 1, n):
             v = 0.5 * (p[i, j] + p[j, i])
@@ -75,8 +85,9 @@ def _carry_columns(p, fp, ft, ds, fr):
 
 
 @njit(cache=CACHE)
-def propagate_pose(x, p, dt, rip_on):
-    """Pose <- pose (+) exp(twist dt e^{-(g + h_mean)}), P <- F P F^T, symmetrised."""
+def propagate_pose(x, p, dt, rip_on, symmetric_rest):
+    """Pose <- pose (+) exp(twist dt e^{-(g + h_mean)}), P <- F P F^T, symmetrised
+    (``symmetric_rest``: see :func:`_carry_columns`)."""
     common = x[SCALE]
     if rip_on:
         common += ripple_mean(x)
@@ -96,7 +107,7 @@ def propagate_pose(x, p, dt, rip_on):
     nx = x[X] + c * dx - s * dy
     ny = x[Y] + s * dx + c * dy
     _carry_rows(p, fp, ft, ds, fr)
-    _carry_columns(p, fp, ft, ds, fr)
+    _carry_columns(p, fp, ft, ds, fr, symmetric_rest)
     x[X] = nx
     x[Y] = ny
     x[HEADING] = phi + th

@@ -1,20 +1,24 @@
-r"""numba kernel of the EKF's per-frame hot path (see :mod:`estimator.ekf`).
+r"""numba kernels of the EKF's per-frame hot path (see :mod:`estimator.ekf`).
 
 One call, :func:`frame_step`, does a whole moving frame on plain float64 arrays, in place:
 the process model (:mod:`estimator._ekf_kernel_predict`), the innovation and its
-covariance, the parity test's statistic and leave-one-out ratios, and, in the common case
-(all three sensors present, the parity test accepts, or no gate), the Joseph update with
-all six rows (:mod:`estimator._ekf_kernel_update`), the re-anchoring of the count
-residual, the pose propagation (:mod:`estimator._ekf_kernel_pose`) and the cheap health
-check. Anything else (isolation, coasting, an absent sensor, the distance gate, a non-PD
-innovation covariance) returns after the process model with :data:`FALLBACK`, and
-:class:`~estimator.ekf.EkfOdometry` finishes the frame on its numpy path with the gate
-object (the decisions stay in :mod:`estimator.gate`). The arithmetic is the numpy path's,
-operation for operation up to summation order (tested to 1e-9 against it and against
-filterpy).
+covariance, the parity test's statistic and leave-one-out ratios, and, when the parity
+test accepts (all three sensors present) or there is no gate, the Joseph update with all
+six rows (:mod:`estimator._ekf_kernel_update`), the re-anchoring of the count residual,
+the pose propagation (:mod:`estimator._ekf_kernel_pose`) and the cheap health check. When
+the parity test alarms it returns :data:`ALARM` after the process model, and
+:func:`alarm_step` finishes the frame: the isolation and the update without the faulty
+sensor, or the coast (:mod:`estimator._ekf_kernel_alarm`); a second call, so that the
+common frame's code is no larger for it. Anything else (an absent sensor, the distance
+gate, a covariance not positive definite) returns after the process model with
+:data:`FALLBACK`, and :class:`~estimator.ekf.EkfOdometry` finishes the frame on its numpy
+path with the gate object. The arithmetic is the numpy path's, operation for operation
+up to summation order (tested to 1e-9 against it and against filterpy).
 
 Why numba: a frame is ~40 small numpy calls on the state's covariance, each ~1-3 us of
-call overhead, against a budget of 50 us per frame (20,000 frames/s on one core).
+call overhead, against a budget of 50 us per frame (20,000 frames/s on one core); an alarm
+frame on the numpy path costs ~0.3 ms, which a faulty log or a gate sweep at a high
+false-alarm probability meets thousands of times.
 The compile (a few seconds) is cached on the first run on a machine; on a read-only
 system the cache goes to a temporary folder, or is skipped (see
 :func:`estimator.numba_cache_usable`).
@@ -25,6 +29,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from trimouse.estimator._ekf_kernel_alarm import (
+    NO_SENSOR,
+    distance_faulty_sensor,
+    faulty_sensor,
+    forget_axis,
+    isolation_cov_into,
+    leave_one_out_into,
+    update_without,
+)
 from trimouse.estimator._ekf_kernel_model import (
     calibration_into,
     count_rate_into,
@@ -43,11 +56,9 @@ from trimouse.estimator._ekf_kernel_predict import (
 from trimouse.estimator._ekf_kernel_update import (
     N_RELATIONS,
     gain_into,
-    innovation_into,
+    innovation_and_parity,
     joseph_update,
     leave_one_out_ratios_into,
-    parity_matrix_into,
-    parity_moments_into,
 )
 from trimouse.estimator._jit import CACHE, njit
 from trimouse.estimator._kernel_layout import (
@@ -58,35 +69,44 @@ from trimouse.estimator._kernel_layout import (
     TWIST,
 )
 from trimouse.estimator._linalg_kernels import cholesky_inverse_into, quadratic_form
+from trimouse.estimator.gate import RATIO_CAP
 from trimouse.estimator.records import N_SENSORS
 
-ACCEPTED = 0  # the frame is done: update, pose, health
+ACCEPTED = 0  # the frame is done (whatever the gate decided): update, pose, health
 FALLBACK = 1  # only the process model was applied: the caller finishes the frame
+ALARM = 2  # the process model applied, the parity test alarmed: alarm_step finishes it
 
-GATE_NONE, GATE_PARITY, GATE_OTHER = 0, 1, 2  # frame_step's gate_kind
+GATE_NONE, GATE_PARITY, GATE_OTHER, GATE_DISTANCE = 0, 1, 2, 3  # frame_step's gate_kind
 
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
 C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP = 0, 1, 2, 3, 4, 5
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
-C_CHANGE_MEMORY, C_LIN_TAU = 14, 15
-N_CFG = 16
-# Layout of ``out`` (float64 vector).
-O_STAT, O_NIS, O_HEALTH = 0, 1, 2
-N_OUT = 3
+C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_DIST_MM = 14, 15, 16, 17, 18, 19
+N_CFG = 20
+# Layout of ``out`` (float64 vector): the parity statistic, the NIS (NaN: no update), the
+# cheap health check, the gate's decision (KIND_*), the isolated sensor (1-based, 0 for
+# none), and 1 when a coast defers the frame's counts to the next frame.
+O_STAT, O_NIS, O_HEALTH, O_KIND, O_SENSOR, O_PENDING = 0, 1, 2, 3, 4, 5
+N_OUT = 6
+KIND_ACCEPT, KIND_ISOLATE, KIND_COAST = 0, 1, 2
 
-_CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
 _STEP_CAP = 4.0  # as EkfOdometry._watch_steps
 
 
 @njit(cache=CACHE)
-def _remember_ratios(filtered, slow, ratios, dt, self_cal, memory, step_window_s):
-    """The gate accepted: its memory of the leave-one-out ratios, and the step detector's."""
+def _remember_gate_ratios(filtered, ratios, memory):
+    """The gate tested three sensors: its memory of the leave-one-out ratios."""
     for j in range(N_RELATIONS):
-        filtered[j] = memory * filtered[j] + (1.0 - memory) * min(ratios[j], _CAP)
-    if self_cal:
-        lam = math.exp(-dt / max(step_window_s, dt))
-        for j in range(N_RELATIONS):
-            slow[j] = lam * slow[j] + (1.0 - lam) * min(ratios[j], _STEP_CAP)
+        filtered[j] = memory * filtered[j] + (1.0 - memory) * min(ratios[j], RATIO_CAP)
+
+
+@njit(cache=CACHE)
+def _remember_step_ratios(slow, ratios, dt, step_window_s):
+    """A frame with the parity relations updated the calibration: the step detector's
+    slow memory of the ratios (EkfOdometry._watch_steps)."""
+    lam = math.exp(-dt / max(step_window_s, dt))
+    for j in range(N_RELATIONS):
+        slow[j] = lam * slow[j] + (1.0 - lam) * min(ratios[j], _STEP_CAP)
 
 
 @njit(cache=CACHE)
@@ -99,17 +119,26 @@ def _track_twist_change(change2, x, prior_twist, dt, memory_s):
 
 @njit(cache=CACHE)
 def _healthy(x, p):
-    """The cheap health check: the state and covariance finite, P's diagonal non-negative."""
+    """The cheap health check: the state and covariance finite, P's diagonal non-negative
+    (a sum is finite when its terms are, short of overflow: four sums side by side)."""
     n = x.shape[0]
-    tot = 0.0
+    t0 = t1 = t2 = t3 = 0.0
     dmin = np.inf
     for i in range(n):
-        tot += x[i]
-        for j in range(n):
-            tot += p[i, j]
+        t0 += x[i]
+        j = 0
+        while j + 3 < n:
+            t0 += p[i, j]
+            t1 += p[i, j + 1]
+            t2 += p[i, j + 2]
+            t3 += p[i, j + 3]
+            j += 4
+        while j < n:
+            t1 += p[i, j]
+            j += 1
         if p[i, i] < dmin:
             dmin = p[i, i]
-    return math.isfinite(tot) and dmin >= 0.0
+    return math.isfinite(t0 + t1 + t2 + t3) and dmin >= 0.0
 
 
 @njit(cache=CACHE)
@@ -147,10 +176,12 @@ def frame_step(
     k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
     zhat_out, r_out, ratios_out, out,
 ):  # fmt: skip
-    """One frame; returns ACCEPTED or FALLBACK (module docstring).
+    """One frame; returns ACCEPTED, FALLBACK or ALARM (module docstring).
 
-    gate_kind: GATE_NONE, GATE_PARITY, or GATE_OTHER (always FALLBACK after the process
-    model). ``prev_rate`` (6,) is read (the previous frame's predicted count rate, when
+    gate_kind: GATE_NONE, GATE_PARITY, GATE_DISTANCE, or GATE_OTHER (always FALLBACK
+    after the process model). On ALARM the frame is left after the process model, for
+    :func:`alarm_step`.
+    ``prev_rate`` (6,) is read (the previous frame's predicted count rate, when
     ``have_prev``) and, on ACCEPTED, overwritten with this frame's. ``filtered`` (the
     gate's filtered ratios) and ``slow`` (the step detector's) are updated on ACCEPTED.
     """
@@ -162,38 +193,101 @@ def frame_step(
              jp, qcal, dist_c2, cfg, lin_twist, k, psi, hv, zhat_out, r_out)  # fmt: skip
     if gate_kind == GATE_OTHER or not all_present:
         return FALLBACK
-    y = np.empty(N_AXES)
-    sm = np.empty((N_AXES, N_AXES))
-    innovation_into(x, p, z, r_out, y, sm)
-    # the parity relations and their covariance: the parity test's accept branch
-    # (estimator.gate.ParityGate.test), and the gain of the states learnt from parity alone
-    b = np.zeros((N_RELATIONS, N_AXES))
-    parity_matrix_into(k, psi, signs, dirs, b)
-    rr = np.zeros(N_RELATIONS)
-    cc = np.zeros((N_RELATIONS, N_RELATIONS))
-    parity_moments_into(b, y, sm, rr, cc)
+    # the innovation, and the parity relations with their covariance: the gate's test, and
+    # the gain of the states learnt from parity alone
+    y, sm, b, rr, cc = innovation_and_parity(x, p, z, r_out, k, psi, signs, dirs)
     ci = np.empty((N_RELATIONS, N_RELATIONS))
     if not cholesky_inverse_into(cc, N_RELATIONS, ci):
         return FALLBACK
     if gate_kind == GATE_PARITY:
         out[O_STAT] = quadratic_form(rr, ci, N_RELATIONS)
         if not out[O_STAT] <= cfg[C_THR3]:
-            return FALLBACK
+            return ALARM
         leave_one_out_ratios_into(rr, cc, cfg[C_THR1], ratios_out)
+    elif gate_kind == GATE_DISTANCE:  # the thesis's rule: |B y| in mm, each pair
+        out[O_STAT] = max(abs(rr[0]), abs(rr[1]), abs(rr[2]))
+        for j in range(N_RELATIONS):
+            if abs(rr[j]) > cfg[C_DIST_MM]:
+                return ALARM
     si = np.empty((N_AXES, N_AXES))
     if not cholesky_inverse_into(sm, N_AXES, si):
         return FALLBACK
     if gate_kind == GATE_PARITY:
-        _remember_ratios(filtered, slow, ratios_out, dt, self_cal, cfg[C_MEMORY],
-                         cfg[C_STEP_WINDOW])  # fmt: skip
+        _remember_gate_ratios(filtered, ratios_out, cfg[C_MEMORY])
+        if self_cal:
+            _remember_step_ratios(slow, ratios_out, dt, cfg[C_STEP_WINDOW])
     out[O_NIS] = quadratic_form(y, si, N_AXES)
+    out[O_KIND] = KIND_ACCEPT
     kg = np.empty((x.shape[0], N_AXES))
     gain_into(p, si, b, ci, self_cal, rip_on, kg)
     joseph_update(x, p, kg, sm, y)
     for i in range(N_AXES):  # re-anchor the residual on the counts
         x[RESIDUAL + i] -= z[i]
     _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
-    propagate_pose(x, p, dt, rip_on)
+    propagate_pose(x, p, dt, rip_on, True)  # the Joseph update wrote P symmetric
+    count_rate_into(hv, x, prev_rate)
+    out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
+    return ACCEPTED
+
+
+@njit(cache=CACHE)
+def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
+               cfg, filtered, slow, change2, r, prev_rate, ratios_out, out):  # fmt: skip
+    """The frame frame_step left at ALARM (all three sensors present, the gate's test
+    failed; ``r`` its counts' variance): the isolation and the update without the faulty
+    sensor, or the coast (ParityGate.test or DistanceGate.test, GateUpdate._gate_update),
+    then the frame's end, the decision in ``out``. ``merged``: ``z`` holds a coasted
+    frame's counts too (a second coast drops them). Returns ACCEPTED, or FALLBACK (nothing
+    changed since the process model) when a covariance it needs is not positive definite.
+    Apart from frame_step, recomputing the innovation and the parity relations from the
+    state it left, so that the common frame's code stays as it is."""
+    prior_twist = x[TWIST : TWIST + N_TWIST].copy()  # the process model keeps the twist
+    k = np.empty((N_SENSORS, 2))
+    psi = np.empty(N_SENSORS)
+    calibration_into(x, k0, psi0, self_cal, rip_on, k, psi)
+    hv = np.empty((N_AXES, N_TWIST))
+    twist_matrix_into(k, psi, signs, jp, hv)
+    y, sm, b, rr, cc = innovation_and_parity(x, p, z, r, k, psi, signs, dirs)
+    parity = gate_kind == GATE_PARITY
+    if parity:
+        iso = np.empty((N_AXES, N_AXES))
+        limits = np.array([cfg[C_AMAX], cfg[C_AMAX], cfg[C_ALPHAMAX]])
+        isolation_cov_into(sm, hv, dt, limits, change2, cfg[C_ISO_FLOOR2], iso)
+        t = np.empty(N_SENSORS)
+        if not leave_one_out_into(y, iso, t):
+            return FALLBACK
+        leave_one_out_ratios_into(rr, cc, cfg[C_THR1], ratios_out)
+        j = faulty_sensor(t, ratios_out, filtered, cfg[C_THR4], cfg[C_MARGIN])
+    else:
+        j = distance_faulty_sensor(rr, cfg[C_DIST_MM])
+    nis = np.nan
+    if j != NO_SENSOR:
+        nis = update_without(x, p, y, sm, b, j, self_cal, rip_on)
+        if np.isnan(nis):
+            return FALLBACK
+    if parity:
+        _remember_gate_ratios(filtered, ratios_out, cfg[C_MEMORY])
+    out[O_NIS] = nis
+    out[O_SENSOR] = j + 1 if j != NO_SENSOR else 0.0
+    out[O_PENDING] = 0.0
+    if j != NO_SENSOR:
+        out[O_KIND] = KIND_ISOLATE
+        if self_cal and parity:
+            _remember_step_ratios(slow, ratios_out, dt, cfg[C_STEP_WINDOW])
+        for a in range(N_AXES):  # re-anchor the kept axes on the counts, forget the others
+            if a // 2 == j:
+                forget_axis(x, p, a)
+            else:
+                x[RESIDUAL + a] -= z[a]
+    else:
+        out[O_KIND] = KIND_COAST
+        if merged:  # a second coast: the deferred counts and these are both dropped
+            for a in range(N_AXES):
+                forget_axis(x, p, a)
+        else:  # the counts wait for the next frame's (the residual holds the prediction)
+            out[O_PENDING] = 1.0
+    _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
+    propagate_pose(x, p, dt, rip_on, out[O_KIND] != KIND_COAST)  # an update wrote P symmetric
     count_rate_into(hv, x, prev_rate)
     out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
     return ACCEPTED

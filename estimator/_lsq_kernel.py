@@ -19,6 +19,7 @@ from trimouse.estimator._jit import CACHE, njit
 from trimouse.estimator._kernel_layout import N_AXES, N_TWIST
 from trimouse.estimator._linalg_kernels import cholesky_inverse_into, quadratic_form
 from trimouse.estimator._se2_kernels import se2_step
+from trimouse.estimator.gate import RATIO_CAP
 from trimouse.estimator.noise import INTERPOLATED as _INTERPOLATED
 from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from trimouse.estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
@@ -26,7 +27,6 @@ from trimouse.estimator.records import N_SENSORS
 
 ACCEPTED, FALLBACK = 0, 1
 EV_DONE, EV_PYTHON = 0, 1
-_CAP = 4.0  # as estimator.gate: cap of a test ratio inside the filtered ratios
 _N_RELATIONS = N_SENSORS  # parity relations, one per sensor left out
 _N_POSE = 3  # the pose (x_mm, y_mm, phi_rad), the filter's whole state
 # Layout of ``nz`` (float64): the noise model's constants (estimator.noise.CountNoise)
@@ -157,7 +157,7 @@ def lsq_frame(
     if gated == 1:
         lam_g = nz[N_MEMORY]
         for j in range(_N_RELATIONS):
-            filtered[j] = lam_g * filtered[j] + (1.0 - lam_g) * min(ratios[j], _CAP)
+            filtered[j] = lam_g * filtered[j] + (1.0 - lam_g) * min(ratios[j], RATIO_CAP)
     st[S_STAT] = stat
     st[S_HAVE_MEAN] = 1.0
     for i in range(N_AXES):

@@ -230,6 +230,14 @@ class EstimatorConfig:
         "prior (lsq) the 1-relation parity test at this probability decides.",
         (1e-12, 0.5),
     )
+    distance_gate_mm: float = _setting(
+        0.5,
+        "mm",
+        "The thesis's distance rule (--gate distance, the thesis method's default gate): the "
+        "largest change of a distance between two sensors over one frame that passes. The "
+        "thesis chose 0.5 mm; per frame, so what it means depends on frame_period_s.",
+        (1e-6, 1e3),
+    )
     gate_memory_frames: float = _setting(
         4.0,
         "frames",

@@ -29,7 +29,8 @@ def make_estimator(
     if gate is None:
         gate = default_gate(method)
     if method is Method.THESIS:
-        return ThesisOdometry(params, gate=gate, start_time_s=start_time_s)
+        return ThesisOdometry(params, gate=gate, start_time_s=start_time_s,
+                              distance_tolerance_mm=params.estimator.distance_gate_mm)  # fmt: skip
     if method is Method.LSQ:
         return LeastSquaresOdometry(params, gate=gate, start_time_s=start_time_s)
     return EkfOdometry(

@@ -60,9 +60,8 @@ from trimouse.estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
 PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))
-_CAP = 4.0  # cap of a test ratio inside the filtered ratios
-_RECENT = 1.0  # a filtered ratio below this: the leave-one-out test passed recently
-THESIS_DISTANCE_MM = 0.5
+RATIO_CAP = 4.0  # cap of a test ratio inside the filtered ratios
+RECENT_RATIO = 1.0  # a filtered ratio below this: the leave-one-out test passed recently
 
 
 def pair_directions(positions_mm: np.ndarray) -> np.ndarray:
@@ -177,7 +176,7 @@ class ParityGate:
             ratios = r * r / (np.diag(c) * self.threshold1)
             previous = self.filtered
             lam = self.memory
-            self.filtered = lam * previous + (1.0 - lam) * np.minimum(ratios, _CAP)
+            self.filtered = lam * previous + (1.0 - lam) * np.minimum(ratios, RATIO_CAP)
             if stat <= self.threshold3:
                 return GateOutcome(Decision.ACCEPT, stat, self.threshold3, None, self._all, ratios)
             j = self.isolate(z, cov if isolation_cov is None else isolation_cov)
@@ -220,7 +219,7 @@ class ParityGate:
         leave-one-out parity relation passes, ties broken by the filtered ratios."""
         cand = np.flatnonzero(ratios <= 1.0)
         if cand.size > 1:
-            cand = cand[previous[cand] < _RECENT]
+            cand = cand[previous[cand] < RECENT_RATIO]
         return int(cand[0]) if cand.size == 1 else None
 
     def _coast(self, stat: float, thr: float, ratios: np.ndarray) -> GateOutcome:
@@ -243,10 +242,10 @@ class DistanceGate:
         self,
         positions_mm: np.ndarray,
         config: EstimatorConfig,
-        limit_mm: float = THESIS_DISTANCE_MM,
+        limit_mm: float | None = None,
     ) -> None:
         self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
-        self.limit_mm = limit_mm
+        self.limit_mm = config.distance_gate_mm if limit_mm is None else limit_mm
         self._all = np.ones(N_SENSORS, dtype=bool)
 
     matrix = ParityGate.matrix

@@ -19,10 +19,13 @@ from trimouse.estimator.method_types import Decision, FrameEstimator, GateRecord
 from trimouse.estimator.records import Frame, FrameBatch, PoseSample
 
 DECISIONS = tuple(Decision)
-# what an accepted row's record details (StepBatch.accept_detail)
+# what a moving row's record details (StepBatch.accept_detail)
 ACCEPT_NIS, ACCEPT_PLAIN = "nis", "plain"
 DECISION_CODE = {d: i for i, d in enumerate(DECISIONS)}
 NO_SENSOR = 0
+# the decisions of a moving frame: their rows' records detail the NIS (with accept_detail
+# ACCEPT_NIS), or, accepted, the distance gate's changes or nothing
+MEASURED = (Decision.ACCEPT, Decision.ISOLATE, Decision.COAST)
 
 
 @dataclass
@@ -50,7 +53,7 @@ class StepBatch:
     has_calibration: np.ndarray
     records: dict[int, GateRecord] = field(default_factory=dict)
     distance_change_mm: np.ndarray | None = None  # (N, 3): the distance gate's detail
-    accept_detail: str = ACCEPT_NIS  # an accepted row's detail: its NIS (the EKF's) or none
+    accept_detail: str = ACCEPT_NIS  # a moving row's detail: its NIS (the EKF's) or none
     twist: np.ndarray | None = None
     twist_cov: np.ndarray | None = None
 
@@ -108,7 +111,7 @@ class StepBatch:
         detail: dict = {}
         if decision is Decision.ACCEPT and self.distance_change_mm is not None:
             detail["distance_change_mm"] = self.distance_change_mm[j].tolist()
-        elif decision is Decision.ACCEPT and self.accept_detail == ACCEPT_NIS:
+        elif decision in MEASURED and self.accept_detail == ACCEPT_NIS:
             detail["nis"] = float(self.nis[j])
             if not self.health_ok[j]:
                 detail["health"] = "fail"

@@ -4,8 +4,9 @@ Sweeps the probabilities over the logs and prints, for each (summed over the log
 alarm rate per moving frame, isolations per sensor, coasting frames, and, where the logs
 are labelled, the detection rate on faulty frames, the isolation accuracy (the right
 sensor named), the false-alarm rate on fault-free frames, and, where the truth is known,
-the ATE and the mean end error; then the thesis's +-0.5 mm distance rule on the same logs,
-and the recommended probability with the rule that chose it.
+the ATE and the mean end error; then the thesis's distance rule on the same logs at each
+``--mm`` limit (the thesis chose 0.5 mm), and the recommended probability with the rule
+that chose it.
 
 Truth is known when ``--truth TRAJ.tum`` is given (one log) or a ``truth.tum`` stands
 beside each log; fault intervals come from a ``simulation.json`` beside the log (written
@@ -41,6 +42,8 @@ from trimouse.work_pool import SchedulerError, open_pool
 NAME = "tune-gate"
 HELP = "sweep the parity gate's false-alarm probability over labelled logs and score each"
 DEFAULT_PROBABILITIES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+DEFAULT_DISTANCES_MM = (0.25, 0.5, 1.0, 2.0)
+THESIS_LIMIT_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,6 +63,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="P,P,...",
         help=f"false-alarm probabilities per frame to try ({low:g}..{high:g})",
     )
+    low_mm, high_mm = setting_range("distance_gate_mm")
+    parser.add_argument(
+        "--mm",
+        type=options.numbers(low_mm, high_mm, "mm", most=8),
+        default=",".join(f"{mm:g}" for mm in DEFAULT_DISTANCES_MM),
+        metavar="MM,MM,...",
+        help="limits of the thesis's distance rule to score beside the parity gate, mm "
+             f"per frame (default {','.join(f'{mm:g}' for mm in DEFAULT_DISTANCES_MM)}; "
+             "the thesis chose 0.5)",
+    )  # fmt: skip
     parser.add_argument("--method", choices=["ekf", "lsq"], default="ekf")
     parser.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
     parser.add_argument("--plot", type=options.one_line_text(), metavar="PREFIX",
@@ -118,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with open_pool(args.jobs, args.scheduler) as pool:
             result = sweep(jobs, args.pfa, pool)
-            distance = distance_gate(jobs, pool)
+            distance = distance_gate(jobs, args.mm, pool)
     except SchedulerError as err:
         return _refuse(f"--scheduler: {err}")
     rows = result.rows
@@ -129,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"replays: {result.replays} estimators for {len(rows) * len(jobs)} (probabilities x "
           f"logs), each forked from another where their decisions part, the others exact "
           f"from one of them: {result.frames_stepped / max(result.frames, 1):.2f}x the "
-          f"frames of one replay; {len(jobs)} for the distance rule")  # fmt: skip
+          f"frames of one replay; {len(jobs) * len(distance)} for the distance rule")  # fmt: skip
     for p, where in sorted(result.disagreements.items()):
         first = ", ".join(f"{log} at moving frame {frame}" for log, frame in where)
         print(f"  {p:g}: re-run from where its decisions part from the shared replay's ({first})")
@@ -155,8 +168,8 @@ def _line(label: str, r: Score, labelled: bool, has_truth: bool, n_logs: int) ->
     return line + f" {r.replayed_logs:>4d}/{n_logs}"
 
 
-def _print_table(rows: list[Score], distance: Score, labelled: bool, has_truth: bool,
-                 n_logs: int) -> None:  # fmt: skip
+def _print_table(rows: list[Score], distance: list[tuple[float, Score]], labelled: bool,
+                 has_truth: bool, n_logs: int) -> None:  # fmt: skip
     header = f"{'pfa':>8} {'alarm rate':>10} {'isolated 1/2/3':>16} {'coast':>6}"
     if labelled:
         header += f" {'detected':>9} {'named':>7} {'false alarm':>11}"
@@ -165,7 +178,9 @@ def _print_table(rows: list[Score], distance: Score, labelled: bool, has_truth: 
     print(header + "  replayed")
     for r in rows:
         print(_line(f"{r.pfa:8.0e}", r, labelled, has_truth, n_logs))
-    print(_line("±0.5 mm", distance, labelled, has_truth, n_logs) + "  (the thesis's rule)")
+    for mm, r in distance:
+        note = ", its limit" if mm == THESIS_LIMIT_MM else ""
+        print(_line(f"±{mm:g} mm", r, labelled, has_truth, n_logs) + f"  (the thesis's rule{note})")
 
 
 def _write_csv(path: str, rows: list[Score], has_truth: bool) -> None:

@@ -9,6 +9,7 @@ truth given for a single log).
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -42,6 +43,7 @@ class ReplayJob:
     pfa: float
     truth: str | None
     guard_s: float = 0.0
+    distance_mm: float | None = None  # the distance rule's limit (None: the parameters')
 
 
 FrameLabels = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -108,8 +110,40 @@ class LabelledLog:
         return cls(job, params, read_frames(job.log, params),
                    fault_labels(Path(job.log), job.guard_s), truth)  # fmt: skip
 
+    @functools.cached_property
+    def at_frames(self) -> FrameTruth:
+        """The labels and the true position at the end of each of the log's frames, made
+        once: every setting's run of the log is scored against them."""
+        t = np.concatenate([b.t_end_s for b in self.frames]) if self.frames else np.zeros(0)
+        return frame_truth(self, t)
+
     def estimator(self, pfa: float, start_time_s: float) -> FrameEstimator:
         """A fresh estimator of the job's method and gate at false-alarm probability ``pfa``."""
         config = replace(self.params.estimator, gate_false_alarm_prob=pfa)
+        if self.job.distance_mm is not None:
+            config = replace(config, distance_gate_mm=self.job.distance_mm)
         return make_estimator(Method(self.job.method), replace(self.params, estimator=config),
                               gate=Gate(self.job.gate), start_time_s=start_time_s)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """At frame ends ``t_s``: the fault label of each frame (None: unlabelled) and the true
+    position (None: no truth), mm."""
+
+    t_s: np.ndarray
+    labels: np.ndarray | None
+    x_mm: np.ndarray | None
+    y_mm: np.ndarray | None
+
+
+def frame_truth(log: LabelledLog, t_s: np.ndarray) -> FrameTruth:
+    """:class:`FrameTruth` for frames ending at ``t_s`` of ``log``."""
+    labels = None
+    if log.labels is not None:
+        labels = log.labels(t_s - log.params.estimator.frame_period_s, t_s)
+    x = y = None
+    if log.truth is not None:
+        x = np.interp(t_s, log.truth[:, 0], log.truth[:, 1])
+        y = np.interp(t_s, log.truth[:, 0], log.truth[:, 2])
+    return FrameTruth(t_s, labels, x, y)

@@ -15,7 +15,7 @@ import numpy as np
 
 from trimouse.estimator.method_types import Decision
 from trimouse.estimator.step_batch import DECISION_CODE, StepBatch, run_batch
-from trimouse.gate_labels import AFTER_FAULT, CLEAN, LabelledLog, ReplayJob
+from trimouse.gate_labels import AFTER_FAULT, CLEAN, LabelledLog, ReplayJob, frame_truth
 
 COUNTS = ("moving", "alarms", "coast", "fault_frames", "detected", "named", "clean_frames",
           "false_alarms", "guard_frames")  # fmt: skip
@@ -114,8 +114,11 @@ def score(log: LabelledLog, pfa: float, pieces: Sequence[Rows]) -> Score:
     counts["alarms"] = int(alarm.sum())
     counts["coast"] = int((decision == DECISION_CODE[Decision.COAST]).sum())
     score.isolated = [int((isolate & (sensor == j)).sum()) for j in (1, 2, 3)]
-    if log.labels is not None:
-        bad = log.labels(t - log.params.estimator.frame_period_s, t)
+    known = log.at_frames
+    if not np.array_equal(known.t_s, t):  # rows of other frames than the log's own
+        known = frame_truth(log, t)
+    if known.labels is not None:
+        bad = known.labels
         clean, guard = moving & (bad == CLEAN), moving & (bad == AFTER_FAULT)
         fault = moving & (bad > 0)
         counts["clean_frames"] = int(clean.sum())
@@ -124,10 +127,8 @@ def score(log: LabelledLog, pfa: float, pieces: Sequence[Rows]) -> Score:
         counts["fault_frames"] = int(fault.sum())
         counts["detected"] = int((fault & alarm).sum())
         counts["named"] = int((fault & alarm & (sensor == bad)).sum())
-    if log.truth is not None:
-        truth = log.truth
-        err = np.hypot(x_mm - np.interp(t, truth[:, 0], truth[:, 1]),
-                       y_mm - np.interp(t, truth[:, 0], truth[:, 2]))  # fmt: skip
+    if known.x_mm is not None:
+        err = np.hypot(x_mm - known.x_mm, y_mm - known.y_mm)
         score.squared_error_mm2 = float(np.sum(err**2))
         score.poses = len(err)
         score.end_errors_mm = [float(err[-1])]

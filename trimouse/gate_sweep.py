@@ -12,9 +12,11 @@ leave the branch there: a copy of the branch's estimator as it stood just before
 frame (the chunk's start copy stepped through the frames before it) goes on at their
 probability, as a branch of their own, which may split in turn. Probabilities that agree
 on every frame stay in one branch and share its results exactly; a branch is never split
-again once it holds one probability. Only the pass/alarm test depends on the probability:
-what an alarm does (isolate a sensor or coast) depends on ``gate_isolation_prob``, not
-swept. A branch's rows are scored as a replay's (:mod:`trimouse.gate_scores`).
+again once it holds one probability, and then steps the rest of each of the log's batches
+in one call (a call costs ~50 us besides its frames). Only the pass/alarm test depends on
+the probability: what an alarm does (isolate a sensor or coast) depends on
+``gate_isolation_prob``, not swept. A branch's rows are scored as a replay's
+(:mod:`trimouse.gate_scores`).
 """
 
 from __future__ import annotations
@@ -59,17 +61,21 @@ def first_differences(rows: Rows, pfa: float, others: Sequence[float]
     stat, thr = rows.statistic, rows.threshold
     tested = rows.moving & np.isfinite(thr) & np.isfinite(stat)
     q3, q1 = _quantiles(pfa)
-    three = np.isclose(thr, q3, rtol=1e-12, atol=0.0)
-    one = np.isclose(thr, q1, rtol=1e-12, atol=0.0)
+    three = np.abs(thr - q3) <= 1e-12 * q3  # np.isclose(rtol=1e-12), at a tenth of its cost
+    one = np.abs(thr - q1) <= 1e-12 * q1
     if np.any(tested & ~three & ~one):
         raise ValueError("a threshold of no known test")
     alarm = stat > thr
     out: dict[int, list[float]] = {}
-    for p in others:
-        own3, own1 = _quantiles(p)
-        hits = np.flatnonzero(tested & (alarm != (stat > np.where(three, own3, own1))))
-        if hits.size:
-            out.setdefault(int(hits[0]), []).append(p)
+    if not others:
+        return out
+    own = np.array([_quantiles(p) for p in others])  # (members, 2): 3 and 1 dof
+    theirs = np.where(three, own[:, :1], own[:, 1:])  # (members, rows)
+    differ = tested & (alarm != (stat > theirs))
+    first = np.argmax(differ, axis=1)
+    for p, row, any_ in zip(others, first, differ.any(axis=1), strict=True):
+        if any_:
+            out.setdefault(int(row), []).append(p)
     return out
 
 
@@ -84,6 +90,7 @@ class Branch:
     pieces: list[Rows] = field(default_factory=list)
     moving: int = 0  # moving frames so far
     forked_at: int | None = None  # the moving frame where it left the branch it was in
+    through: int = 0  # the frame of the log's current batch it has stepped to
 
 
 @dataclass
@@ -115,12 +122,15 @@ class _LogSweeper:
         total = 0
         for batch in self.log.frames:
             total += len(batch)
+            for branch in self.branches:
+                branch.through = 0
             for start in range(0, len(batch), chunk_frames):
-                frames = frame_rows(batch, slice(start, start + chunk_frames))
+                end = min(start + chunk_frames, len(batch))
                 if root.estimator is None:
-                    root.estimator = self.log.estimator(root.pfa, float(frames.t_start_s[0]))
+                    root.estimator = self.log.estimator(root.pfa, float(batch.t_start_s[start]))
                 for branch in list(self.branches):
-                    self.advance(branch, frames)
+                    if branch.through < end:
+                        self.advance(branch, batch, start, end)
         scores: dict[float, Score] = {}
         for branch in self.branches:
             found = score(self.log, branch.pfa, branch.pieces)
@@ -129,10 +139,15 @@ class _LogSweeper:
         forks = {b.pfa: b.forked_at for b in self.branches if b.forked_at is not None}
         return LogSweep(scores, len(self.branches), forks, self.stepped, total)
 
-    def advance(self, branch: Branch, frames: FrameBatch) -> None:
-        """Step ``branch`` through ``frames``; the probabilities that part from it there
-        go on as branches of their own, forked where they part."""
+    def advance(self, branch: Branch, batch: FrameBatch, lo: int, hi: int) -> None:
+        """Step ``branch`` through frames ``lo`` to ``hi`` of ``batch``; the probabilities
+        that part from it there go on as branches of their own, forked where they part. A
+        branch of one probability, which never parts, steps the batch's rest at once."""
         assert branch.estimator is not None
+        if len(branch.members) == 1:
+            hi = len(batch)
+        frames = frame_rows(batch, slice(lo, hi))
+        branch.through = hi
         start = copy_estimator(branch.estimator) if len(branch.members) > 1 else None
         pieces, moving = list(branch.pieces), branch.moving
         rows = self.step(branch.estimator, frames)
@@ -154,7 +169,7 @@ class _LogSweeper:
             child.forked_at = child.moving
             branch.members = [p for p in branch.members if p not in members]
             self.branches.append(child)
-            self.advance(child, frame_rows(frames, slice(at, None)))
+            self.advance(child, batch, lo + at, hi)
 
 
 def sweep_log(job: ReplayJob, probabilities: Sequence[float],
@@ -201,11 +216,19 @@ def sweep(jobs: Sequence[ReplayJob], probabilities: Sequence[float], pool: Pool,
                  sum(f.frames for f in per_log))  # fmt: skip
 
 
-def distance_gate(jobs: Sequence[ReplayJob], pool: Pool, desc: str = "tune-gate") -> Score:
-    """The thesis's +-0.5 mm distance rule in place of the parity gate, summed over logs."""
-    results = pool.map(replay, [replace(job, gate=Gate.DISTANCE.value) for job in jobs],
-                       desc=f"{desc} (distance gate)", unit="log")  # fmt: skip
-    total = Score(math.nan)
-    for result in results:
-        total.add(result)
-    return total
+def distance_gate(jobs: Sequence[ReplayJob], limits_mm: Sequence[float], pool: Pool,
+                  desc: str = "tune-gate") -> list[tuple[float, Score]]:  # fmt: skip
+    """The thesis's distance rule in place of the parity gate at each of ``limits_mm``,
+    summed over the logs: one replay per log and limit (a handful of limits, for
+    comparison, where shared replays as the probabilities' would save little)."""
+    limits = [float(mm) for mm in limits_mm]
+    work = [replace(job, gate=Gate.DISTANCE.value, distance_mm=mm)
+            for mm in limits for job in jobs]  # fmt: skip
+    results = pool.map(replay, work, desc=f"{desc} (distance rule)", unit="log")
+    out = []
+    for k, mm in enumerate(limits):
+        total = Score(math.nan)
+        for result in results[k * len(jobs) : (k + 1) * len(jobs)]:
+            total.add(result)
+        out.append((mm, total))
+    return out

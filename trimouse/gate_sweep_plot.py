@@ -19,10 +19,11 @@ def plot_files(prefix: str | Path) -> list[Path]:
     return [path for kind in KINDS for path in figure_paths(f"{prefix}_{kind}.png")]
 
 
-def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None,
-               recommended: Score) -> None:  # fmt: skip
+def plot_sweep(prefix: str | Path, rows: Sequence[Score],
+               distance: Sequence[tuple[float, Score]], recommended: Score) -> None:  # fmt: skip
     """The ROC curve (detection against false-alarm rate, one point per probability) and
-    the ATE and end error against the probability, the distance rule beside both."""
+    the ATE and end error against the probability, the distance rule (a point per limit,
+    mm) beside both."""
     plt = pyplot()
     fa = [r.false_alarm for r in rows]
     smallest = min((f for f in fa if f > 0), default=1e-6)
@@ -34,9 +35,13 @@ def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None
                         textcoords="offset points", xytext=(4, -8))  # fmt: skip
         ax.plot([recommended.false_alarm], [100 * recommended.detection], "*", ms=14,
                 label=f"recommended ({recommended.pfa:g})")  # fmt: skip
-        if distance is not None and not math.isnan(distance.detection):
-            ax.plot([distance.false_alarm], [100 * distance.detection], "s",
-                    label="thesis ±0.5 mm rule")  # fmt: skip
+        scored = [(mm, r) for mm, r in distance if not math.isnan(r.detection)]
+        if scored:
+            ax.plot([r.false_alarm for _, r in scored], [100 * r.detection for _, r in scored],
+                    "s--", lw=1, label="thesis's distance rule (labels: mm)")  # fmt: skip
+            for mm, r in scored:
+                ax.annotate(f"±{mm:g}", (r.false_alarm, 100 * r.detection), fontsize=7,
+                            textcoords="offset points", xytext=(4, 4))  # fmt: skip
         # symlog: a setting with no false alarm at all still has a place on the axis
         ax.set_xscale("symlog", linthresh=smallest)
         label_axes(ax, "false-alarm rate (alarms per fault-free moving frame)",
@@ -52,8 +57,10 @@ def plot_sweep(prefix: str | Path, rows: Sequence[Score], distance: Score | None
         p = [r.pfa for r in rows]
         ax.plot(p, [r.ate_mm for r in rows], "o-", lw=1, label="ATE (RMS)")
         ax.plot(p, [r.end_error_mm for r in rows], "s-", lw=1, label="end error (mean)")
-        if distance is not None and not math.isnan(distance.ate_mm):
-            ax.axhline(distance.ate_mm, ls="--", color="C2", label="ATE, thesis ±0.5 mm rule")
+        for k, (mm, r) in enumerate(distance):
+            if not math.isnan(r.ate_mm):
+                ax.axhline(r.ate_mm, ls="--", lw=1, color=f"C{2 + k}",
+                           label=f"ATE, thesis's rule at ±{mm:g} mm")  # fmt: skip
         ax.axvline(recommended.pfa, ls=":", color="k", label="recommended")
         ax.set_xscale("log")
         label_axes(ax, "false-alarm probability per frame (1)", "position error (mm)",

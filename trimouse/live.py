@@ -137,26 +137,14 @@ class LivePipeline:
         self._warm = False
 
     def warm_up(self) -> None:
-        """Build an estimator and run it on one frame, once: its first import (scipy) takes
-        seconds on a small computer (measured on the QEMU rig: ~25 s), and numba loads (or
-        compiles) its kernels on their first call (on the rig, the first 4 s of motion
-        queued behind it). Call it before the mice are opened, so that no report waits for
-        it; :meth:`run` does it otherwise."""
+        """Build an estimator and run it through :func:`warm_up_estimator`, once: its first
+        import (scipy) takes seconds on a small computer (measured on the QEMU rig: ~25 s),
+        and numba loads (or compiles) its kernels on their first call (on the rig, the
+        first 4 s of motion queued behind it). Call it before the mice are opened, so that
+        no report waits for it; :meth:`run` does it otherwise."""
         if self._warm:
             return
-        period = self.params.estimator.frame_period_s
-        estimator = make_estimator(
-            self.method, self.params, gate=self.gate, self_calibration=self.self_calibration
-        )
-        # a frame at rest, then a second of a straight run: long enough for every kernel a
-        # drive calls (the step detector's closes its first chunk after half a second)
-        present = np.ones(N_SENSORS, bool)
-        estimator.update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), present))
-        counts = predicted_counts(
-            Geometry.from_params(self.params), np.array([200.0, 0.0, 0.0]), period
-        ).reshape(N_SENSORS, 2)
-        for k in range(1, int(round(1.0 / period)) + 2):
-            estimator.update(Frame(k * period, (k + 1) * period, counts, present))
+        warm_up_estimator(self.params, self.method, self.gate, self.self_calibration)
         self._warm = True
 
     def stop(self) -> None:
@@ -308,3 +296,24 @@ class LivePipeline:
             f"isolated {'/'.join(map(str, s.isolations))} coast {s.coasts} "
             f"cpu {100 * cpu_fraction:4.1f}% | {where}"
         )
+
+
+def warm_up_estimator(params: RobotParams, method: Method, gate: Gate | None,
+                      self_calibration: bool = True) -> None:  # fmt: skip
+    """Every kernel a drive calls, loaded or compiled: an estimator of ``method`` through a
+    frame at rest, a second of a straight run (the step detector closes its first chunk
+    after half a second) and a spurious reading of sensor 1 (the gate's alarm path, a
+    kernel of its own). The estimator is dropped."""
+    period = params.estimator.frame_period_s
+    estimator = make_estimator(method, params, gate=gate, self_calibration=self_calibration)
+    present = np.ones(N_SENSORS, bool)
+    estimator.update(Frame(0.0, period, np.zeros((N_SENSORS, 2)), present))
+    counts = predicted_counts(
+        Geometry.from_params(params), np.array([200.0, 0.0, 0.0]), period
+    ).reshape(N_SENSORS, 2)
+    steps = int(round(1.0 / period)) + 2
+    for k in range(1, steps):
+        estimator.update(Frame(k * period, (k + 1) * period, counts, present))
+    bad = counts.copy()
+    bad[0] += (400.0, -400.0)
+    estimator.update(Frame(steps * period, (steps + 1) * period, bad, present))

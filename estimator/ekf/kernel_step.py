@@ -1,9 +1,10 @@
 """The EKF's moving frame in one compiled call.
 
 ``backend="numba"`` (the default ``"auto"`` when numba is importable) runs a moving frame
-in one compiled kernel (:mod:`estimator._ekf_kernels`: process, parity statistic, Joseph
-update, pose, health) and hands the rare frames (isolation, coast, an absent sensor, the
-distance gate) to the numpy path (:mod:`estimator.ekf.numpy_step`) after the process model.
+in one compiled kernel (:mod:`estimator._ekf_kernels`: process, the parity gate with its
+isolation and coasting, Joseph update, pose, health) and hands the rare frames (an absent
+sensor, the distance gate, a covariance not positive definite) to the numpy path
+(:mod:`estimator.ekf.numpy_step`) after the process model.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf.model import MeasurementModel
-from trimouse.estimator.ekf.motion_prior import CHANGE_MEMORY_S
+from trimouse.estimator.ekf.motion_prior import CHANGE_MEMORY_S, ISOLATION_FLOOR
 from trimouse.estimator.gate import DistanceGate, ParityGate
 from trimouse.estimator.method_types import Decision, GateRecord, StepResult
 from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
@@ -24,6 +25,12 @@ except ImportError:  # pragma: no cover - numba missing
     _kern = None
 
 HAVE_NUMBA = _kern is not None
+# the kernel's decisions (out[O_KIND]) and the counts each one updates with
+KERNEL_DECISION = (Decision.ACCEPT, Decision.ISOLATE, Decision.COAST)
+KERNEL_NIS_DOF = (2 * N_SENSORS, 2 * N_SENSORS - 2, 0)
+# the gates the kernel decides for: their records are written, and the step detector
+# watches the frames they accept
+GATES_WATCHED = (1, 3) if _kern is None else (_kern.GATE_PARITY, _kern.GATE_DISTANCE)
 
 
 class KernelStep:
@@ -50,17 +57,26 @@ class KernelStep:
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         c[kn.C_CHANGE_MEMORY] = CHANGE_MEMORY_S
         c[kn.C_LIN_TAU] = cfg.calib_linearisation_s
-        # the kernel runs the parity gate's accept branch only; its other decisions, and
-        # every other gate, stay with the gate object (kind 2: kernel for the process only)
-        if self._gate is None:
-            self._gate_kind = 0
-        elif type(self._gate) is ParityGate:
-            self._gate_kind = 1
-            c[kn.C_THR3] = self._gate.threshold3
-            c[kn.C_THR1] = self._gate.threshold1
-            c[kn.C_MEMORY] = self._gate.memory
+        c[kn.C_ISO_FLOOR2] = ISOLATION_FLOOR**2
+        # the kernel runs the parity gate and the distance rule with all three sensors
+        # present; their two-sensor tests, and any other gate, stay with the gate object
+        # (kind 2: the kernel for the process only). C_THR3 holds the threshold the gate
+        # reports (the distance rule's in mm).
+        gate = self._gate
+        if gate is None:
+            self._gate_kind = kn.GATE_NONE
+        elif type(gate) is ParityGate:
+            self._gate_kind = kn.GATE_PARITY
+            c[kn.C_THR3] = gate.threshold3
+            c[kn.C_THR1] = gate.threshold1
+            c[kn.C_THR4] = gate.threshold4
+            c[kn.C_MARGIN] = gate.margin
+            c[kn.C_MEMORY] = gate.memory
+        elif type(gate) is DistanceGate:
+            self._gate_kind = kn.GATE_DISTANCE
+            c[kn.C_THR3] = c[kn.C_DIST_MM] = gate.limit_mm
         else:
-            self._gate_kind = 2
+            self._gate_kind = kn.GATE_OTHER
         self._kcfg = c
         m = self._model
         self._k_args = (
@@ -121,23 +137,35 @@ class KernelStep:
             self._ratios_buf,
             out,
         )
+        if code == _kern.ALARM:
+            k0, psi0, signs, jp, _, _, dirs, c = self._k_args
+            code = _kern.alarm_step(
+                self.x, self.P, z, dt, self._merged, cal, self.ripple, gk, k0, psi0, signs,
+                jp, dirs, c, filtered, self._slow_ratios, self._twist_change2, self._r_buf, prev,
+                self._ratios_buf, out,
+            )  # fmt: skip
         if code != _kern.ACCEPTED:
             return self._step(frame, z, dt, predicted=True)
         self._prev_zhat_rate = prev
         steps = self.calibration_steps
-        if cal and gk == 1 and all_present:
-            self._watch_steps_tail(z, dt)
+        kind = out[_kern.O_KIND]
+        if kind == _kern.KIND_ACCEPT:
+            if cal and gk in GATES_WATCHED and all_present:
+                self._watch_steps_tail(z, dt)
+        elif out[_kern.O_PENDING]:
+            self._pending_z = z.copy()
         return self._accepted_result(frame, steps)
 
     def _accepted_result(self, frame: Frame, steps_before: int) -> StepResult:
-        """The end of a frame the kernel accepted: health, the pose and the gate record
+        """The end of a frame the kernel finished: health, the pose and the gate record
         (``steps_before``: the calibration steps before the frame's step detector)."""
         out = self._out_buf
         gk = self._gate_kind
         gate = self._gate
         cal = self.self_calibration
+        kind = int(out[_kern.O_KIND])
         self.last_nis = float(out[_kern.O_NIS])
-        self.last_nis_dof = 2 * N_SENSORS
+        self.last_nis_dof = KERNEL_NIS_DOF[kind]
         if self.calibration_steps != steps_before:
             health_ok = self._health()  # a step changed P: the full check
         else:
@@ -148,17 +176,17 @@ class KernelStep:
             frame.t_end_s, float(xx[0]), float(xx[1]), float(xx[2]), self.P[:3, :3].copy()
         )
         rec = None
-        if gk == 1:
+        if gk in GATES_WATCHED:
             detail: dict = {"nis": self.last_nis}
             if not health_ok:
                 detail["health"] = "fail"
             rec = GateRecord(
                 frame.t_end_s,
-                gate.name,
-                float(out[_kern.O_STAT]),  # type: ignore[union-attr]
+                gate.name,  # type: ignore[union-attr]
+                float(out[_kern.O_STAT]),
                 self._kcfg[_kern.C_THR3],
-                Decision.ACCEPT,
-                None,
+                KERNEL_DECISION[kind],
+                int(out[_kern.O_SENSOR]) if kind == _kern.KIND_ISOLATE else None,
                 detail,
             )
         calib = xx[S.calib].copy() if cal else None

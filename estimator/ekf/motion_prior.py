@@ -18,7 +18,7 @@ from trimouse.estimator.state import S
 
 _N_CALIB = S.dim_calib
 CHANGE_MEMORY_S = 0.25  # time constant of the twist's recent change, for isolation
-_ISOLATION_FLOOR = 0.1  # the isolation's twist prior: at least this share of the limits
+ISOLATION_FLOOR = 0.1  # the isolation's twist prior: at least this share of the limits
 
 
 class MotionPrior:
@@ -83,7 +83,7 @@ class MotionPrior:
         a limit-wide prior lets a faulty sensor's reading pass for a manoeuvre. Only the
         isolation is scored with it; the estimate keeps the limits."""
         lim = (self._twist_limits * dt) ** 2
-        narrow = np.clip(4.0 * self._twist_change2, _ISOLATION_FLOOR**2 * lim, lim)
+        narrow = np.clip(4.0 * self._twist_change2, ISOLATION_FLOOR**2 * lim, lim)
         g = hv * dt
         return s - (g * (lim - narrow)) @ g.T
 

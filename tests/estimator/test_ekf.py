@@ -16,7 +16,7 @@ from trimouse.estimator.ekf.model import MeasurementModel
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry, calibration_jacobian, predicted_counts
 from trimouse.estimator.method_types import Decision, Gate, GateRecord, Method
-from trimouse.estimator.records import Frame, PoseSample
+from trimouse.estimator.records import Frame, FrameBatch, PoseSample
 from trimouse.estimator.state import S
 
 
@@ -257,6 +257,65 @@ def test_numba_kernel_matches_numpy_path(self_cal: bool, gate: Gate) -> None:
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-9 * scale)
     assert fast.updates == ref.updates and fast.health_failures == ref.health_failures == 0
     assert fast.last_nis == pytest.approx(ref.last_nis, rel=1e-9)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_the_batch_path_decides_alarms_compiled_as_the_numpy_path_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # GIVEN a drive with a faulty reading of sensor 3 (isolation), two mice's counts of a
+    # frame landing in the next (a coast, then the two frames measured together), a
+    # garbage frame (a coast, then a second coast that drops both) and sensor 2 absent
+    # for ten frames
+    p = robot()
+    dt = p.estimator.frame_period_s
+    run = make_run(p, np.tile([120.0, 40.0, 0.6], (1000, 1)), dt, rng=np.random.default_rng(8))
+    frames = _with_fault_and_absent_sensor(run.frames)
+    late = frames[300].counts.copy()
+    frames[300] = Frame(frames[300].t_start_s, frames[300].t_end_s, late * [[0, 0], [0, 0], [1, 1]],
+                        frames[300].present)  # fmt: skip
+    nxt = frames[301]
+    frames[301] = Frame(nxt.t_start_s, nxt.t_end_s, nxt.counts + late * [[1, 1], [1, 1], [0, 0]],
+                        nxt.present)  # fmt: skip
+    bad = frames[450]
+    garbage = np.array([[40.0, -25.0], [-30.0, 35.0], [20.0, 30.0]])
+    frames[450] = Frame(bad.t_start_s, bad.t_end_s, bad.counts + garbage, bad.present)
+    ref = EkfOdometry(p, backend="numpy")
+    want = [ref.update(f) for f in frames]
+    # WHEN the same frames go through the compiled batch path, the numpy step counted
+    numpy_frames = []
+    original = EkfOdometry._step
+
+    def counted(self, frame, *args, **kwargs):
+        numpy_frames.append(frame.t_end_s)
+        return original(self, frame, *args, **kwargs)
+
+    monkeypatch.setattr(EkfOdometry, "_step", counted)
+    fast = EkfOdometry(p, backend="numba")
+    got = fast.update_batch(FrameBatch.from_frames(frames))
+    # THEN every decision is the numpy path's: the isolation naming sensor 3, the coast and
+    # the merged frame accepted, the garbage frame's two coasts ...
+    decisions = [w.gate.decision for w in want]
+    assert decisions[600] is Decision.ISOLATE and want[600].gate.sensor == 3
+    assert decisions[300:302] == [Decision.COAST, Decision.ACCEPT]
+    assert decisions[450:452] == [Decision.COAST, Decision.COAST]
+    for j, w in enumerate(want):
+        rec = got.record(j)
+        assert (rec.decision, rec.sensor) == (w.gate.decision, w.gate.sensor), j
+        assert rec.statistic == pytest.approx(w.gate.statistic, rel=1e-9, abs=1e-12)
+        assert set(rec.detail) == set(w.gate.detail)
+        nis = w.gate.detail.get("nis")
+        if nis is not None and math.isfinite(nis):
+            assert rec.detail["nis"] == pytest.approx(nis, rel=1e-9)
+    # ... the poses, state and covariance to 1e-9 ...
+    poses = np.array([[w.pose.x_mm, w.pose.y_mm, w.pose.phi_rad] for w in want])
+    np.testing.assert_allclose(got.pose, poses, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.x, ref.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-9 * np.abs(ref.P).max())
+    assert fast.updates == ref.updates and fast.last_nis_dof == ref.last_nis_dof
+    # ... and only the frames with a sensor absent took the numpy path
+    absent = {f.t_end_s for f in frames if not np.all(f.present)}
+    assert numpy_frames and set(numpy_frames) == absent
 
 
 def test_without_numba_the_numpy_path_runs(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -7,6 +7,7 @@ here is the thesis's own approximation, not the data's.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -439,3 +440,28 @@ def test_gate_record_serialises():
     row = rec.to_json_dict()
     assert row["gate"] == "distance" and row["decision"] == "accept"
     assert len(row["distance_change_mm"]) == 3
+
+
+@pytest.mark.parametrize("method", [Method.THESIS, Method.EKF])
+def test_the_distance_rule_tests_at_the_parameters_limit(method: Method) -> None:
+    # GIVEN a robot, and a frame whose sensor 1 reads 1 mm more than the motion along the
+    # bisector of its two distances (both change by about 0.9 mm)
+    params = centroid_params(np.random.default_rng(5))
+    g = Geometry.from_params(params)
+    p = g.positions_mm
+    edges = [(p[0] - p[j]) / np.linalg.norm(p[0] - p[j]) for j in (1, 2)]
+    err_body = (edges[0] + edges[1]) / np.linalg.norm(edges[0] + edges[1])
+    c, s = math.cos(g.orientations_rad[0]), math.sin(g.orientations_rad[0])
+    err_sensor = np.array([c * err_body[0] + s * err_body[1], -s * err_body[0] + c * err_body[1]])
+    bad = counts_for(params, (200.0, 50.0, 0.5))
+    bad[0] += err_sensor * g.counts_per_mm[0] * np.array([1.0, g.y_signs[0]])
+    decisions = {}
+    for limit in (0.5, 2.0):
+        given = replace(params, estimator=replace(params.estimator, distance_gate_mm=limit))
+        rec = make_estimator(method, given, gate=Gate.DISTANCE).update(frame(bad)).gate
+        # THEN the rule reports the parameters' limit as its threshold ...
+        assert rec.gate == "distance" and rec.threshold == limit
+        assert 0.5 < rec.statistic < 2.0, rec
+        decisions[limit] = rec.decision
+    # ... and the frame fails it at 0.5 mm (sensor 1 named), passes it at 2 mm
+    assert decisions == {0.5: Decision.ISOLATE, 2.0: Decision.ACCEPT}

@@ -60,6 +60,8 @@ class Source(SourceBase):
         return iter(reports)
 method = Method(method)
 print(sum(1 for _ in stream_steps(Source(), params, method, default_gate(method))))
+from trimouse.live import warm_up_estimator
+warm_up_estimator(params, method, default_gate(method))  # what `live` warms: the alarm path
 """
 
 

@@ -166,3 +166,23 @@ def test_live_command_on_the_simulated_robot_stops_cleanly_on_sigterm(tmp_path):
     assert proc.returncode == 0, stderr
     assert "Traceback" not in stderr
     assert len(read_tum(out)) > 10  # the trajectory up to the stop was written whole
+
+
+@pytest.mark.parametrize("gate", ["parity", "distance"])
+def test_the_warm_up_reaches_the_gate_s_alarm_path(gate: str) -> None:
+    # GIVEN a fresh process (its own compiled kernels, none loaded yet) WHEN the live
+    # pipeline's warm-up runs THEN the gate's alarm kernel is loaded too: a drive's first
+    # fault would otherwise wait for its compilation (seconds) while the mice queue
+    script = (
+        "from trimouse.estimator import _ekf_kernels as k\n"
+        "from trimouse.estimator.method_types import Gate, Method\n"
+        "from trimouse.estimator.params import nominal\n"
+        "from trimouse.live import warm_up_estimator\n"
+        "assert not k.alarm_step.signatures\n"
+        f"warm_up_estimator(nominal(60.0, 400.0), Method.EKF, Gate({gate!r}))\n"
+        "print(len(k.alarm_step.signatures))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout.split()[-1]) >= 1

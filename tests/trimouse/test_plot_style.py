@@ -80,6 +80,6 @@ def test_the_other_figures_are_written_as_png_and_svg_with_units(tmp_path: Path)
         row.counts.update(fault_frames=100, detected=detected, clean_frames=1000,
                           false_alarms=int(pfa * 1000))  # fmt: skip
         rows.append(row)
-    plot_sweep(tmp_path / "gate", rows, None, rows[0])
+    plot_sweep(tmp_path / "gate", rows, [], rows[0])
     assert_figure(tmp_path / "gate_roc.png", ["detection rate (% of faulty frames)"])
     assert_figure(tmp_path / "gate_error.png", ["position error (mm)"])

@@ -56,7 +56,7 @@ def test_sweep_scores_the_labelled_frames_and_recommends_by_its_stated_rule(
     faulty, clean = drives
     logs = (faulty / "reports.csv", clean / "reports.csv")
     stdout, rows = _tune(*logs, "--params", faulty / "params.toml", "--pfa", "1e-6,1e-2",
-                         tmp_path / "t.csv")  # fmt: skip
+                         "--mm", "0.1,0.5,5", tmp_path / "t.csv")  # fmt: skip
     parity = rows
     assert [float(r["pfa"]) for r in rows] == [1e-6, 1e-2]
     # the faulty frames are those the simulation.json's intervals cover, whatever the gate
@@ -71,11 +71,18 @@ def test_sweep_scores_the_labelled_frames_and_recommends_by_its_stated_rule(
         assert float(row["ate_mm"]) > 0.0  # truth.tum beside each log
     # a lower threshold alarms at least as often on the fault-free frames
     assert int(parity[1]["false_alarms"]) >= int(parity[0]["false_alarms"])
-    (thesis,) = [x for x in stdout.splitlines() if x.lstrip().startswith("±0.5 mm")]
-    assert thesis.endswith("(the thesis's rule)")
+    # the thesis's distance rule at each --mm limit: its own limit named, and a wider limit
+    # alarming less (each row its own replays at that limit)
+    rules = {x.split()[0]: x for x in stdout.splitlines() if x.lstrip().startswith("±")}
+    assert list(rules) == ["±0.1", "±0.5", "±5"], stdout
+    assert rules["±0.5"].endswith("(the thesis's rule, its limit)")
+    assert rules["±5"].endswith("(the thesis's rule)")
     # its alarm rate, isolations, coast, detection, named, false alarms, ATE, end, replays
-    values = thesis.split("(")[0].split()[2:]
-    assert len(values) == 9 and 0.0 <= float(values[3]) <= 1.0 and float(values[6]) > 0.0
+    values = {mm: x.split("(")[0].split()[2:] for mm, x in rules.items()}
+    thesis = values["±0.5"]
+    assert len(thesis) == 9 and 0.0 <= float(thesis[3]) <= 1.0 and float(thesis[6]) > 0.0
+    assert float(values["±0.1"][0]) > float(values["±0.5"][0]) > float(values["±5"][0])
+    assert "6 for the distance rule" in stdout  # 2 logs x 3 limits
     # the recommendation follows the rule it prints
     (line,) = [x for x in stdout.splitlines() if x.startswith("recommended: ")]
     chosen = float(line.split("=")[1].split(":")[0])
@@ -116,7 +123,8 @@ def test_plot_writes_the_roc_and_error_curves_as_png_and_svg_with_units(
     assert result.returncode == 0, result.stderr
     for kind, labels in (
         ("roc", ["false-alarm rate (alarms per fault-free moving frame)",
-                 "detection rate (% of faulty frames)", "thesis ±0.5 mm rule"]),
+                 "detection rate (% of faulty frames)", "thesis's distance rule (labels: mm)",
+                 "±0.5"]),
         ("error", ["false-alarm probability per frame", "position error (mm)"]),
     ):  # fmt: skip
         assert Path(f"{prefix}_{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
