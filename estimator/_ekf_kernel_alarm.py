@@ -9,7 +9,7 @@ summation order."""
 from __future__ import annotations
 
 import numpy as np
-from trimouse.estimator._ekf_kernel_update import joseph_rows
+from trimouse.estimator._ekf_kernel_update import joseph_update
 from trimouse.estimator._jit import CACHE, njit
 from trimouse.estimator._kernel_layout import N_AXES, N_TWIST, RESIDUAL, is_calib, is_ripple
 from trimouse.estimator._linalg_kernels import cholesky_inverse_into, quadratic_form
@@ -28,14 +28,14 @@ def kept_axis(j, a):
 
 
 @njit(cache=CACHE)
-def isolation_cov_into(sm, hv, dt, limits, change2, floor2, iso):
+def isolation_cov_into(sm, hv, dt, limits, change2, gain, floor2, iso):
     """S with the twist's prior narrowed to what the twist has been doing
     (MotionPrior._isolation_cov): S - G diag(lim - narrow) G^T, G = H_v T,
-    narrow = clip(4 x recent change, floor2 x lim, lim)."""
+    narrow = clip(gain x recent change, floor2 x lim, lim)."""
     d = np.empty(N_TWIST)
     for a in range(N_TWIST):
         lim = (limits[a] * dt) ** 2
-        d[a] = lim - min(max(4.0 * change2[a], floor2 * lim), lim)
+        d[a] = lim - min(max(gain * change2[a], floor2 * lim), lim)
     for i in range(N_AXES):
         for l in range(N_AXES):
             v = 0.0
@@ -112,8 +112,9 @@ def update_without(x, p, y, sm, b, j, self_cal, rip_on):
     """The update with the four counts of the sensors other than ``j``
     (GateUpdate._measurement_update): K = P[:, rho_kept] S_kept^-1, the calibration's and
     the ripple's rows from the one parity relation of the other two alone, the Joseph
-    form's thin product (:func:`joseph_rows`). Returns the NIS of the four counts, NaN
-    when S_kept is not positive definite (nothing changed then)."""
+    form's thin product (:func:`joseph_update`, the gain's columns of sensor j zero).
+    Returns the NIS of the four counts, NaN when S_kept is not positive definite (nothing
+    changed then)."""
     n = x.shape[0]
     sr = np.empty((N_KEPT, N_KEPT))
     yr = np.empty(N_KEPT)
@@ -125,17 +126,15 @@ def update_without(x, p, y, sm, b, j, self_cal, rip_on):
     if not cholesky_inverse_into(sr, N_KEPT, si):
         return np.nan
     nis = quadratic_form(yr, si, N_KEPT)
-    pc = np.empty((n, N_KEPT))
-    for i in range(n):
-        for a in range(N_KEPT):
-            pc[i, a] = p[i, RESIDUAL + kept_axis(j, a)]
-    kg = np.zeros((n, N_KEPT))
+    # K as six columns, the left-out sensor's zero: the six-row Joseph product (and K y)
+    # is then the four rows' exactly, each zero column's term an exact zero
+    kg = np.zeros((n, N_AXES))
     for i in range(n):
         for a in range(N_KEPT):
             v = 0.0
             for c in range(N_KEPT):
-                v += pc[i, c] * si[c, a]
-            kg[i, a] = v
+                v += p[i, RESIDUAL + kept_axis(j, c)] * si[c, a]
+            kg[i, kept_axis(j, a)] = v
     bu = np.empty(N_KEPT)  # relation j: the pair of the two sensors kept
     for a in range(N_KEPT):
         bu[a] = b[j, kept_axis(j, a)]
@@ -148,10 +147,10 @@ def update_without(x, p, y, sm, b, j, self_cal, rip_on):
             continue
         cb = 0.0
         for a in range(N_KEPT):
-            cb += pc[i, a] * bu[a]
+            cb += p[i, RESIDUAL + kept_axis(j, a)] * bu[a]
         for a in range(N_KEPT):
-            kg[i, a] = cb * (bu[a] / cu)
-    joseph_rows(x, p, kg, sr, yr, pc)
+            kg[i, kept_axis(j, a)] = cb * (bu[a] / cu)
+    joseph_update(x, p, kg, sm, y)
     return nis
 
 

@@ -134,9 +134,9 @@ def _symmetric_add(p, i, j, v):
 def joseph_update(x, p, kg, sm, y):
     """x += K y and the Joseph form P - K P_rho^T - P_rho K^T + K S K^T, written as
     P + (B K^T + K B^T) / 2 with B = K S - 2 P_rho (each entry from its own two, in place,
-    symmetric): the thin form of the numpy path, :func:`joseph_rows` for all six count
-    rows written out with their number fixed, which the compiler unrolls (a fifth faster
-    on the common frame)."""
+    symmetric): the thin form of the numpy path. Four entries at a time, each its own sum
+    over the six counts in order: four independent sums in flight. An update with fewer
+    counts passes their gain's other columns as zeros."""
     n = x.shape[0]
     bm = np.empty((n, N_AXES))
     for i in range(n):
@@ -169,53 +169,6 @@ def joseph_update(x, p, kg, sm, y):
         while j < n:
             v = 0.0
             for l in range(N_AXES):
-                v += bm[i, l] * kg[j, l] + kg[i, l] * bm[j, l]
-            _symmetric_add(p, i, j, v)
-            j += 1
-    for i in range(n):
-        x[i] += dx[i]
-
-
-@njit(cache=CACHE)
-def joseph_rows(x, p, kg, s, y, pc):
-    """x += K y and the Joseph form P - K P_r^T - P_r K^T + K S K^T for the m count rows
-    whose columns of P are ``pc`` (n, m; read before P is written), written as
-    P + (B K^T + K B^T) / 2 with B = K S - 2 P_r (each entry from its own two, in place,
-    symmetric): the thin form of the numpy path. Four entries at a time, each its own
-    sum over the m counts in order: four independent sums in flight."""
-    n = x.shape[0]
-    m = kg.shape[1]
-    bm = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            v = 0.0
-            for l in range(m):
-                v += kg[i, l] * s[l, j]
-            bm[i, j] = v - 2.0 * pc[i, j]
-    dx = np.empty(n)
-    for i in range(n):
-        v = 0.0
-        for l in range(m):
-            v += kg[i, l] * y[l]
-        dx[i] = v
-    for i in range(n):
-        j = i
-        while j + 3 < n:
-            v0 = v1 = v2 = v3 = 0.0
-            for l in range(m):
-                b_il, k_il = bm[i, l], kg[i, l]
-                v0 += b_il * kg[j, l] + k_il * bm[j, l]
-                v1 += b_il * kg[j + 1, l] + k_il * bm[j + 1, l]
-                v2 += b_il * kg[j + 2, l] + k_il * bm[j + 2, l]
-                v3 += b_il * kg[j + 3, l] + k_il * bm[j + 3, l]
-            _symmetric_add(p, i, j, v0)
-            _symmetric_add(p, i, j + 1, v1)
-            _symmetric_add(p, i, j + 2, v2)
-            _symmetric_add(p, i, j + 3, v3)
-            j += 4
-        while j < n:
-            v = 0.0
-            for l in range(m):
                 v += bm[i, l] * kg[j, l] + kg[i, l] * bm[j, l]
             _symmetric_add(p, i, j, v)
             j += 1

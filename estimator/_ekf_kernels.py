@@ -2,18 +2,18 @@ r"""numba kernels of the EKF's per-frame hot path (see :mod:`estimator.ekf`).
 
 One call, :func:`frame_step`, does a whole moving frame on plain float64 arrays, in place:
 the process model (:mod:`estimator._ekf_kernel_predict`), the innovation and its
-covariance, the parity test's statistic and leave-one-out ratios, and, when the parity
-test accepts (all three sensors present) or there is no gate, the Joseph update with all
-six rows (:mod:`estimator._ekf_kernel_update`), the re-anchoring of the count residual,
-the pose propagation (:mod:`estimator._ekf_kernel_pose`) and the cheap health check. When
-the parity test alarms it returns :data:`ALARM` after the process model, and
-:func:`alarm_step` finishes the frame: the isolation and the update without the faulty
-sensor, or the coast (:mod:`estimator._ekf_kernel_alarm`); a second call, so that the
-common frame's code is no larger for it. Anything else (an absent sensor, the distance
-gate, a covariance not positive definite) returns after the process model with
-:data:`FALLBACK`, and :class:`~estimator.ekf.EkfOdometry` finishes the frame on its numpy
-path with the gate object. The arithmetic is the numpy path's, operation for operation
-up to summation order (tested to 1e-9 against it and against filterpy).
+covariance, the gate's test (the parity statistic and its leave-one-out ratios, or the
+thesis's distance rule), and, when the test passes (all three sensors present) or there
+is no gate, the Joseph update with all six rows (:mod:`estimator._ekf_kernel_update`), the
+re-anchoring of the count residual, the pose propagation (:mod:`estimator._ekf_kernel_pose`)
+and the cheap health check. When the test alarms it returns :data:`ALARM` after the
+process model, and :func:`alarm_step` finishes the frame: the isolation and the update
+without the faulty sensor, or the coast (:mod:`estimator._ekf_kernel_alarm`); a second
+call, so that the common frame's code is no larger for it. Anything else (a sensor
+absent, another gate, a covariance not positive definite) returns after the process
+model with :data:`FALLBACK`, and :class:`~estimator.ekf.EkfOdometry` finishes the frame on
+its numpy path with the gate object. The arithmetic is the numpy path's, operation for
+operation up to summation order (tested to 1e-9 against it and against filterpy).
 
 Why numba: a frame is ~40 small numpy calls on the state's covariance, each ~1-3 us of
 call overhead, against a budget of 50 us per frame (20,000 frames/s on one core); an alarm
@@ -74,15 +74,16 @@ from trimouse.estimator.records import N_SENSORS
 
 ACCEPTED = 0  # the frame is done (whatever the gate decided): update, pose, health
 FALLBACK = 1  # only the process model was applied: the caller finishes the frame
-ALARM = 2  # the process model applied, the parity test alarmed: alarm_step finishes it
+ALARM = 2  # the process model applied, the gate's test alarmed: alarm_step finishes it
 
 GATE_NONE, GATE_PARITY, GATE_OTHER, GATE_DISTANCE = 0, 1, 2, 3  # frame_step's gate_kind
 
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
 C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP = 0, 1, 2, 3, 4, 5
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
-C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_DIST_MM = 14, 15, 16, 17, 18, 19
+C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_ISO_GAIN = 14, 15, 16, 17, 18, 19
 N_CFG = 20
+# C_THR3: the gate's threshold, the parity test's (3 dof) or the distance rule's limit (mm)
 # Layout of ``out`` (float64 vector): the parity statistic, the NIS (NaN: no update), the
 # cheap health check, the gate's decision (KIND_*), the isolated sensor (1-based, 0 for
 # none), and 1 when a coast defers the frame's counts to the next frame.
@@ -207,7 +208,7 @@ def frame_step(
     elif gate_kind == GATE_DISTANCE:  # the thesis's rule: |B y| in mm, each pair
         out[O_STAT] = max(abs(rr[0]), abs(rr[1]), abs(rr[2]))
         for j in range(N_RELATIONS):
-            if abs(rr[j]) > cfg[C_DIST_MM]:
+            if abs(rr[j]) > cfg[C_THR3]:
                 return ALARM
     si = np.empty((N_AXES, N_AXES))
     if not cholesky_inverse_into(sm, N_AXES, si):
@@ -252,14 +253,14 @@ def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs
     if parity:
         iso = np.empty((N_AXES, N_AXES))
         limits = np.array([cfg[C_AMAX], cfg[C_AMAX], cfg[C_ALPHAMAX]])
-        isolation_cov_into(sm, hv, dt, limits, change2, cfg[C_ISO_FLOOR2], iso)
+        isolation_cov_into(sm, hv, dt, limits, change2, cfg[C_ISO_GAIN], cfg[C_ISO_FLOOR2], iso)
         t = np.empty(N_SENSORS)
         if not leave_one_out_into(y, iso, t):
             return FALLBACK
         leave_one_out_ratios_into(rr, cc, cfg[C_THR1], ratios_out)
         j = faulty_sensor(t, ratios_out, filtered, cfg[C_THR4], cfg[C_MARGIN])
     else:
-        j = distance_faulty_sensor(rr, cfg[C_DIST_MM])
+        j = distance_faulty_sensor(rr, cfg[C_THR3])
     nis = np.nan
     if j != NO_SENSOR:
         nis = update_without(x, p, y, sm, b, j, self_cal, rip_on)

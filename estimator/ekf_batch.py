@@ -1,10 +1,10 @@
 """The EKF's batch path: a :class:`estimator.records.FrameBatch` in compiled calls.
 
 :func:`update_batch` hands the filter's state to :func:`estimator._ekf_batch_kernel.
-run_frames`, which steps through the frames until one needs the Python path (an absent
-sensor, the distance gate, the step detector's chunk test); that frame is finished by the
-filter's own methods, and the kernel goes on from the next. Every row is what
-:meth:`EkfOdometry.update` gives for its frame.
+run_frames`, which steps through the frames until one needs the Python path (a sensor
+absent, a covariance not positive definite, the step detector's chunk test); that frame
+is finished by the filter's own methods, and the kernel goes on from the next. Every row
+is what :meth:`EkfOdometry.update` gives for its frame.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
     while j < n:
         updates = ekf.updates
         _pack(ekf, st, prev, pending)
-        filtered = ekf._gate.filtered if ekf._gate_kind == 1 else ekf._no_filter
+        filtered = ekf._gate.filtered if ekf._gate_kind == _kern.GATE_PARITY else ekf._no_filter
         j, event = _bk.run_frames(
             j, n, t_start, t_end, counts, present, intervals,
             ekf.x, ekf.P, st, cf, prev, pending, merged_z, ekf._reduce, ekf._step_zsum,

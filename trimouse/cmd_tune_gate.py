@@ -32,6 +32,7 @@ from trimouse.estimator.atomic import atomic_write
 from trimouse.estimator.config import setting_range
 from trimouse.estimator.method_types import Gate
 from trimouse.estimator.params_toml import load_params
+from trimouse.estimator.thesis import DISTANCE_TOLERANCE_MM
 from trimouse.gate_labels import ReplayJob
 from trimouse.gate_recommendation import recommend
 from trimouse.gate_scores import COUNTS, Score
@@ -43,7 +44,6 @@ NAME = "tune-gate"
 HELP = "sweep the parity gate's false-alarm probability over labelled logs and score each"
 DEFAULT_PROBABILITIES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 DEFAULT_DISTANCES_MM = (0.25, 0.5, 1.0, 2.0)
-THESIS_LIMIT_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -179,7 +179,7 @@ def _print_table(rows: list[Score], distance: list[tuple[float, Score]], labelle
     for r in rows:
         print(_line(f"{r.pfa:8.0e}", r, labelled, has_truth, n_logs))
     for mm, r in distance:
-        note = ", its limit" if mm == THESIS_LIMIT_MM else ""
+        note = ", its limit" if mm == DISTANCE_TOLERANCE_MM else ""
         print(_line(f"±{mm:g} mm", r, labelled, has_truth, n_logs) + f"  (the thesis's rule{note})")
 
 

@@ -1,10 +1,10 @@
 """The EKF's moving frame in one compiled call.
 
 ``backend="numba"`` (the default ``"auto"`` when numba is importable) runs a moving frame
-in one compiled kernel (:mod:`estimator._ekf_kernels`: process, the parity gate with its
-isolation and coasting, Joseph update, pose, health) and hands the rare frames (an absent
-sensor, the distance gate, a covariance not positive definite) to the numpy path
-(:mod:`estimator.ekf.numpy_step`) after the process model.
+in one compiled kernel (:mod:`estimator._ekf_kernels`: process, the parity gate or the
+thesis's distance rule with their isolation and coasting, Joseph update, pose, health) and
+hands the rare frames (a sensor absent, a covariance not positive definite) to the numpy
+path (:mod:`estimator.ekf.numpy_step`) after the process model.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf.model import MeasurementModel
-from trimouse.estimator.ekf.motion_prior import CHANGE_MEMORY_S, ISOLATION_FLOOR
+from trimouse.estimator.ekf.motion_prior import CHANGE_MEMORY_S, ISOLATION_FLOOR, ISOLATION_GAIN
 from trimouse.estimator.gate import DistanceGate, ParityGate
 from trimouse.estimator.method_types import Decision, GateRecord, StepResult
 from trimouse.estimator.noise import FLOOR_COUNT2, CountNoise
@@ -30,7 +30,7 @@ KERNEL_DECISION = (Decision.ACCEPT, Decision.ISOLATE, Decision.COAST)
 KERNEL_NIS_DOF = (2 * N_SENSORS, 2 * N_SENSORS - 2, 0)
 # the gates the kernel decides for: their records are written, and the step detector
 # watches the frames they accept
-GATES_WATCHED = (1, 3) if _kern is None else (_kern.GATE_PARITY, _kern.GATE_DISTANCE)
+GATES_WATCHED = () if _kern is None else (_kern.GATE_PARITY, _kern.GATE_DISTANCE)
 
 
 class KernelStep:
@@ -57,11 +57,10 @@ class KernelStep:
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         c[kn.C_CHANGE_MEMORY] = CHANGE_MEMORY_S
         c[kn.C_LIN_TAU] = cfg.calib_linearisation_s
-        c[kn.C_ISO_FLOOR2] = ISOLATION_FLOOR**2
+        c[kn.C_ISO_FLOOR2], c[kn.C_ISO_GAIN] = ISOLATION_FLOOR**2, ISOLATION_GAIN
         # the kernel runs the parity gate and the distance rule with all three sensors
         # present; their two-sensor tests, and any other gate, stay with the gate object
-        # (kind 2: the kernel for the process only). C_THR3 holds the threshold the gate
-        # reports (the distance rule's in mm).
+        # (kind 2: the kernel for the process only).
         gate = self._gate
         if gate is None:
             self._gate_kind = kn.GATE_NONE
@@ -74,7 +73,7 @@ class KernelStep:
             c[kn.C_MEMORY] = gate.memory
         elif type(gate) is DistanceGate:
             self._gate_kind = kn.GATE_DISTANCE
-            c[kn.C_THR3] = c[kn.C_DIST_MM] = gate.limit_mm
+            c[kn.C_THR3] = gate.limit_mm
         else:
             self._gate_kind = kn.GATE_OTHER
         self._kcfg = c
@@ -110,7 +109,7 @@ class KernelStep:
             prev = self._prev_buf
         gk = self._gate_kind
         gate = self._gate
-        filtered = gate.filtered if gk == 1 else self._no_filter
+        filtered = gate.filtered if gk == _kern.GATE_PARITY else self._no_filter
         cal = self.self_calibration
         out = self._out_buf
         code = _kern.frame_step(

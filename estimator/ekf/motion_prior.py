@@ -19,6 +19,7 @@ from trimouse.estimator.state import S
 _N_CALIB = S.dim_calib
 CHANGE_MEMORY_S = 0.25  # time constant of the twist's recent change, for isolation
 ISOLATION_FLOOR = 0.1  # the isolation's twist prior: at least this share of the limits
+ISOLATION_GAIN = 4.0  # ... and at most this many times the twist's recent mean square change
 
 
 class MotionPrior:
@@ -83,7 +84,7 @@ class MotionPrior:
         a limit-wide prior lets a faulty sensor's reading pass for a manoeuvre. Only the
         isolation is scored with it; the estimate keeps the limits."""
         lim = (self._twist_limits * dt) ** 2
-        narrow = np.clip(4.0 * self._twist_change2, ISOLATION_FLOOR**2 * lim, lim)
+        narrow = np.clip(ISOLATION_GAIN * self._twist_change2, ISOLATION_FLOOR**2 * lim, lim)
         g = hv * dt
         return s - (g * (lim - narrow)) @ g.T
 

@@ -61,11 +61,13 @@ from __future__ import annotations
 import enum
 import math
 
+from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.method_types import Decision
 from trimouse.estimator.params import ThesisView
 from trimouse.estimator.records import N_SENSORS
 
-DISTANCE_TOLERANCE_MM = 0.5  # Section 7: "the chosen error margin was ±0.5 mm"
+# Section 7: "the chosen error margin was ±0.5 mm" (the setting distance_gate_mm's default)
+DISTANCE_TOLERANCE_MM = EstimatorConfig().distance_gate_mm
 GATE_NAME = "distance"
 
 # Distances in the thesis's numbering: distance 1 = sensors 1-2, 2 = sensors 2-3, 3 = 3-1
