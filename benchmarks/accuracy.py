@@ -6,7 +6,8 @@
 
 Every family (benchmarks/families.py: UMBmark flat and carpet with true and nominal
 parameters, agile random drives, 600 s drives with stops, stop-and-go, holonomic squares,
-mixed 125/500/1000 Hz mice, 125 Hz mice, 1 ms frames, a short-ripple floor) is ``--seeds``
+mixed 125/500/1000 Hz mice, 125 Hz mice, 1 ms frames, a short-ripple floor, a floor of
+neither ripple nor texture) is ``--seeds``
 seeded drives, each simulated, framed and replayed through the three methods in the same
 process; the drives are spread over ``--jobs`` processes (or a Dask cluster:
 ``--scheduler``). Per family and method: mean ATE,

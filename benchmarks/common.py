@@ -101,3 +101,21 @@ def parse_settings(items: list[str]) -> dict:
             raise ValueError(f"{item!r}: {err}") from None
         out[key] = value
     return out
+
+
+def lag_autocorrelation(frame: np.ndarray, value: np.ndarray,
+                        lags: tuple[int, ...]) -> np.ndarray:
+    """The correlation of ``value`` with itself ``lag`` frames later, per lag (len(lags),):
+    ``frame`` (N,) the ascending frame indices the values were taken at (a frame without
+    a value leaves a gap, and a pair across it is not counted); nan where a lag has
+    fewer than three pairs."""
+    frame = np.asarray(frame, dtype=np.int64)
+    seq = np.full(int(frame.max()) + 1 if frame.size else 0, np.nan)
+    seq[frame] = value
+    out = np.full(len(lags), np.nan)
+    for i, lag in enumerate(lags):
+        a, b = seq[:-lag], seq[lag:]
+        both = np.isfinite(a) & np.isfinite(b)
+        if both.sum() >= 3:
+            out[i] = np.corrcoef(a[both], b[both])[0, 1]
+    return out

@@ -8,8 +8,9 @@ through every method, and returns only numbers (no frames cross a process bounda
 
 The estimator's defaults are chosen on the ``agile`` family (flat floor, three 1 kHz mice,
 8 ms frames) and held unchanged on every other. Floors are part of what the estimator is
-told, as a user calibrating on a new floor would: the carpet and tiles families give the
-simulated floor's texture noise and ripple (:data:`CARPET_FLOOR`, :data:`TILES_FLOOR`);
+told, as a user calibrating on a new floor would: the carpet, tiles and smooth families
+give the simulated floor's texture noise and ripple (:data:`CARPET_FLOOR`,
+:data:`TILES_FLOOR`, :data:`SMOOTH_FLOOR`: none of either);
 every other family runs on the defaults, which are the simulated flat floor's
 (``agile-tiles-untold`` shows the tiles drives on them).
 """
@@ -36,6 +37,7 @@ CARPET_FLOOR = {
     "scale_ripple_rms": 0.03,
     "scale_ripple_length_mm": 300.0,
 }
+SMOOTH_FLOOR = {"distance_noise_mm_per_sqrt_m": 0.0, "scale_ripple_rms": 0.0}
 TILES_FLOOR = {
     "distance_noise_mm_per_sqrt_m": 0.0,
     "scale_ripple_rms": 0.001,
@@ -93,6 +95,9 @@ FAMILIES: dict[str, Family] = {
                description="agile drives, 1 kHz mice, 1 ms frames"),
         Family("agile-tiles", ("agile",), surface="tiles", floor=TILES_FLOOR,
                description="agile drives on a floor with a 0.1 %/100 mm ripple, no texture"),
+        Family("agile-smooth", ("agile",), surface="smooth", floor=SMOOTH_FLOOR,
+               description="agile drives on a floor with neither ripple nor texture: the "
+                           "mice's own errors alone"),
         Family("agile-tiles-untold", ("agile",), surface="tiles",
                description="the same, the estimator not told the floor (flat defaults)"),
     )
@@ -158,7 +163,7 @@ def simulate_drive(
     result = simulate(family.scenario(seed), config or drive_config(family), seed)
     given = nominal_given(result) if family.nominal_params else result.true_params
     estimator = replace(result.config.nominal.estimator, frame_period_s=family.frame_period_s,
-                        **family.floor, **(settings or {}))
+                        **{**family.floor, **(settings or {})})
     frames = list(frames_from_items(result.reports, family.frame_period_s,
                                     result.source().report_interval_s))
     return result, replace(given, estimator=estimator), frames

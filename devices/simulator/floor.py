@@ -25,6 +25,11 @@ Surface figures (:data:`SURFACES`) and where they come from:
     a hard smooth floor: the resolution spread of ``flat``, a floor-height ripple of 0.1 %
     over only 100 mm, and no texture noise (the short ripple a second, independent
     simulator of this system used; the estimator's defaults are not chosen on it).
+``smooth``
+    a hard smooth floor with neither height ripple nor texture noise: the resolution
+    spread of ``flat``, so that what is left is the mice's own errors (quantisation, the
+    poll clock, the report-time jitter), where an estimator of the exact counts has
+    nothing else to meet.
 ``perfect``
     nothing: true parameters equal to nominal, no modulation, no noise, no speed limit.
 
@@ -78,6 +83,7 @@ SURFACES: dict[str, Surface] = {
                     noise_mm2_per_mm=0.5**2 / 1000.0, max_speed_mm_s=1016.0),
     "tiles": Surface("tiles", res_std_frac=0.015, height_std_frac=0.001, height_corr_mm=100.0,
                      max_speed_mm_s=1016.0),
+    "smooth": Surface("smooth", res_std_frac=0.015, max_speed_mm_s=1016.0),
     "carpet": Surface("carpet", res_std_frac=0.033, height_std_frac=0.03, height_corr_mm=300.0,
                       noise_mm2_per_mm=5.0**2 / 1000.0, max_speed_mm_s=1016.0),
 }

@@ -75,3 +75,21 @@ def test_true_parameters_are_drawn_off_nominal_within_the_surface_spread() -> No
     perfect = draw_true_params(nominal, MountErrors(), SURFACES["perfect"],
                                np.random.default_rng(0))
     assert perfect.sensors == nominal.sensors
+
+
+def test_the_smooth_floor_leaves_the_mice_only_their_own_errors() -> None:
+    # GIVEN the same 2000 mm run on the smooth floor and on the flat one
+    for surface, exact in (("smooth", True), ("flat", False)):
+        result = simulate("straight", SimConfig.for_surface(surface), seed=23)
+        for i, truth in enumerate(result.sensors):
+            sensor = result.true_params.sensors[i]
+            # WHEN each sensor's count-space travel is taken back to mm at its resolution
+            back_mm = truth.measured_counts * np.array([sensor.res_x_mm,
+                                                       sensor.y_sign * sensor.res_y_mm])
+            error_mm = float(np.abs(back_mm - truth.true_travel_mm).max())
+            # THEN on the smooth floor it is the true travel (no ripple, no texture: what
+            # is left is the mice's readout), on the flat one it is not
+            if exact:
+                assert error_mm < 1e-9 * float(np.abs(truth.true_travel_mm).max())
+            else:
+                assert error_mm > 0.05

@@ -1,0 +1,75 @@
+"""The benchmarks' own helpers (benchmarks/common.py, families.py), checked independently."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def _load(name: str, file: str):
+    """A benchmarks/ module loaded by path (benchmarks/ on sys.path would shadow packages)."""
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parents[1] / "benchmarks" / file)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+lag_autocorrelation = _load("_bench_common_helpers", "common.py").lag_autocorrelation
+
+
+def _pairs_correlation(frames: np.ndarray, values: np.ndarray, lag: int) -> float:
+    """The same statistic the slow way: every pair of values exactly ``lag`` frames apart."""
+    at = dict(zip(frames.tolist(), values.tolist(), strict=True))
+    pairs = [(at[f], at[f + lag]) for f in frames.tolist() if f + lag in at]
+    a, b = np.array(pairs).T
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def test_the_lag_autocorrelation_of_a_gappy_ar1_sequence() -> None:
+    # GIVEN an AR(1) sequence (coefficient 0.6) with a third of its frames missing
+    rng = np.random.default_rng(5)
+    x = np.empty(30_000)
+    x[0] = rng.normal()
+    for k in range(1, x.size):
+        x[k] = 0.6 * x[k - 1] + rng.normal()
+    frames = np.flatnonzero(rng.random(x.size) > 1.0 / 3.0)
+    values = x[frames]
+    # WHEN its autocorrelation is taken at lags 1, 2, 5
+    lags = (1, 2, 5)
+    got = lag_autocorrelation(frames, values, lags)
+    # THEN it is the pairs' correlation exactly, and near 0.6^lag
+    for lag, g in zip(lags, got, strict=True):
+        assert g == pytest.approx(_pairs_correlation(frames, values, lag), abs=1e-12)
+        assert g == pytest.approx(0.6**lag, abs=0.03)
+    # and a white sequence's is near 0
+    white = lag_autocorrelation(frames, rng.normal(size=frames.size), lags)
+    assert np.all(np.abs(white) < 0.03)
+
+
+def test_a_pair_across_a_gap_does_not_count() -> None:
+    # GIVEN values only at even frames, WHEN lag 1 is asked, THEN there is no pair (nan);
+    # lag 2 pairs neighbours in the values
+    frames = np.arange(0, 40, 2)
+    values = np.arange(frames.size, dtype=float) ** 2
+    got = lag_autocorrelation(frames, values, (1, 2))
+    assert np.isnan(got[0])
+    assert got[1] == pytest.approx(np.corrcoef(values[:-1], values[1:])[0, 1], abs=1e-12)
+
+
+def test_a_setting_over_a_family_s_floor_replaces_it() -> None:
+    # GIVEN the tiles family, whose floor tells the filter no texture noise
+    families = _load("_bench_families_helpers", "families.py")
+    tiles = families.FAMILIES["agile-tiles"]
+    # WHEN a drive is set up with and without a texture given over it
+    _, told, _ = families.simulate_drive(tiles, 0)
+    _, over, _ = families.simulate_drive(tiles, 0, {"distance_noise_mm_per_sqrt_m": 0.2})
+    # THEN the family's own figure stands alone, and the setting replaces it, the rest kept
+    assert told.estimator.distance_noise_mm_per_sqrt_m == 0.0
+    assert over.estimator.distance_noise_mm_per_sqrt_m == 0.2
+    assert over.estimator.scale_ripple_length_mm == told.estimator.scale_ripple_length_mm == 100.0
