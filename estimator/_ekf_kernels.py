@@ -91,8 +91,6 @@ O_STAT, O_NIS, O_HEALTH, O_KIND, O_SENSOR, O_PENDING = 0, 1, 2, 3, 4, 5
 N_OUT = 6
 KIND_ACCEPT, KIND_ISOLATE, KIND_COAST = 0, 1, 2
 
-_STEP_CAP = 4.0  # as EkfOdometry._watch_steps
-
 
 @njit(cache=CACHE)
 def _remember_gate_ratios(filtered, ratios, memory):
@@ -107,7 +105,7 @@ def _remember_step_ratios(slow, ratios, dt, step_window_s):
     slow memory of the ratios (EkfOdometry._watch_steps)."""
     lam = math.exp(-dt / max(step_window_s, dt))
     for j in range(N_RELATIONS):
-        slow[j] = lam * slow[j] + (1.0 - lam) * min(ratios[j], _STEP_CAP)
+        slow[j] = lam * slow[j] + (1.0 - lam) * min(ratios[j], RATIO_CAP)
 
 
 @njit(cache=CACHE)

@@ -29,8 +29,7 @@ def make_estimator(
     if gate is None:
         gate = default_gate(method)
     if method is Method.THESIS:
-        return ThesisOdometry(params, gate=gate, start_time_s=start_time_s,
-                              distance_tolerance_mm=params.estimator.distance_gate_mm)  # fmt: skip
+        return ThesisOdometry(params, gate=gate, start_time_s=start_time_s)
     if method is Method.LSQ:
         return LeastSquaresOdometry(params, gate=gate, start_time_s=start_time_s)
     return EkfOdometry(

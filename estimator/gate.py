@@ -60,7 +60,7 @@ from trimouse.estimator.records import N_SENSORS
 
 # Relation j is the pair of sensors other than j (0-based indices).
 PAIRS: tuple[tuple[int, int], ...] = ((1, 2), (0, 2), (0, 1))
-RATIO_CAP = 4.0  # cap of a test ratio inside the filtered ratios
+RATIO_CAP = 4.0  # cap of a test ratio inside filtered ratios (the gate's, the step detector's)
 RECENT_RATIO = 1.0  # a filtered ratio below this: the leave-one-out test passed recently
 
 
@@ -238,14 +238,9 @@ class DistanceGate:
 
     name = "distance"
 
-    def __init__(
-        self,
-        positions_mm: np.ndarray,
-        config: EstimatorConfig,
-        limit_mm: float | None = None,
-    ) -> None:
+    def __init__(self, positions_mm: np.ndarray, config: EstimatorConfig) -> None:
         self.directions = pair_directions(np.asarray(positions_mm, dtype=float))
-        self.limit_mm = config.distance_gate_mm if limit_mm is None else limit_mm
+        self.limit_mm = config.distance_gate_mm
         self._all = np.ones(N_SENSORS, dtype=bool)
 
     matrix = ParityGate.matrix

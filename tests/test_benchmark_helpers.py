@@ -2,25 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from benchmark_modules import load_benchmark
 
-
-def _load(name: str, file: str):
-    """A benchmarks/ module loaded by path (benchmarks/ on sys.path would shadow packages)."""
-    spec = importlib.util.spec_from_file_location(
-        name, Path(__file__).resolve().parents[1] / "benchmarks" / file)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-lag_autocorrelation = _load("_bench_common_helpers", "common.py").lag_autocorrelation
+lag_autocorrelation = load_benchmark("common.py").lag_autocorrelation
 
 
 def _pairs_correlation(frames: np.ndarray, values: np.ndarray, lag: int) -> float:
@@ -64,7 +50,7 @@ def test_a_pair_across_a_gap_does_not_count() -> None:
 
 def test_a_setting_over_a_family_s_floor_replaces_it() -> None:
     # GIVEN the tiles family, whose floor tells the filter no texture noise
-    families = _load("_bench_families_helpers", "families.py")
+    families = load_benchmark("families.py")
     tiles = families.FAMILIES["agile-tiles"]
     # WHEN a drive is set up with and without a texture given over it
     _, told, _ = families.simulate_drive(tiles, 0)

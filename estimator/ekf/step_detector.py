@@ -26,7 +26,7 @@ import math
 import numpy as np
 from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf.model import MeasurementModel
-from trimouse.estimator.gate import GateOutcome
+from trimouse.estimator.gate import RATIO_CAP, GateOutcome
 from trimouse.estimator.method_types import Decision
 from trimouse.estimator.records import N_SENSORS
 from trimouse.estimator.state import S
@@ -83,7 +83,7 @@ class StepDetector:
         if outcome.ratios is not None:  # the kernel's filtered ratios, kept alike
             lam = math.exp(-dt / max(cfg.calib_step_window_s, dt))
             self._slow_ratios = lam * self._slow_ratios + (1.0 - lam) * np.minimum(
-                outcome.ratios, 4.0
+                outcome.ratios, RATIO_CAP
             )
         if outcome.decision is Decision.ACCEPT and outcome.use.all():
             self._watch_steps_tail(z, dt)

@@ -100,7 +100,6 @@ from trimouse.estimator.plausibility import PlausibilityScreen
 from trimouse.estimator.records import N_SENSORS, Frame, FrameBatch, PoseSample
 from trimouse.estimator.step_batch import StepBatch
 from trimouse.estimator.thesis.distance_gate import (
-    DISTANCE_TOLERANCE_MM,
     GATE_NAME,
     ThesisDistanceGate,
     UnresolvedFaults,
@@ -162,8 +161,9 @@ class ThesisOdometry(ThesisDistanceGate):
         ``Gate.DISTANCE`` (Appendix I) or ``Gate.NONE``; ``Gate.PARITY`` raises ValueError.
     start_time_s : float
         Time of the initial pose (the origin, heading 0).
-    distance_tolerance_mm : float
-        The gate's margin per iteration (thesis: 0.5 mm).
+    distance_tolerance_mm : float or None
+        The gate's margin per iteration; None: the parameters' ``distance_gate_mm``
+        (thesis: 0.5 mm).
     resolution_axes : ResolutionAxes
         Where eq. 17 applies the resolutions (module docstring).
     unresolved : UnresolvedFaults
@@ -176,7 +176,7 @@ class ThesisOdometry(ThesisDistanceGate):
         *,
         gate: Gate = Gate.DISTANCE,
         start_time_s: float = 0.0,
-        distance_tolerance_mm: float = DISTANCE_TOLERANCE_MM,
+        distance_tolerance_mm: float | None = None,
         resolution_axes: ResolutionAxes = ResolutionAxes.SENSOR,
         unresolved: UnresolvedFaults = UnresolvedFaults.USE,
     ) -> None:
@@ -186,6 +186,8 @@ class ThesisOdometry(ThesisDistanceGate):
             )
         if gate not in (Gate.DISTANCE, Gate.NONE):
             raise ValueError(f"unknown gate {gate!r}")
+        if distance_tolerance_mm is None:
+            distance_tolerance_mm = params.estimator.distance_gate_mm
         if not (distance_tolerance_mm > 0.0 and math.isfinite(distance_tolerance_mm)):
             raise ValueError(f"distance tolerance must be positive, got {distance_tolerance_mm}")
         self.gate = gate

@@ -2,24 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_modules import load_benchmark
 from trimouse.devices.simulator import FaultConfig, ResolutionStep, SimConfig
 from trimouse.estimator.method_types import Method
 from trimouse.estimator.state import S
 
-# the benchmarks' helpers, loaded by path (benchmarks/ on sys.path would shadow packages)
-_spec = importlib.util.spec_from_file_location(
-    "_bench_common", Path(__file__).resolve().parents[2] / "benchmarks" / "common.py"
-)
-_common = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = _common  # its dataclasses look their module up
-_spec.loader.exec_module(_common)
+_common = load_benchmark("common.py")
 ate_mm, estimate, run_sim = _common.ate_mm, _common.estimate, _common.run_sim
 
 STEP_T = 20.0
