@@ -29,6 +29,7 @@ from trimouse.estimator._kernel_layout import (
     res_index,
 )
 from trimouse.estimator.noise import INTERPOLATED as _INTERPOLATED
+from trimouse.estimator.noise import PHASE_TURNS_PER_VARIANCE as _PHASE_TURNS
 from trimouse.estimator.noise import PHASE_UNKNOWN_COUNT2 as _PHASE_UNKNOWN
 from trimouse.estimator.noise import SPARSE_GAIN as _SPARSE_GAIN
 from trimouse.estimator.records import N_SENSORS
@@ -127,13 +128,24 @@ def residual_process_variance_into(zhat, k0, dist_c2, q_rho):
         q_rho[2 * i + 1] = dist_c2[2 * i + 1] * travel
 
 
+@njit(cache=CACHE, inline="always")
+def phase_turn_rate(a, scatter, n):
+    """estimator.noise.CountNoise.phase_turn_rate of one axis, held within [1/n, 1]."""
+    frac = a - math.floor(a)
+    rate = min(frac, 1.0 - frac) + _PHASE_TURNS * scatter
+    return min(max(rate, 1.0 / n), 1.0)
+
+
 @njit(cache=CACHE)
 def count_variance_into(
-    zhat, zrate, z, interval, dt, prev_rate, use_interp, quant2, floor, jitter_s, interp, r
-):
+    zhat, zrate, z, interval, dt, prev_rate, use_interp, quant2, floor, jitter_s, interp,
+    q_rho, persist, r,
+):  # fmt: skip
     """The edge's variance per axis into ``r`` (estimator.noise.CountNoise's
     quantisation_variance, with edge_quantisation's sparse mice, the time jitter and,
-    when ``use_interp``, the interpolation error of the count rate's change)."""
+    when ``use_interp``, the interpolation error of the count rate's change; the
+    quantisation's share divided by its phase_turn_rate, at least 1/``persist``, with
+    the residual's process variance ``q_rho`` in the scatter)."""
     jit = jitter_s / dt if jitter_s != 0.0 else 0.0  # per frame edge
     half_q = quant2 * 0.5
     sparse = max(_PHASE_UNKNOWN - half_q, 0.0)
@@ -144,11 +156,11 @@ def count_variance_into(
         sparseness = max(1.0 - _SPARSE_GAIN * a * (ti / dt), 0.0)
         edge = half_q + sparse * sparseness
         kept = _INTERPOLATED + (1.0 - _INTERPOLATED) * sparseness
-        rv = min(m, edge) + floor + kept * (jit * a) ** 2
+        rest = kept * (jit * a) ** 2
         if use_interp:
             ratio = ti / dt
-            rv += (interp * ratio * ratio * ((zrate[i] - prev_rate[i]) * dt)) ** 2
-        r[i] = rv
+            rest += (interp * ratio * ratio * ((zrate[i] - prev_rate[i]) * dt)) ** 2
+        r[i] = min(m, edge) / phase_turn_rate(a, rest + q_rho[i], persist) + rest + floor
 
 
 @njit(cache=CACHE)

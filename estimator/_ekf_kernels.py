@@ -79,7 +79,7 @@ ALARM = 2  # the process model applied, the gate's test alarmed: alarm_step fini
 GATE_NONE, GATE_PARITY, GATE_OTHER, GATE_DISTANCE = 0, 1, 2, 3  # frame_step's gate_kind
 
 # Layout of ``cfg`` (float64 vector), built by EkfOdometry.
-C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP = 0, 1, 2, 3, 4, 5
+C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP, C_PERSIST = 0, 1, 2, 3, 4, 5, 6
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
 C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_ISO_GAIN = 14, 15, 16, 17, 18, 19
 N_CFG = 20
@@ -164,7 +164,8 @@ def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, 
     use_interp = have_prev and cfg[C_INTERP] != 0.0 and dt > 0
     count_variance_into(
         zhat_out, zrate, z, interval, dt, prev_rate, use_interp,
-        cfg[C_QUANT2], cfg[C_FLOOR], cfg[C_JITTER], cfg[C_INTERP], r_out,
+        cfg[C_QUANT2], cfg[C_FLOOR], cfg[C_JITTER], cfg[C_INTERP], q_rho, cfg[C_PERSIST],
+        r_out,
     )  # fmt: skip
     predict_residual(x, p, g, q_rho, zhat_out)
 

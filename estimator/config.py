@@ -47,6 +47,19 @@ class EstimatorConfig:
         "about the expected count |z| (a count appears in a fraction |z| of the frames).",
         (0.0, 10.0),
     )
+    quantisation_persistence_frames: float = _setting(
+        20.0,
+        "frames",
+        "Most frames whose quantisation errors on one axis count as one error. An edge's "
+        "error is the fractional part of the mouse's travel there, and from one frame to "
+        "the next that part moves by the fractional part of the frame's count and by "
+        "what scatters it (the floor's texture, the report times' jitter); the frames it "
+        "takes to move through a whole count err alike, so the EKF multiplies each "
+        "edge's quantisation variance by their number, at most this many (the filter "
+        "would otherwise average one error over many frames and learn it as a "
+        "calibration). 1 takes every frame's error as independent.",
+        (1.0, 1000.0),
+    )
     distance_noise_mm_per_sqrt_m: float = _setting(
         0.5,
         "mm/sqrt(m)",

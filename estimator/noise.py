@@ -13,7 +13,7 @@ period, :math:`T_i` the mice's report interval, :math:`k_{a,i}` counts per mm of
 i's axis a, all counts raw.
 
 .. math::
-    \sigma^2 = \min(\sigma_{q}^2(r),\ m) + \sigma_0^2 + 2\,f(r)\big(\tau_j / T\,|\hat z|\big)^2
+    \sigma^2 = \min(\sigma_{q}^2(r),\ m)/\nu + \sigma_0^2 + 2\,f(r)\big(\tau_j / T\,|\hat z|\big)^2
              + 2\,\big(g\,(T_i/T)^2\,\Delta\hat z\big)^2 + c\,\hat d_i\,k_{a,i}^2,
     \qquad m = \max(|\hat z|, |z|),\quad
     \hat d_i = \big|(\hat z_{x,i}/k_{x,i},\ \hat z_{y,i}/k_{y,i})\big|\ \mathrm{mm}
@@ -32,6 +32,9 @@ i's axis a, all counts raw.
   about m.
   The measured :math:`|z|` enters only through this bounded term, so a faulty reading
   can raise its own variance to at most :math:`\sigma_q^2` (the gate stays sharp);
+- the quantisation's persistence :math:`\nu` (:meth:`CountNoise.phase_turn_rate`; 1 for
+  lsq, which solves each frame alone): the frames it takes an edge's sub-count phase to
+  turn through a whole count err alike, and the EKF takes their errors as one;
 - a floor :math:`\sigma_0^2` (:data:`FLOOR_COUNT2`) keeps R positive definite at rest;
 - the floor's texture: variance :math:`c` mm² per mm the sensor travels
   (``distance_noise_mm_per_sqrt_m`` squared, per metre), :math:`\hat d_i`, on both of its
@@ -64,6 +67,9 @@ INTERPOLATED = 2.0 / 3.0
 # then off by U(0, 1) of a count; measured on the simulator's count-space truth (the error
 # of a frame's counts: 2/12 at r = 0.1, 2/18 from r = 0.5 on), the share 1 - 2r.
 SPARSE_GAIN = 2.0
+# 1 / variance of a phase uniform on [0, 1): a random walk of v count^2 a frame forgets the
+# sub-count phase in 1 / (12 v) frames
+PHASE_TURNS_PER_VARIANCE = 1.0 / PHASE_UNKNOWN_COUNT2
 
 
 def sensor_travel_mm(z: np.ndarray, counts_per_mm: np.ndarray) -> np.ndarray:
@@ -88,6 +94,7 @@ class CountNoise:
         self.jitter_s = config.report_jitter_s
         self.interp_gain = config.poll_interpolation_gain
         self.interval_s = config.report_interval_s or config.frame_period_s
+        self.persistence_frames = config.quantisation_persistence_frames
 
     def _intervals(self, interval_s: np.ndarray | None) -> np.ndarray | float:
         """Per axis (6,) the mice's report intervals, or the configured one."""
@@ -111,6 +118,7 @@ class CountNoise:
     def quantisation_variance(
         self, z_pred: np.ndarray, z_meas: np.ndarray, dt_s: float,
         interval_s: np.ndarray | None = None, dz_pred: np.ndarray | None = None,
+        scatter: np.ndarray | None = None,
     ) -> np.ndarray:
         """Variance (6,) of one cumulative count's error at a frame edge: quantisation, the
         report's timing error and the poll window's interpolation (they do not add up
@@ -120,18 +128,40 @@ class CountNoise:
         edges, so one edge carries half its variance; an axis that moves less than a count
         per frame, about its expected count. ``interval_s`` (3,): the mice's report
         intervals (the frame's), else the configured one; ``dz_pred`` (6,): the change of
-        the predicted counts from the previous frame, when known.
+        the predicted counts from the previous frame, when known; ``scatter`` (6,): the
+        variance that adds up over the frame (:meth:`process_variance`), given by a filter
+        that carries the edges' errors from frame to frame (the EKF): the quantisation's
+        share is then divided by :meth:`phase_turn_rate` (lsq, which solves each frame
+        alone, passes none).
         """
         a = np.abs(z_pred)
         m = np.maximum(a, np.abs(z_meas))
-        var = np.minimum(m, self.edge_quantisation(z_pred, dt_s, interval_s)) + FLOOR_COUNT2
+        quant = np.minimum(m, self.edge_quantisation(z_pred, dt_s, interval_s))
+        rest = np.zeros_like(a)
         if self.jitter_s:
             kept = INTERPOLATED + (1.0 - INTERPOLATED) * self._sparseness(z_pred, dt_s, interval_s)
-            var += kept * (self.jitter_s / dt_s * a) ** 2
+            rest += kept * (self.jitter_s / dt_s * a) ** 2
         if dz_pred is not None and self.interp_gain and dt_s > 0:
             ratio = self._intervals(interval_s) / dt_s
-            var += (self.interp_gain * ratio * ratio * dz_pred) ** 2
-        return var
+            rest += (self.interp_gain * ratio * ratio * dz_pred) ** 2
+        if scatter is not None:
+            quant = quant / self.phase_turn_rate(a, rest + scatter)
+        return quant + rest + FLOOR_COUNT2
+
+    def phase_turn_rate(self, a: np.ndarray, scatter: np.ndarray) -> np.ndarray:
+        """Whole turns (6,) of each edge's sub-count phase per frame: the frames of one
+        turn err alike, so an edge's quantisation variance is divided by this.
+
+        ``a``: the frame's predicted |counts|; ``scatter``: the variance (count^2) of what
+        moves the phase at random from one frame to the next. The phase (uniform:
+        variance 1/12) moves on by the fractional part of the frame's count, through a
+        whole count in 1/delta frames (delta the count's distance to a whole number),
+        and a random walk of ``scatter`` a frame forgets it in 1/(12 scatter) frames: the
+        two rates add. Held within [1/quantisation_persistence_frames, 1].
+        """
+        frac = a - np.floor(a)
+        rate = np.minimum(frac, 1.0 - frac) + PHASE_TURNS_PER_VARIANCE * scatter
+        return np.clip(rate, 1.0 / self.persistence_frames, 1.0)
 
     def process_variance(self, z_pred: np.ndarray) -> np.ndarray:
         """Variance (6,) of the error that adds up over frames: the floor's texture."""

@@ -53,6 +53,7 @@ class KernelStep:
         c[kn.C_JITTER] = nz.jitter_s or 0.0
         c[kn.C_INTERP] = nz.interp_gain or 0.0
         c[kn.C_QUANT2], c[kn.C_FLOOR] = nz.quant2, FLOOR_COUNT2
+        c[kn.C_PERSIST] = nz.persistence_frames
         c[kn.C_RIP_VAR], c[kn.C_RIP_LEN] = self._ripple_var, self._ripple_len_mm
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         c[kn.C_CHANGE_MEMORY] = CHANGE_MEMORY_S

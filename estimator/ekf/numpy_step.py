@@ -96,7 +96,7 @@ class NumpyStep:
         if self._prev_zhat_rate is not None:
             dz = (zhat_rate - self._prev_zhat_rate) * dt
         q_rho = self._noise.process_variance(zhat)
-        r = self._noise.quantisation_variance(zhat, z, dt, interval_s, dz)
+        r = self._noise.quantisation_variance(zhat, z, dt, interval_s, dz, q_rho)
         if self._kf is None:
             p = self.P
             m, rr_ = S.motion, S.residual

@@ -11,6 +11,7 @@ common scale in the pose included, not the tuning to some other motion.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from estimator_frames import EDGE_QUANTISED_RMS, make_run, robot
 from scipy.stats import chi2
 from trimouse.estimator.ekf import EkfOdometry, observable_projector
@@ -47,12 +48,19 @@ def draw_truth(p: RobotParams, rng: np.random.Generator) -> RobotParams:
     return out
 
 
-def test_nees_and_nis_inside_95_percent_bounds() -> None:
-    # limits of a gentle robot, so that 1000 frames of its random walk stay a drive
+@pytest.mark.parametrize("persistence_frames", [1.0, None])
+def test_nees_and_nis_inside_95_percent_bounds(persistence_frames: float | None) -> None:
+    # limits of a gentle robot, so that 1000 frames of its random walk stay a drive. The
+    # NIS is each frame's own: it holds for the white quantisation model (persistence 1);
+    # the default's persistence divides the quantisation's variance by the rate its phase
+    # turns, for the information of many frames, and so lowers a frame's NIS by design
+    # (docs/model.md), while the final pose's NEES must hold with it
+    persistence = {} if persistence_frames is None else {
+        "quantisation_persistence_frames": persistence_frames}
     p = robot(
         report_jitter_s=0.0, poll_interpolation_gain=0.0, max_accel_mm_s2=300.0,
         max_angular_accel_rad_s2=1.5, quantisation_count_rms=EDGE_QUANTISED_RMS,
-        scale_ripple_rms=0.004, scale_ripple_length_mm=200.0,
+        scale_ripple_rms=0.004, scale_ripple_length_mm=200.0, **persistence,
     )
     cfg = p.estimator
     dt = cfg.frame_period_s
@@ -82,4 +90,5 @@ def test_nees_and_nis_inside_95_percent_bounds() -> None:
     assert lo <= np.mean(nees) <= hi, (np.mean(nees), lo, hi)
     dof = int(np.sum(nis_dof))
     lo, hi = chi2.ppf([0.025, 0.975], dof) / len(nis)
-    assert lo <= np.mean(nis) <= hi, (np.mean(nis), lo, hi)
+    if persistence_frames == 1.0:
+        assert lo <= np.mean(nis) <= hi, (np.mean(nis), lo, hi)

@@ -10,6 +10,7 @@ import pytest
 from estimator_frames import make_run, robot
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SURFACES, SimConfig, simulate
+from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry
@@ -77,6 +78,48 @@ def test_lsq_keeps_the_counts_sum_exact_at_1_ms_frames() -> None:
     lever_count = 0.0635 / 104.0  # rad: one count across the sensors' 104 mm baseline
     assert abs(res.pose.phi_rad - run.truth[-1, 2]) < 2.0 * lever_count
     assert math.hypot(res.pose.x_mm - run.truth[-1, 0], res.pose.y_mm - run.truth[-1, 1]) < 1.0
+
+
+def test_a_phase_in_a_random_walk_stays_alike_for_as_many_frames_as_the_model_says() -> None:
+    # GIVEN an edge's sub-count phase moved only by a random walk of s count^2 a frame
+    # (a steady whole count per frame, so no drift), its errors frac(phase) - 1/2, THEN
+    # the number of frames that err alike (the variance of a long mean against one
+    # error's over n) is 1 / rate within 30 % (the rate not held here); theory for this
+    # walk: 1 / (15 s)
+    config = replace(EstimatorConfig(), quantisation_persistence_frames=1000.0)
+    noise = CountNoise(config, np.full((3, 2), 15.75))
+    rng = np.random.default_rng(4)
+    for s in (0.002, 0.005):
+        phase = np.cumsum(rng.normal(0.0, math.sqrt(s), size=(200, 20000)), axis=1)
+        err = phase - np.floor(phase) - 0.5
+        n = 2000
+        means = err[:, : (err.shape[1] // n) * n].reshape(200, -1, n).mean(axis=2)
+        alike = float(np.var(means) * n / np.var(err))
+        model = 1.0 / float(noise.phase_turn_rate(np.array([17.0]), np.array([s]))[0])
+        assert 0.7 * model <= alike <= 1.3 * model, (s, alike, model)
+
+
+def test_the_ekf_divides_only_the_quantisation_by_the_phase_s_turns() -> None:
+    # GIVEN one axis moving 17.02 counts a frame (its phase turns once in 50 frames) and
+    # one moving 17.5 (it alternates), on a floor without texture, THEN the EKF's edge
+    # variance is the white model's with the quantisation share times 1 / rate, at most
+    # quantisation_persistence_frames; lsq's (no scatter passed) is the white model's
+    config = replace(EstimatorConfig(), distance_noise_mm_per_sqrt_m=0.0, report_jitter_s=0.0)
+    noise = CountNoise(config, np.full((3, 2), 15.75))
+    z = np.array([17.02, 17.5, 0.0, 3.0, 40.0, 2.25])
+    white = noise.quantisation_variance(z, z, 0.008)
+    quant = np.minimum(np.abs(z), noise.edge_quantisation(z, 0.008))
+    ekf = noise.quantisation_variance(z, z, 0.008, scatter=np.zeros(6))
+    factor = (ekf - white) / np.where(quant > 0, quant, 1.0) + 1.0
+    assert factor[0] == pytest.approx(20.0)  # 1/0.02 = 50 frames, held at 20
+    assert factor[1] == pytest.approx(2.0)
+    assert factor[3] == pytest.approx(20.0) and factor[5] == pytest.approx(4.0)
+    assert ekf[2] == pytest.approx(white[2])  # standing still: nothing to multiply
+    textured = noise.quantisation_variance(z, z, 0.008, scatter=np.full(6, 1.0 / 12.0))
+    np.testing.assert_allclose(textured, white, rtol=1e-12)  # a scattered phase: white
+    one = CountNoise(replace(config, quantisation_persistence_frames=1.0), np.full((3, 2), 15.75))
+    np.testing.assert_allclose(one.quantisation_variance(z, z, 0.008, scatter=np.zeros(6)),
+                               white, rtol=1e-12)
 
 
 @pytest.mark.parametrize(("key", "replacement"), [
