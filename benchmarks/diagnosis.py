@@ -14,8 +14,10 @@ that error made before the segment does not count and the quantisation of single
 (which cancels over frames) does not either. Per method and phase: the share of time,
 the rms of those errors per segment, each phase's share of all segments' summed squared
 errors (what the drift is made of), the mean signed heading error per second (a bias),
-and the gate's alarm rate there. The truth is sampled at 1 kHz so that every frame edge
-of the 8 ms grid is on it.
+the gate's alarm rate there, and for the EKF the rms per segment of the heading its
+updates moved directly (through the pose's covariance with the counts' residual), apart
+from what its pose steps turned with the posterior turn rate. The truth is sampled at
+1 kHz so that every frame edge of the 8 ms grid is on it.
 
 ``--set`` changes the EKF's settings for every row; ``--variant`` adds EKF rows with
 other settings (e.g. ``--variant gentle:max_accel_mm_s2=500,max_angular_accel_rad_s2=2``)
@@ -39,6 +41,7 @@ from common import parse_settings, table  # noqa: E402
 from families import FAMILIES, drive_config, simulate_drive  # noqa: E402
 from trimouse.estimator.factory import default_gate, make_estimator  # noqa: E402
 from trimouse.estimator.method_types import Decision, Method  # noqa: E402
+from trimouse.estimator.state import S  # noqa: E402
 
 PHASES = ("standstill", "start", "acceleration", "turn in place", "straight", "arc")
 _START_S = 0.25
@@ -115,13 +118,27 @@ def drive_budget(args: tuple[str, int, dict, dict[str, dict]]) -> dict:
         est = make_estimator(method, params, gate=default_gate(method))
         poses = np.zeros((len(frames) + 1, 3))
         alarm = np.zeros(len(frames), dtype=bool)
+        turned = np.full(len(frames), np.nan)  # the EKF's pose step's turn, each frame
         for k, f in enumerate(frames):
             r = est.update(f)
             poses[k + 1] = (r.pose.x_mm, r.pose.y_mm, r.pose.phi_rad)
             alarm[k] = r.gate is not None and r.gate.decision not in (Decision.ACCEPT,
                                                                        Decision.IDLE)
-        out[name] = (segment_errors(poses, true_pose, segs), alarm)
+            if method is Method.EKF:
+                turned[k] = pose_step_turn(est, f.dt_s)
+        by_update = np.diff(poses[:, 2]) - turned  # the update's own correction of the heading
+        out[name] = (segment_errors(poses, true_pose, segs), alarm,
+                     np.array([np.sum(by_update[a:b]) for _, a, b in segs]))
     return out
+
+
+def pose_step_turn(est, dt_s: float) -> float:
+    """The heading the EKF's pose step added this frame: its posterior turn rate at the
+    counts' common scale (docs/model.md, One frame, step 4); the rest of the frame's change
+    of heading is the update's correction of the pose through its covariance."""
+    x = est.state
+    common = x[S.scale] + (float(np.mean(x[S.ripple])) if est.ripple else 0.0)
+    return float(x[S.omega] * dt_s * math.exp(-common))
 
 
 def _parse_settings(text: str) -> dict:
@@ -155,6 +172,7 @@ def main() -> None:
     for name in names:
         err = np.concatenate([p[name][0] for p in parts])
         al = np.concatenate([p[name][1] for p in parts])
+        upd = np.concatenate([p[name][2] for p in parts])
         h2, t2 = float(np.sum(err[:, 0] ** 2)), float(np.sum(err[:, 1] ** 2))
         rows = []
         for i, ph in enumerate([*PHASES, "all"]):
@@ -169,11 +187,14 @@ def main() -> None:
                          f"{np.sum(e[:, 0] ** 2) / h2 * 100:.1f}",
                          f"{np.sum(e[:, 1] ** 2) / t2 * 100:.1f}",
                          f"{np.sum(e[:, 0]) / np.sum(seg_time[m]) * 1e3:+.3f}",
-                         f"{al[fm].mean():.1e}"])
+                         f"{al[fm].mean():.1e}",
+                         "-" if np.isnan(upd[m]).all()
+                         else f"{math.sqrt(np.mean(upd[m] ** 2)) * 1e3:.2f}"])
         print(f"\n-- {name} --")
         print(table(rows, ["phase", "time %", "segments", "heading rms mrad",
                            "transl. rms mm", "share heading^2 %", "share transl.^2 %",
-                           "heading bias mrad/s", "alarms/frame"]))
+                           "heading bias mrad/s", "alarms/frame",
+                           "heading by update rms mrad"]))
 
 
 if __name__ == "__main__":

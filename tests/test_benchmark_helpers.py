@@ -1,10 +1,15 @@
-"""The benchmarks' own helpers (benchmarks/common.py, families.py), checked independently."""
+"""The benchmarks' own helpers (benchmarks/common.py, families.py, diagnosis.py), checked
+independently."""
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import pytest
 from benchmark_modules import load_benchmark
+from estimator_frames import make_run, robot
+from trimouse.estimator.ekf import EkfOdometry
 
 lag_autocorrelation = load_benchmark("common.py").lag_autocorrelation
 
@@ -59,3 +64,26 @@ def test_a_setting_over_a_family_s_floor_replaces_it() -> None:
     assert told.estimator.distance_noise_mm_per_sqrt_m == 0.0
     assert over.estimator.distance_noise_mm_per_sqrt_m == 0.2
     assert over.estimator.scale_ripple_length_mm == told.estimator.scale_ripple_length_mm == 100.0
+
+
+def test_the_pose_step_s_turn_is_all_of_a_first_frame_s_heading(monkeypatch) -> None:
+    # GIVEN the diagnosis's split of the EKF's heading into its pose step's turn and its
+    # update's own correction, on a turning run from rest (the flat floor's ripple on)
+    monkeypatch.setitem(sys.modules, "common", load_benchmark("common.py"))
+    monkeypatch.setitem(sys.modules, "families", load_benchmark("families.py"))
+    diagnosis = load_benchmark("diagnosis.py")
+    p = robot()
+    dt = p.estimator.frame_period_s
+    run = make_run(p, np.tile([200.0, 50.0, 1.5], (200, 1)), dt, rng=np.random.default_rng(3))
+    est = EkfOdometry(p)
+    assert est.ripple
+    heading, by_update = 0.0, []
+    for f in run.frames:
+        phi = est.update(f).pose.phi_rad
+        by_update.append(phi - heading - diagnosis.pose_step_turn(est, f.dt_s))
+        heading = phi
+    # THEN on the first frame nothing correlates the pose with the counts yet, so the
+    # update moves no heading and the frame's turn is the pose step's; later the
+    # updates correct the heading through the pose's covariance with the residual
+    assert abs(by_update[0]) < 1e-12
+    assert np.max(np.abs(by_update[1:])) > 1e-9
