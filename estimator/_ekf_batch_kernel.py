@@ -259,7 +259,7 @@ def run_frames(
         if code == ALARM:
             code = alarm_step(
                 x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
-                cfg, filtered, slow, change2, r_buf, prev, ratios_buf, out,
+                cfg, filtered, slow, change2, r_buf, st[ST_HAVE_PREV] != 0.0, prev, ratios_buf, out,
             )  # fmt: skip
         if code != ACCEPTED:
             return j, EV_FALLBACK

@@ -82,7 +82,8 @@ GATE_NONE, GATE_PARITY, GATE_OTHER, GATE_DISTANCE = 0, 1, 2, 3  # frame_step's g
 C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP, C_PERSIST = 0, 1, 2, 3, 4, 5, 6
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
 C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_ISO_GAIN = 14, 15, 16, 17, 18, 19
-N_CFG = 20
+C_REVERSAL2 = 20
+N_CFG = 21
 # C_THR3: the gate's threshold, the parity test's (3 dof) or the distance rule's limit (mm)
 # Layout of ``out`` (float64 vector): the parity statistic, the NIS (NaN: no update), the
 # cheap health check, the gate's decision (KIND_*), the isolated sensor (1-based, 0 for
@@ -171,6 +172,19 @@ def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, 
 
 
 @njit(cache=CACHE)
+def carry_count_rate(hv, x, p, have_prev, reversal2, prev_rate):
+    """The frame's posterior count rate into ``prev_rate``; an axis whose rate changed
+    sign since the previous frame's gets ``reversal2`` on its residual's variance
+    (EkfOdometry._carry_count_rate: the mouse's rounding changes side)."""
+    new = np.empty(N_AXES)
+    count_rate_into(hv, x, new)
+    for i in range(N_AXES):
+        if have_prev and new[i] * prev_rate[i] < 0.0:
+            p[RESIDUAL + i, RESIDUAL + i] += reversal2
+        prev_rate[i] = new[i]
+
+
+@njit(cache=CACHE)
 def frame_step(
     x, p, z, dt, interval, self_cal, rip_on, gate_kind, all_present, have_prev, prev_rate,
     k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
@@ -225,14 +239,14 @@ def frame_step(
         x[RESIDUAL + i] -= z[i]
     _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
     propagate_pose(x, p, dt, rip_on, True)  # the Joseph update wrote P symmetric
-    count_rate_into(hv, x, prev_rate)
+    carry_count_rate(hv, x, p, have_prev, cfg[C_REVERSAL2], prev_rate)
     out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
     return ACCEPTED
 
 
 @njit(cache=CACHE)
 def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
-               cfg, filtered, slow, change2, r, prev_rate, ratios_out, out):  # fmt: skip
+               cfg, filtered, slow, change2, r, have_prev, prev_rate, ratios_out, out):  # fmt: skip
     """The frame frame_step left at ALARM (all three sensors present, the gate's test
     failed; ``r`` its counts' variance): the isolation and the update without the faulty
     sensor, or the coast (ParityGate.test or DistanceGate.test, GateUpdate._gate_update),
@@ -288,6 +302,6 @@ def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs
             out[O_PENDING] = 1.0
     _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
     propagate_pose(x, p, dt, rip_on, out[O_KIND] != KIND_COAST)  # an update wrote P symmetric
-    count_rate_into(hv, x, prev_rate)
+    carry_count_rate(hv, x, p, have_prev, cfg[C_REVERSAL2], prev_rate)
     out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
     return ACCEPTED

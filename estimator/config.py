@@ -60,6 +60,17 @@ class EstimatorConfig:
         "calibration). 1 takes every frame's error as independent.",
         (1.0, 1000.0),
     )
+    reversal_count_rms: float = _setting(
+        0.577,
+        "count",
+        "Shift of an axis's cumulative count error when its motion reverses: a mouse that "
+        "reports its travel's integer part toward zero rounds the other way once the axis "
+        "has come back through up to a count, so the edges' error moves by U(0, 1) of a "
+        "count, sqrt(1/3) = 0.577 rms (its side not assumed). Added to the count "
+        "residual's variance of an axis whose predicted count rate changed sign; 0 for a "
+        "mouse that rounds down (no dead band).",
+        (0.0, 10.0),
+    )
     distance_noise_mm_per_sqrt_m: float = _setting(
         0.5,
         "mm/sqrt(m)",

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf.linalg import inv
 from trimouse.estimator.ekf.model import MeasurementModel
 from trimouse.estimator.gate import (
@@ -45,6 +46,7 @@ class GateUpdate:
     _merged: bool
     _pending_z: np.ndarray | None
     _prev_zhat_rate: np.ndarray | None
+    config: EstimatorConfig
 
     def _gate_update(
         self,
@@ -82,11 +84,23 @@ class GateUpdate:
         self._reanchor_residual(outcome, z, rows, present)
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
-        self._prev_zhat_rate = hv @ self.x[S.twist]
+        self._carry_count_rate(hv @ self.x[S.twist])
         self._remember_twist_change(dt, tw_prior)
         if self.self_calibration and outcome is not None and rows.any():
             self._watch_steps(outcome, z, k, dt)
         return self._numpy_result(frame, outcome)
+
+    def _carry_count_rate(self, rate: np.ndarray) -> None:
+        """Keep the frame's posterior count rate (6,) for the next; an axis whose rate
+        changed sign since the previous frame's gets ``reversal_count_rms``^2 on its
+        residual's variance: a mouse that reports its travel's integer part toward zero
+        rounds the other way once the axis has come back through up to a count, so the
+        edges' error moves by up to a count (docs/model.md)."""
+        prev = self._prev_zhat_rate
+        if prev is not None:
+            flipped = self._rho_idx[rate * prev < 0.0]
+            self.P[flipped, flipped] += self.config.reversal_count_rms**2
+        self._prev_zhat_rate = rate
 
     def _measurement_update(
         self,

@@ -54,9 +54,11 @@ def test_nees_and_nis_inside_95_percent_bounds(persistence_frames: float | None)
     # NIS is each frame's own: it holds for the white quantisation model (persistence 1);
     # the default's persistence divides the quantisation's variance by the rate its phase
     # turns, for the information of many frames, and so lowers a frame's NIS by design
-    # (docs/model.md), while the final pose's NEES must hold with it
+    # (docs/model.md), while the final pose's NEES must hold with it. make_run's mice
+    # round down, so a reversal moves no edge: the filter is told so
     persistence = {} if persistence_frames is None else {
         "quantisation_persistence_frames": persistence_frames}
+    persistence["reversal_count_rms"] = 0.0
     p = robot(
         report_jitter_s=0.0, poll_interpolation_gain=0.0, max_accel_mm_s2=300.0,
         max_angular_accel_rad_s2=1.5, quantisation_count_rms=EDGE_QUANTISED_RMS,

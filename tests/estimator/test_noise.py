@@ -11,12 +11,14 @@ from estimator_frames import make_run, robot
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SURFACES, SimConfig, simulate
 from trimouse.estimator.config import EstimatorConfig
+from trimouse.estimator.ekf import EkfOdometry
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry
 from trimouse.estimator.method_types import Method
 from trimouse.estimator.noise import CountNoise
 from trimouse.estimator.params_toml import parse_params
+from trimouse.estimator.state import S
 
 _NO_FLOOR = replace(SURFACES["flat"], height_std_frac=0.0, noise_mm2_per_mm=0.0)
 
@@ -136,3 +138,35 @@ def test_a_key_of_an_earlier_version_names_what_replaced_it(key: str, replacemen
     with pytest.raises(InputError, match=replacement) as err:
         parse_params(text, "old.toml")
     assert err.value.line is not None and key in str(err.value)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy", "filterpy"])
+def test_a_reversal_of_an_axis_unpins_its_residual(backend: str) -> None:
+    # GIVEN a run along an arc and back along it (every sensor axis moving at some tens
+    # of counts a frame, then the other way), through two filters alike but for
+    # reversal_count_rms (the default, 0)
+    p = robot()
+    still = robot(reversal_count_rms=0.0)
+    dt = p.estimator.frame_period_s
+    there, back = np.tile([250.0, -100.0, 0.8], (60, 1)), np.tile([-250.0, 100.0, -0.8], (60, 1))
+    tw = np.vstack([there, back])
+    run = make_run(p, tw, dt, rng=np.random.default_rng(2))
+    ekf, ref = EkfOdometry(p, backend=backend), EkfOdometry(still, backend=backend)
+    rho = np.arange(S.residual.start, S.residual.stop)
+    flips = []
+    for f in run.frames:
+        before = None if ekf._prev_zhat_rate is None else ekf._prev_zhat_rate.copy()
+        ekf.update(f)
+        ref.update(f)
+        if before is not None:
+            flipped = ekf._prev_zhat_rate * before < 0.0
+            if flipped.any():
+                # THEN the frame whose posterior count rate changes sign on some axes
+                # leaves those axes' residual variance larger by 0.577^2, the others alike
+                diff = np.diag(ekf.P)[rho] - np.diag(ref.P)[rho]
+                np.testing.assert_allclose(diff[flipped], 0.577**2, rtol=1e-9)
+                np.testing.assert_allclose(diff[~flipped], 0.0, atol=1e-12)
+                flips.append(f.t_end_s)
+                break
+        np.testing.assert_array_equal(ekf.P, ref.P)  # no reversal yet: the same filter
+    assert flips and flips[0] > 60 * dt  # at the reversal, not before
