@@ -147,7 +147,7 @@ def test_the_command_s_table_is_what_trimouse_replay_gives_at_each_probability(
 ) -> None:
     run = labelled[0]
     table = tmp_path / "sweep.csv"
-    pfas = "1e-6,1e-5,1e-2"  # one branch, one sharing it, one forked mid-log
+    pfas = "3e-6,1e-5,1e-2"  # one branch, one sharing it, one forked mid-log
     swept = run_trimouse("tune-gate", run / "reports.csv", "--params", run / "params.toml",
                          "--pfa", pfas, "--csv", table)  # fmt: skip
     assert swept.returncode == 0, swept.stderr
