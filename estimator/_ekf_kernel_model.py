@@ -46,8 +46,14 @@ def calibration_into(x, k0, psi0, self_cal, rip_on, k, psi):
         psi[i] = psi0[i] + x[misalign_index(i)] if self_cal else psi0[i]
 
 
+@njit(cache=CACHE, inline="always")
+def count_rate_of(hv, x, i):
+    """Axis ``i``'s count rate (H_v twist)_i at the state's twist, counts per second."""
+    return hv[i, 0] * x[VX] + hv[i, 1] * x[VY] + hv[i, 2] * x[OMEGA]
+
+
 @njit(cache=CACHE)
 def count_rate_into(hv, x, rate):
     """The count rate H_v twist (6,) at the state's twist, counts per second."""
     for i in range(N_AXES):
-        rate[i] = hv[i, 0] * x[VX] + hv[i, 1] * x[VY] + hv[i, 2] * x[OMEGA]
+        rate[i] = count_rate_of(hv, x, i)

@@ -41,6 +41,7 @@ from trimouse.estimator._ekf_kernel_alarm import (
 from trimouse.estimator._ekf_kernel_model import (
     calibration_into,
     count_rate_into,
+    count_rate_of,
     twist_matrix_into,
 )
 from trimouse.estimator._ekf_kernel_pose import propagate_pose
@@ -176,12 +177,11 @@ def carry_count_rate(hv, x, p, have_prev, reversal2, prev_rate):
     """The frame's posterior count rate into ``prev_rate``; an axis whose rate changed
     sign since the previous frame's gets ``reversal2`` on its residual's variance
     (EkfOdometry._carry_count_rate: the mouse's rounding changes side)."""
-    new = np.empty(N_AXES)
-    count_rate_into(hv, x, new)
     for i in range(N_AXES):
-        if have_prev and new[i] * prev_rate[i] < 0.0:
+        new = count_rate_of(hv, x, i)
+        if have_prev and new * prev_rate[i] < 0.0:
             p[RESIDUAL + i, RESIDUAL + i] += reversal2
-        prev_rate[i] = new[i]
+        prev_rate[i] = new
 
 
 @njit(cache=CACHE)
