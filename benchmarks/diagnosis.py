@@ -134,11 +134,11 @@ def drive_budget(args: tuple[str, int, dict, dict[str, dict]]) -> dict:
 
 def pose_step_turn(est, dt_s: float) -> float:
     """The heading the EKF's pose step added this frame: its posterior turn rate at the
-    counts' common scale (docs/model.md, One frame, step 4); the rest of the frame's change
-    of heading is the update's correction of the pose through its covariance."""
-    x = est.state
-    common = x[S.scale] + (float(np.mean(x[S.ripple])) if est.ripple else 0.0)
-    return float(x[S.omega] * dt_s * math.exp(-common))
+    counts' common scale (docs/model.md, One frame, step 4; the filter's own pose step,
+    recomputed from the state it left); the rest of the frame's change of heading is the
+    update's correction of the pose through its covariance."""
+    new_pose, _, _, _ = est._pose_step(dt_s)
+    return float(new_pose[S.heading] - est.state[S.heading])
 
 
 def _parse_settings(text: str) -> dict:

@@ -250,16 +250,16 @@ def run_frames(
         iv = intervals[j]
         if np.isnan(iv[0]):
             iv = default_intervals
+        have_prev = st[ST_HAVE_PREV] != 0.0
         code = frame_step(
-            x, p, z, dt, iv, self_cal, rip_on, gate_kind, all_present,
-            st[ST_HAVE_PREV] != 0.0, prev,
+            x, p, z, dt, iv, self_cal, rip_on, gate_kind, all_present, have_prev, prev,
             k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
             zhat_buf, r_buf, ratios_buf, out,
         )  # fmt: skip
         if code == ALARM:
             code = alarm_step(
                 x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
-                cfg, filtered, slow, change2, r_buf, st[ST_HAVE_PREV] != 0.0, prev, ratios_buf, out,
+                cfg, filtered, slow, change2, r_buf, have_prev, prev, ratios_buf, out,
             )  # fmt: skip
         if code != ACCEPTED:
             return j, EV_FALLBACK
