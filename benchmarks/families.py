@@ -58,6 +58,7 @@ class Family:
     floor: dict = field(default_factory=dict)  # [estimator] keys describing the floor
     umbmark: bool = False  # cw and ccw squares: E_max applies
     exact_positions: bool = False  # the sensors sit where the parameters say (axes still off)
+    mice_round_down: bool = False  # the mice round down, the estimator not told
     description: str = ""
 
     def scenario(self, seed: int) -> str:
@@ -100,6 +101,10 @@ FAMILIES: dict[str, Family] = {
                            "mice's own errors alone"),
         Family("agile-tiles-untold", ("agile",), surface="tiles",
                description="the same, the estimator not told the floor (flat defaults)"),
+        Family("agile-smooth-round-down", ("agile",), surface="smooth", floor=SMOOTH_FLOOR,
+               mice_round_down=True,
+               description="agile-smooth with mice that round down, the estimator not told "
+                           "(its default: toward zero)"),
     )
 }
 
@@ -151,6 +156,8 @@ def drive_config(family: Family) -> SimConfig:
     config = SimConfig.for_surface(family.surface).with_rates(family.rates_hz)
     if family.exact_positions:
         config = replace(config, mount=replace(config.mount, radius_std_mm=0.0, delta_std_rad=0.0))
+    if family.mice_round_down:
+        config = config.with_mice(rounds_down=True)
     return config
 
 

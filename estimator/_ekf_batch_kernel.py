@@ -210,8 +210,8 @@ def _watch_steps(z, zsum, szz, st, cf, ring, x, k0, psi0, signs, jp, rip_on, g_b
 @njit(cache=CACHE)
 def run_frames(
     j0, n, t_start, t_end, counts, present, intervals,
-    x, p, st, cf, prev, pending, merged_z, reduce, zsum, szz, ring_szz, ring_blocks, ring_st,
-    g_buf, ks_buf, self_cal, rip_on, gate_kind,
+    x, p, st, cf, prev, rounding, pending, merged_z, reduce, zsum, szz, ring_szz,
+    ring_blocks, ring_st, g_buf, ks_buf, self_cal, rip_on, gate_kind,
     k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
     zhat_buf, r_buf, ratios_buf, out, default_intervals,
     o_t, o_pose, o_cov, o_stat, o_thr, o_dec, o_sensor, o_nis, o_health, o_calib, o_has_calib,
@@ -253,13 +253,14 @@ def run_frames(
         have_prev = st[ST_HAVE_PREV] != 0.0
         code = frame_step(
             x, p, z, dt, iv, self_cal, rip_on, gate_kind, all_present, have_prev, prev,
-            k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
-            zhat_buf, r_buf, ratios_buf, out,
+            rounding, k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow,
+            change2, lin_twist, zhat_buf, r_buf, ratios_buf, out,
         )  # fmt: skip
         if code == ALARM:
             code = alarm_step(
                 x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
-                cfg, filtered, slow, change2, r_buf, have_prev, prev, ratios_buf, out,
+                cfg, filtered, slow, change2, r_buf, have_prev, prev, rounding, ratios_buf,
+                out,
             )  # fmt: skip
         if code != ACCEPTED:
             return j, EV_FALLBACK

@@ -83,8 +83,8 @@ GATE_NONE, GATE_PARITY, GATE_OTHER, GATE_DISTANCE = 0, 1, 2, 3  # frame_step's g
 C_AMAX, C_ALPHAMAX, C_RADIUS, C_RIP_VAR, C_JITTER, C_INTERP, C_PERSIST = 0, 1, 2, 3, 4, 5, 6
 C_QUANT2, C_THR3, C_THR1, C_MEMORY, C_STEP_WINDOW, C_FLOOR, C_RIP_LEN = 7, 8, 9, 10, 11, 12, 13
 C_CHANGE_MEMORY, C_LIN_TAU, C_THR4, C_MARGIN, C_ISO_FLOOR2, C_ISO_GAIN = 14, 15, 16, 17, 18, 19
-C_REVERSAL2 = 20
-N_CFG = 21
+C_REVERSAL2, C_HALF_BAND = 20, 21
+N_CFG = 22
 # C_THR3: the gate's threshold, the parity test's (3 dof) or the distance rule's limit (mm)
 # Layout of ``out`` (float64 vector): the parity statistic, the NIS (NaN: no update), the
 # cheap health check, the gate's decision (KIND_*), the isolated sensor (1-based, 0 for
@@ -173,22 +173,40 @@ def _predict(x, p, z, dt, interval, self_cal, rip_on, have_prev, prev_rate, k0, 
 
 
 @njit(cache=CACHE)
-def carry_count_rate(hv, x, p, have_prev, reversal2, prev_rate):
+def carry_count_rate(hv, x, p, dt, have_prev, reversal2, half_band, prev_rate, rounding,
+                     anchored):  # fmt: skip
     """The frame's posterior count rate into ``prev_rate``; an axis whose rate changed
-    sign since the previous frame's gets ``reversal2`` on its residual's variance
-    (EkfOdometry._carry_count_rate: the mouse's rounding changes side)."""
+    sign since the previous frame's gets ``reversal2`` on its residual's variance. Each
+    axis's mean rounding remainder (``rounding[:6]``) moves with its travel, the counts it
+    was re-anchored on (``anchored``; NaN: its phase was lost, the posterior rate's
+    travel) plus the change of its residual since the previous frame's end
+    (``rounding[6:]``), within [-half_band, half_band], the residual taking the change and
+    its square on its variance (EkfOdometry._carry_count_rate: the mouse's rounding
+    changes side)."""
     for i in range(N_AXES):
         new = count_rate_of(hv, x, i)
         if have_prev and new * prev_rate[i] < 0.0:
             p[RESIDUAL + i, RESIDUAL + i] += reversal2
         prev_rate[i] = new
+        rho = x[RESIDUAL + i]
+        if np.isnan(anchored[i]):
+            travel = new * dt
+        else:
+            travel = rho - rounding[N_AXES + i] + anchored[i]
+        moved = min(max(rounding[i] + travel, -half_band), half_band)
+        shift = moved - rounding[i]
+        p[RESIDUAL + i, RESIDUAL + i] += shift * shift
+        rho -= shift
+        x[RESIDUAL + i] = rho
+        rounding[i] = moved
+        rounding[N_AXES + i] = rho
 
 
 @njit(cache=CACHE)
 def frame_step(
     x, p, z, dt, interval, self_cal, rip_on, gate_kind, all_present, have_prev, prev_rate,
-    k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2, lin_twist,
-    zhat_out, r_out, ratios_out, out,
+    rounding, k0, psi0, signs, jp, qcal, dist_c2, dirs, cfg, filtered, slow, change2,
+    lin_twist, zhat_out, r_out, ratios_out, out,
 ):  # fmt: skip
     """One frame; returns ACCEPTED, FALLBACK or ALARM (module docstring).
 
@@ -196,7 +214,8 @@ def frame_step(
     after the process model). On ALARM the frame is left after the process model, for
     :func:`alarm_step`.
     ``prev_rate`` (6,) is read (the previous frame's predicted count rate, when
-    ``have_prev``) and, on ACCEPTED, overwritten with this frame's. ``filtered`` (the
+    ``have_prev``) and, on ACCEPTED, overwritten with this frame's; ``rounding`` (12,)
+    carried with it (carry_count_rate). ``filtered`` (the
     gate's filtered ratios) and ``slow`` (the step detector's) are updated on ACCEPTED.
     """
     prior_twist = x[TWIST : TWIST + N_TWIST].copy()
@@ -239,14 +258,16 @@ def frame_step(
         x[RESIDUAL + i] -= z[i]
     _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
     propagate_pose(x, p, dt, rip_on, True)  # the Joseph update wrote P symmetric
-    carry_count_rate(hv, x, p, have_prev, cfg[C_REVERSAL2], prev_rate)
+    carry_count_rate(hv, x, p, dt, have_prev, cfg[C_REVERSAL2], cfg[C_HALF_BAND], prev_rate,
+                     rounding, z)
     out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
     return ACCEPTED
 
 
 @njit(cache=CACHE)
 def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs, jp, dirs,
-               cfg, filtered, slow, change2, r, have_prev, prev_rate, ratios_out, out):  # fmt: skip
+               cfg, filtered, slow, change2, r, have_prev, prev_rate, rounding, ratios_out,
+               out):  # fmt: skip
     """The frame frame_step left at ALARM (all three sensors present, the gate's test
     failed; ``r`` its counts' variance): the isolation and the update without the faulty
     sensor, or the coast (ParityGate.test or DistanceGate.test, GateUpdate._gate_update),
@@ -284,6 +305,7 @@ def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs
     out[O_NIS] = nis
     out[O_SENSOR] = j + 1 if j != NO_SENSOR else 0.0
     out[O_PENDING] = 0.0
+    anchored = np.zeros(N_AXES)  # what each residual was re-anchored on; NaN: forgotten
     if j != NO_SENSOR:
         out[O_KIND] = KIND_ISOLATE
         if self_cal and parity:
@@ -291,17 +313,21 @@ def alarm_step(x, p, z, dt, merged, self_cal, rip_on, gate_kind, k0, psi0, signs
         for a in range(N_AXES):  # re-anchor the kept axes on the counts, forget the others
             if a // 2 == j:
                 forget_axis(x, p, a)
+                anchored[a] = np.nan
             else:
                 x[RESIDUAL + a] -= z[a]
+                anchored[a] = z[a]
     else:
         out[O_KIND] = KIND_COAST
         if merged:  # a second coast: the deferred counts and these are both dropped
             for a in range(N_AXES):
                 forget_axis(x, p, a)
+                anchored[a] = np.nan
         else:  # the counts wait for the next frame's (the residual holds the prediction)
             out[O_PENDING] = 1.0
     _track_twist_change(change2, x, prior_twist, dt, cfg[C_CHANGE_MEMORY])
     propagate_pose(x, p, dt, rip_on, out[O_KIND] != KIND_COAST)  # an update wrote P symmetric
-    carry_count_rate(hv, x, p, have_prev, cfg[C_REVERSAL2], prev_rate)
+    carry_count_rate(hv, x, p, dt, have_prev, cfg[C_REVERSAL2], cfg[C_HALF_BAND], prev_rate,
+                     rounding, anchored)
     out[O_HEALTH] = 1.0 if _healthy(x, p) else 0.0
     return ACCEPTED

@@ -60,15 +60,25 @@ class EstimatorConfig:
         "calibration). 1 takes every frame's error as independent.",
         (1.0, 1000.0),
     )
-    reversal_count_rms: float = _setting(
-        0.577,
+    reversal_dead_band_counts: float = _setting(
+        1.0,
         "count",
-        "Shift of an axis's cumulative count error when its motion reverses: a mouse that "
-        "reports its travel's integer part toward zero rounds the other way once the axis "
-        "has come back through up to a count, so the edges' error moves by U(0, 1) of a "
-        "count, sqrt(1/3) = 0.577 rms (its side not assumed). Added to the count "
-        "residual's variance of an axis whose predicted count rate changed sign; 0 for a "
-        "mouse that rounds down (no dead band).",
+        "Travel an axis comes back through after its motion reverses before it counts the "
+        "other way, beyond a mouse that rounds down: 1 for a mouse that reports its "
+        "travel's integer part toward zero (a signed accumulator read by truncation, as "
+        "C's integer division does; the simulated mice), 0 for one that rounds down. The "
+        "count's error is the remainder the mouse keeps, uniform over a count: the EKF "
+        "carries its mean, which moves with the axis's travel through this band (from "
+        "+1/2 to -1/2 of a count for 1) and stays at its edge otherwise.",
+        (0.0, 1.0),
+    )
+    reversal_count_rms: float = _setting(
+        0.0,
+        "count",
+        "Uncertainty of that shift, for mice whose rounding is not known: added to the "
+        "count residual's variance of an axis whose predicted count rate changed sign. "
+        "Unknown rounding: reversal_dead_band_counts 0.5 and this 0.5 (the shift is 0 or "
+        "a count).",
         (0.0, 10.0),
     )
     distance_noise_mm_per_sqrt_m: float = _setting(

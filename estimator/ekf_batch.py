@@ -54,9 +54,9 @@ def update_batch(ekf: EkfOdometry, frames: FrameBatch) -> StepBatch:
         filtered = ekf._gate.filtered if ekf._gate_kind == _kern.GATE_PARITY else ekf._no_filter
         j, event = _bk.run_frames(
             j, n, t_start, t_end, counts, present, intervals,
-            ekf.x, ekf.P, st, cf, prev, pending, merged_z, ekf._reduce, ekf._step_zsum,
-            ekf._step_szz, ekf._ring_szz, ekf._ring_blocks, ekf._ring_st, g_buf, ks_buf,
-            ekf.self_calibration, ekf.ripple, ekf._gate_kind,
+            ekf.x, ekf.P, st, cf, prev, ekf._rounding, pending, merged_z, ekf._reduce,
+            ekf._step_zsum, ekf._step_szz, ekf._ring_szz, ekf._ring_blocks, ekf._ring_st, g_buf,
+            ks_buf, ekf.self_calibration, ekf.ripple, ekf._gate_kind,
             *ekf._k_args, filtered, ekf._slow_ratios, ekf._twist_change2, ekf._lin_twist,
             ekf._zhat_buf, ekf._r_buf, ekf._ratios_buf, ekf._out_buf, ekf._default_intervals,
             out.t_s, out.pose, out.cov, out.statistic, out.threshold, out.decision, out.sensor,

@@ -72,6 +72,19 @@ SPARSE_GAIN = 2.0
 PHASE_TURNS_PER_VARIANCE = 1.0 / PHASE_UNKNOWN_COUNT2
 
 
+def carried_rounding_mean(
+    mean: np.ndarray, travel_counts: np.ndarray, dead_band_counts: float
+) -> np.ndarray:
+    """Each axis's mean rounding remainder (counts, true travel minus reported) after it
+    travels ``travel_counts`` (signed): a mouse that reports its travel's integer part
+    toward zero keeps a remainder uniform over one count on the side it moves, (0, 1) or
+    (-1, 0); travel shifts that window, and the truncation folds it back at either side,
+    so its mean moves with the travel and stops at +-dead_band_counts / 2 (a mouse that
+    rounds down: dead band 0, the mean a constant the filter leaves out)."""
+    half = 0.5 * dead_band_counts
+    return np.clip(mean + travel_counts, -half, half)
+
+
 def sensor_travel_mm(z: np.ndarray, counts_per_mm: np.ndarray) -> np.ndarray:
     """Each sensor's travel in mm, :math:`\\hat d_i` (3,), from its counts (6,)."""
     zz = np.asarray(z, dtype=float).reshape(-1, 2) / counts_per_mm

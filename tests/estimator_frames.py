@@ -70,13 +70,16 @@ def make_run(
     ripple_rms: float = 0.0,
     ripple_length_mm: float = 500.0,
     hold: bool = False,
+    toward_zero: bool = False,
 ) -> Run:
     """Frames for the twist sequence ``twists`` (n, 3), one twist per frame (linearly
     interpolated from the previous one inside the frame, or held constant with ``hold``).
 
     ``distance_noise_mm2_per_mm``: white noise of each sensor axis, variance per mm the
     sensor travels; ``ripple_rms``, ``ripple_length_mm``: each sensor's counts scaled by
-    exp(h), h a stationary Gauss-Markov process in that sensor's travel.
+    exp(h), h a stationary Gauss-Markov process in that sensor's travel. The mice report
+    the integer part of their travel rounded down, or with ``toward_zero`` the integer
+    part of what they have not yet reported, toward zero (the simulator's mice).
     """
     rng = rng or np.random.default_rng(0)
     g = Geometry.from_params(true_params or params)
@@ -109,9 +112,8 @@ def make_run(
             step = step + rng.normal(size=6) * std
         cum = cum + step
         if quantise:
-            now = np.floor(cum)
-            counts = now - reported
-            reported = now
+            counts = np.trunc(cum - reported) if toward_zero else np.floor(cum) - reported
+            reported = reported + counts
         else:
             counts = step
         clean[k] = step

@@ -25,6 +25,9 @@ class MouseConfig:
     it (ENODEV) only when the USB core sees the port change: a few ms on a root port, up
     to the hub's status interval (256 ms) behind a hub; measured on the QEMU rig, 85 ms
     from the last report. Meanwhile the mouse is silent while the others move.
+    rounds_down: the firmware reports the integer part of its unreported travel rounded
+    down (an arithmetic shift of a two's-complement accumulator) rather than toward zero
+    (C's integer division, the default): no dead band when an axis reverses.
     """
 
     rate_hz: float = 1000.0
@@ -36,6 +39,7 @@ class MouseConfig:
     saturation_carry: bool = False
     sample_lead_max_s: float = 0.35e-3
     unplug_notice_s: float = 0.03
+    rounds_down: bool = False
 
     @property
     def period_s(self) -> float:

@@ -54,8 +54,11 @@ def poll_times(mouse: MouseConfig, duration_s: float, rng_phase: np.random.Gener
     return t[(t >= 0.0) & (t <= duration_s)]
 
 
-def readout(q_at_polls: np.ndarray, limit: int, carry: bool) -> tuple[np.ndarray, np.ndarray]:
+def readout(q_at_polls: np.ndarray, limit: int, carry: bool,
+            rounds_down: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Integer reports from cumulative count-space travel at each poll; fraction kept.
+    The integer part of the unreported travel is taken toward zero, or with
+    ``rounds_down`` rounded down.
 
     Returns (counts (M, 2) int, lost (2,) int).
     """
@@ -65,7 +68,8 @@ def readout(q_at_polls: np.ndarray, limit: int, carry: bool) -> tuple[np.ndarray
     lost = [0, 0]
     for k, row in enumerate(q):
         for ax in (0, 1):
-            whole = int(row[ax] - sent[ax])  # integer part, toward zero; fraction stays
+            left = row[ax] - sent[ax]
+            whole = math.floor(left) if rounds_down else int(left)  # the fraction stays
             n = max(-limit, min(limit, whole))
             out[k, ax] = n
             if carry:
@@ -89,7 +93,7 @@ def plugged_readout(q_polls: np.ndarray, sampled: np.ndarray, unplugs: list[Inte
         q = q_polls[a:b]
         if j > 0:  # the cumulative travel as the fresh mouse counts it, from its return
             q = q - np.array([np.interp(returns[j - 1], t_grid, q_cum[:, ax]) for ax in (0, 1)])
-        c, n_lost = readout(q, mouse.count_limit, mouse.saturation_carry)
+        c, n_lost = readout(q, mouse.count_limit, mouse.saturation_carry, mouse.rounds_down)
         parts.append(c)
         lost += n_lost
     return np.concatenate(parts) if parts else np.zeros((0, 2), dtype=np.int64), lost

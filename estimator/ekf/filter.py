@@ -151,6 +151,9 @@ class EkfOdometry(
         self._merged = False  # this frame's counts include a deferred frame's
         self._init_standstill()
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
+        # each axis's mean rounding remainder, counts, then its residual at the end of the
+        # previous frame (GateUpdate._carry_count_rate)
+        self._rounding = np.zeros(4 * N_SENSORS)
         self._init_step_detector(cfg)
         self._kf = make_filterpy(self.n) if backend == "filterpy" else None
         self._fast = backend == "numba"

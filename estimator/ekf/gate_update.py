@@ -24,8 +24,11 @@ from trimouse.estimator.gate import (
     parity_matrix,
 )
 from trimouse.estimator.method_types import Decision, StepResult
+from trimouse.estimator.noise import carried_rounding_mean
 from trimouse.estimator.records import N_SENSORS, Frame, PoseSample
 from trimouse.estimator.state import S
+
+N_AXES = 2 * N_SENSORS
 
 
 class GateUpdate:
@@ -46,6 +49,7 @@ class GateUpdate:
     _merged: bool
     _pending_z: np.ndarray | None
     _prev_zhat_rate: np.ndarray | None
+    _rounding: np.ndarray
     config: EstimatorConfig
 
     def _gate_update(
@@ -81,26 +85,43 @@ class GateUpdate:
         else:
             self.last_nis = float("nan")
             self.last_nis_dof = 0
-        self._reanchor_residual(outcome, z, rows, present)
+        anchored = self._reanchor_residual(outcome, z, rows, present)
         # 4. the pose, with the frame's posterior twist
         self._propagate_pose(dt)
-        self._carry_count_rate(hv @ self.x[S.twist])
+        self._carry_count_rate(hv @ self.x[S.twist], dt, anchored)
         self._remember_twist_change(dt, tw_prior)
         if self.self_calibration and outcome is not None and rows.any():
             self._watch_steps(outcome, z, k, dt)
         return self._numpy_result(frame, outcome)
 
-    def _carry_count_rate(self, rate: np.ndarray) -> None:
-        """Keep the frame's posterior count rate (6,) for the next; an axis whose rate
-        changed sign since the previous frame's gets ``reversal_count_rms``^2 on its
-        residual's variance: a mouse that reports its travel's integer part toward zero
-        rounds the other way once the axis has come back through up to a count, so the
-        edges' error moves by up to a count (docs/model.md)."""
+    def _carry_count_rate(self, rate: np.ndarray, dt: float, anchored: np.ndarray) -> None:
+        """Keep the frame's posterior count rate (6,) for the next, and carry the mean of
+        each axis's rounding remainder along the frame's travel (docs/model.md, a
+        reversal): a mouse that reports its travel's integer part toward zero keeps a
+        remainder on the side it last moved, so when an axis reverses the mean moves with
+        its travel through ``reversal_dead_band_counts`` and the residual (measured about
+        that mean) takes the change. The travel is the residual's own: the counts the
+        frame re-anchored it on (``anchored``, NaN where its phase was forgotten: there
+        the posterior rate's) plus the change of the residual, whose sum over frames is
+        the counts' sum, exact. The shift is known only as well as that travel, which
+        on an axis barely moving is noise the window would rectify into a wandering mean:
+        the residual's variance takes the shift's square, so that a mean in mid-band is
+        held loosely. An axis whose rate changed sign since the previous frame's gets
+        ``reversal_count_rms``^2 on its residual's variance."""
         prev = self._prev_zhat_rate
         if prev is not None:
             flipped = self._rho_idx[rate * prev < 0.0]
             self.P[flipped, flipped] += self.config.reversal_count_rms**2
         self._prev_zhat_rate = rate
+        mean, last = self._rounding[:N_AXES], self._rounding[N_AXES:]
+        rho = self.x[S.residual]
+        travel = np.where(np.isnan(anchored), rate * dt, rho - last + anchored)
+        moved = carried_rounding_mean(mean, travel, self.config.reversal_dead_band_counts)
+        shift = moved - mean
+        self.P[self._rho_idx, self._rho_idx] += shift**2
+        rho -= shift
+        mean[:] = moved
+        last[:] = rho
 
     def _measurement_update(
         self,
@@ -137,15 +158,16 @@ class GateUpdate:
 
     def _reanchor_residual(
         self, outcome: GateOutcome | None, z: np.ndarray, rows: np.ndarray, present: np.ndarray
-    ) -> None:
-        """Re-anchor the residual on the frame's counts. A sensor left out (faulty, coasted,
-        absent) loses its sub-count phase: its residual restarts from the prior,
-        uncorrelated, so a fault's counts never linger in the state. Except the first
-        coast with all three sensors present: its counts are kept for the next frame to
-        measure with its own (the residual still holds this frame's prediction). What no
-        single exclusion explains is most often timing, a report of one mouse landing in
-        the next frame, and the two frames together are consistent; if they are not,
-        that second coast drops both."""
+    ) -> np.ndarray:
+        """Re-anchor the residual on the frame's counts; returns what each axis's residual
+        was re-anchored on (6,): its counts, 0 when they wait, NaN when its phase was lost.
+        A sensor left out (faulty, coasted, absent) loses its sub-count phase: its residual
+        restarts from the prior, uncorrelated, so a fault's counts never linger in the
+        state. Except the first coast with all three sensors present: its counts are kept
+        for the next frame to measure with its own (the residual still holds this frame's
+        prediction). What no single exclusion explains is most often timing, a report of
+        one mouse landing in the next frame, and the two frames together are consistent;
+        if they are not, that second coast drops both."""
         if (
             outcome is not None
             and outcome.decision is Decision.COAST
@@ -153,12 +175,13 @@ class GateUpdate:
             and bool(present.all())
         ):
             self._pending_z = z.copy()
-        else:
-            self.x[S.residual] -= np.where(rows, z, 0.0)
-            if not rows.all():
-                lost = self._rho_idx[~rows]
-                self.x[lost] = 0.0
-                self._forget_phase(lost)
+            return np.zeros(N_AXES)
+        self.x[S.residual] -= np.where(rows, z, 0.0)
+        if not rows.all():
+            lost = self._rho_idx[~rows]
+            self.x[lost] = 0.0
+            self._forget_phase(lost)
+        return np.where(rows, z, np.nan)
 
     def _numpy_result(self, frame: Frame, outcome: GateOutcome | None) -> StepResult:
         """The end of a frame on the numpy path: health, the pose and the gate record."""

@@ -55,6 +55,7 @@ class KernelStep:
         c[kn.C_QUANT2], c[kn.C_FLOOR] = nz.quant2, FLOOR_COUNT2
         c[kn.C_PERSIST] = nz.persistence_frames
         c[kn.C_REVERSAL2] = cfg.reversal_count_rms**2
+        c[kn.C_HALF_BAND] = 0.5 * cfg.reversal_dead_band_counts
         c[kn.C_RIP_VAR], c[kn.C_RIP_LEN] = self._ripple_var, self._ripple_len_mm
         c[kn.C_STEP_WINDOW] = cfg.calib_step_window_s
         c[kn.C_CHANGE_MEMORY] = CHANGE_MEMORY_S
@@ -128,6 +129,7 @@ class KernelStep:
             all_present,
             have_prev,
             prev,
+            self._rounding,
             *self._k_args,
             filtered,
             self._slow_ratios,
@@ -143,7 +145,7 @@ class KernelStep:
             code = _kern.alarm_step(
                 self.x, self.P, z, dt, self._merged, cal, self.ripple, gk, k0, psi0, signs,
                 jp, dirs, c, filtered, self._slow_ratios, self._twist_change2, self._r_buf,
-                have_prev, prev, self._ratios_buf, out,
+                have_prev, prev, self._rounding, self._ratios_buf, out,
             )  # fmt: skip
         if code != _kern.ACCEPTED:
             return self._step(frame, z, dt, predicted=True)

@@ -58,7 +58,7 @@ def test_nees_and_nis_inside_95_percent_bounds(persistence_frames: float | None)
     # round down, so a reversal moves no edge: the filter is told so
     persistence = {} if persistence_frames is None else {
         "quantisation_persistence_frames": persistence_frames}
-    persistence["reversal_count_rms"] = 0.0
+    persistence["reversal_dead_band_counts"] = 0.0
     p = robot(
         report_jitter_s=0.0, poll_interpolation_gain=0.0, max_accel_mm_s2=300.0,
         max_angular_accel_rad_s2=1.5, quantisation_count_rms=EDGE_QUANTISED_RMS,

@@ -10,13 +10,14 @@ import pytest
 from estimator_frames import make_run, robot
 from trimouse.devices.framer import frames_from_items
 from trimouse.devices.simulator import SURFACES, SimConfig, simulate
+from trimouse.devices.simulator.polling import readout
 from trimouse.estimator.config import EstimatorConfig
 from trimouse.estimator.ekf import EkfOdometry
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry
 from trimouse.estimator.method_types import Method
-from trimouse.estimator.noise import CountNoise
+from trimouse.estimator.noise import CountNoise, carried_rounding_mean
 from trimouse.estimator.params_toml import parse_params
 from trimouse.estimator.state import S
 
@@ -144,9 +145,9 @@ def test_a_key_of_an_earlier_version_names_what_replaced_it(key: str, replacemen
 def test_a_reversal_of_an_axis_unpins_its_residual(backend: str) -> None:
     # GIVEN a run along an arc and back along it (every sensor axis moving at some tens
     # of counts a frame, then the other way), through two filters alike but for
-    # reversal_count_rms (the default, 0)
-    p = robot()
-    still = robot(reversal_count_rms=0.0)
+    # reversal_count_rms (0.577 and the default, 0)
+    p = robot(reversal_count_rms=0.577)
+    still = robot()
     dt = p.estimator.frame_period_s
     there, back = np.tile([250.0, -100.0, 0.8], (60, 1)), np.tile([-250.0, 100.0, -0.8], (60, 1))
     tw = np.vstack([there, back])
@@ -170,3 +171,95 @@ def test_a_reversal_of_an_axis_unpins_its_residual(backend: str) -> None:
                 break
         np.testing.assert_array_equal(ekf.P, ref.P)  # no reversal yet: the same filter
     assert flips and flips[0] > 60 * dt  # at the reversal, not before
+
+
+def test_the_rounding_mean_follows_a_mouse_that_truncates_toward_zero() -> None:
+    # GIVEN 4000 copies of the simulator's mouse readout (devices.simulator.polling: the
+    # integer part of the unreported travel, toward zero), each from its own sub-count
+    # phase, driven 3.4 counts forward, 2.7 back, 0.6 forward, 5 back in steps of 0.05
+    rng = np.random.default_rng(5)
+    legs = [(3.4, 68), (-2.7, 54), (0.6, 12), (-5.0, 100)]
+    steps = np.concatenate([np.full(n, d / n) for d, n in legs])
+    travel = np.concatenate([[0.0], np.cumsum(steps)])
+    phases = rng.uniform(0.0, 1.0, 4000)
+    remainders = np.empty((phases.size, travel.size))
+    for j, u in enumerate(phases):
+        q = np.column_stack([u + travel, -(u + travel)])
+        counts, _ = readout(q, limit=10**6, carry=True)
+        remainders[j] = q[:, 0] - np.cumsum(counts[:, 0])  # true minus reported
+        assert np.allclose(q[:, 1] - np.cumsum(counts[:, 1]), -remainders[j])
+    measured = remainders.mean(axis=0)
+    # THEN the filter's mean remainder, carried step by step from the first window's
+    # (0, 1), is the copies' mean along the whole path, through every reversal's dead band
+    carried = np.empty(travel.size)
+    carried[0] = mean = 0.5
+    for k, d in enumerate(steps):
+        mean = float(carried_rounding_mean(np.array([mean]), np.array([d]), 1.0)[0])
+        carried[k + 1] = mean
+    np.testing.assert_allclose(carried, measured, atol=0.02)
+    assert np.ptp(measured) > 0.95  # the mean went from side to side: the test can tell
+    # and a mouse that rounds down keeps its remainder in (0, 1) whichever way it moves:
+    # a constant mean, which dead band 0 leaves where it is
+    down = np.empty_like(remainders)
+    for j, u in enumerate(phases):
+        q = np.column_stack([u + travel, u + travel])
+        counts, _ = readout(q, limit=10**6, carry=True, rounds_down=True)
+        down[j] = q[:, 0] - np.cumsum(counts[:, 0])
+    assert down.min() >= 0.0 and down.max() < 1.0
+    np.testing.assert_allclose(down.mean(axis=0), 0.5, atol=0.02)
+    assert carried_rounding_mean(np.array([0.0]), np.array([-0.7]), 0.0)[0] == 0.0
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy", "filterpy"])
+def test_the_ekf_told_its_mice_round_toward_zero_keeps_reversals_out_of_the_pose(
+    backend: str,
+) -> None:
+    # GIVEN runs along an arc and back, six times, from mice that round toward zero
+    # (every reversal moves each axis's error by a count), through the default EKF (dead
+    # band 1) and one told its mice round down (dead band 0)
+    there = np.tile([150.0, -60.0, 0.5], (25, 1))
+    tw = np.vstack([there, -there] * 6)
+    told, untold = [], []
+    for seed in range(4):
+        for est, out in ((robot(), told), (robot(reversal_dead_band_counts=0.0), untold)):
+            run = make_run(est, tw, est.estimator.frame_period_s, toward_zero=True,
+                           rng=np.random.default_rng(seed))
+            ekf = EkfOdometry(est, backend=backend)
+            err = []
+            for f, true in zip(run.frames, run.truth, strict=True):
+                p = ekf.update(f).pose
+                err.append(math.hypot(p.x_mm - true[0], p.y_mm - true[1]))
+            out.append(math.sqrt(np.mean(np.square(err))))
+    # THEN the told filter's path is nearer the truth (the other takes each reversal's
+    # count for motion: about twice the error)
+    assert np.mean(told) < 0.75 * np.mean(untold), (told, untold)
+
+
+def test_a_shift_of_the_rounding_mean_moves_the_residual_and_loosens_it() -> None:
+    # GIVEN the numpy filter on a run along an arc and back (mice rounding toward zero),
+    # each frame's end watched: the rounding means and the residual before and after
+    p = robot()
+    there = np.tile([150.0, -60.0, 0.5], (25, 1))
+    run = make_run(p, np.vstack([there, -there] * 2), p.estimator.frame_period_s,
+                   toward_zero=True, rng=np.random.default_rng(3))
+    ekf = EkfOdometry(p, backend="numpy")
+    carry = ekf._carry_count_rate
+    rho = np.arange(S.residual.start, S.residual.stop)
+    seen = []
+
+    def watched(rate: np.ndarray, dt: float, anchored: np.ndarray) -> None:
+        mean, x, var = ekf._rounding[:6].copy(), ekf.x[rho].copy(), np.diag(ekf.P)[rho]
+        carry(rate, dt, anchored)
+        seen.append((ekf._rounding[:6] - mean, ekf.x[rho] - x, np.diag(ekf.P)[rho] - var))
+
+    ekf._carry_count_rate = watched
+    for f in run.frames:
+        ekf.update(f)
+    shifts, moves, loosened = (np.array(a) for a in zip(*seen, strict=True))
+    # THEN every shift of a mean moved that axis's residual by minus the shift and added
+    # its square to the residual's variance, and nothing else moved them
+    np.testing.assert_allclose(moves, -shifts, atol=1e-12)
+    np.testing.assert_allclose(loosened, shifts**2, atol=1e-12)
+    # the means went from side to side with the reversals, and stayed in the band
+    assert np.abs(shifts).sum(axis=0).min() > 1.5
+    assert np.abs(ekf._rounding[:6]).max() <= 0.5
