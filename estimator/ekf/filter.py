@@ -153,7 +153,7 @@ class EkfOdometry(
         self._prev_zhat_rate: np.ndarray | None = None  # counts/s predicted last frame
         # each axis's mean rounding remainder, counts, then its residual at the end of the
         # previous frame (GateUpdate._carry_count_rate)
-        self._rounding = np.zeros(4 * N_SENSORS)
+        self._rounding = np.zeros(2 * (S.residual.stop - S.residual.start))
         self._init_step_detector(cfg)
         self._kf = make_filterpy(self.n) if backend == "filterpy" else None
         self._fast = backend == "numba"

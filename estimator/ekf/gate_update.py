@@ -28,8 +28,6 @@ from trimouse.estimator.noise import carried_rounding_mean
 from trimouse.estimator.records import N_SENSORS, Frame, PoseSample
 from trimouse.estimator.state import S
 
-N_AXES = 2 * N_SENSORS
-
 
 class GateUpdate:
     """The gate and the update's part of :class:`estimator.ekf.EkfOdometry` (a mixin)."""
@@ -113,7 +111,8 @@ class GateUpdate:
             flipped = self._rho_idx[rate * prev < 0.0]
             self.P[flipped, flipped] += self.config.reversal_count_rms**2
         self._prev_zhat_rate = rate
-        mean, last = self._rounding[:N_AXES], self._rounding[N_AXES:]
+        n = self._rho_idx.size
+        mean, last = self._rounding[:n], self._rounding[n:]
         rho = self.x[S.residual]
         travel = np.where(np.isnan(anchored), rate * dt, rho - last + anchored)
         moved = carried_rounding_mean(mean, travel, self.config.reversal_dead_band_counts)
@@ -175,7 +174,7 @@ class GateUpdate:
             and bool(present.all())
         ):
             self._pending_z = z.copy()
-            return np.zeros(N_AXES)
+            return np.zeros(self._rho_idx.size)
         self.x[S.residual] -= np.where(rows, z, 0.0)
         if not rows.all():
             lost = self._rho_idx[~rows]
