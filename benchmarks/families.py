@@ -179,15 +179,21 @@ def simulate_drive(
 def score_drive(family_name: str, seed: int, settings: tuple = ()) -> DriveScore:
     """Simulate, frame and replay one seeded drive of the family through every method;
     ``settings``: (key, value) pairs of the [estimator] table over the family's own."""
-    family = FAMILIES[family_name]
+    return score_family_drive(FAMILIES[family_name], seed, settings)
+
+
+def score_family_drive(family: Family, seed: int, settings: tuple = (),
+                       methods: tuple[Method, ...] = METHODS) -> DriveScore:
+    """:func:`score_drive` for a family outside :data:`FAMILIES` (a variant of one), and
+    for some of the methods."""
     scenario = family.scenario(seed)
     result, params, frames = simulate_drive(family, seed, dict(settings))
     truth = result.truth_array()
     final = result.final_pose
     scores = {}
-    for method in METHODS:
+    for method in methods:
         scores[method.value] = _score_method(method, params, frames, truth, final)
-    return DriveScore(family_name, seed, scenario, result.duration_s, scores)
+    return DriveScore(family.name, seed, scenario, result.duration_s, scores)
 
 
 def _score_method(method: Method, params, frames, truth: np.ndarray,

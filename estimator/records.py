@@ -8,7 +8,7 @@ right-handed sensor frame, see :mod:`estimator.kinematics`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -137,6 +137,14 @@ class FrameBatch:
             self.n_reports[j].copy(),
             intervals,
         )
+
+    @classmethod
+    def concatenate(cls, batches: list[FrameBatch]) -> FrameBatch:
+        """Consecutive batches (a log's chunks) as one."""
+        columns = [f.name for f in fields(cls)]
+        if not batches:
+            return cls.from_frames([])
+        return cls(*(np.concatenate([getattr(b, c) for b in batches]) for c in columns))
 
     @classmethod
     def from_frames(cls, frames: list[Frame]) -> FrameBatch:

@@ -230,6 +230,10 @@ def test_every_command_taking_parameters_takes_any_toml(workdir, small_log, text
     assert_well_behaved(replayed, inputs, [out] + ([cov] if cov else []))
     event(f"replay exit {replayed.code}")
     assert shown.code == replayed.code, (shown.stderr, replayed.stderr)
+    rounded = _fresh(workdir, "rounded.toml")
+    measured = run_cli("params", "rounding", small_log, "--params", params, "--out", rounded)
+    assert_well_behaved(measured, inputs, [rounded])
+    assert measured.code == shown.code, (shown.stderr, measured.stderr)
     if shown.code == 2:
         assert str(params) in shown.stderr and not out.exists()
     parsed = cli.build_parser("simulate").parse_args(

@@ -87,6 +87,9 @@ SAME_FILE_CASES = {
     "live --record is --out": (
         ["live", "--simulate", "straight", "--out", "{dir}/t.tum", "--record", "{dir}/t.tum"],
         "--record", "--out"),
+    "params rounding --out is its --params": (
+        ["params", "rounding", "{log}", "--params", "{params}", "--out", "{params}"],
+        "--out", "--params"),
     "umbmark --plot is the run": (
         ["umbmark", "{log}", "--params", "{params}", "--plot", "{log}"], "--plot", "RUN"),
 }

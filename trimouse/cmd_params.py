@@ -1,16 +1,21 @@
-"""``trimouse params nominal --radius-mm R --cpi N --out P.toml``: the thesis's geometry."""
+"""``trimouse params nominal --radius-mm R --cpi N --out P.toml``: the thesis's geometry;
+``params show``, ``params settings``; ``params rounding LOG... --params P``: which way the
+mice round, measured from drives (trimouse.calibration.rounding)."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
+from dataclasses import replace
 
 from trimouse import options
+from trimouse.calibration.rounding import measure_rounding
 from trimouse.estimator.config import describe_settings, setting_range
 from trimouse.estimator.params import nominal, to_thesis_view
 from trimouse.estimator.params_toml import load_params, params_to_toml, save_params
 from trimouse.output import check_outputs
+from trimouse.pipeline import log_frames
 
 NAME = "params"
 HELP = "write nominal parameters, or show a parameters file in both views"
@@ -33,6 +38,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     show = sub.add_parser("show", help="print a parameters file in the general and thesis views")
     show.add_argument("file", metavar="P.toml")
     sub.add_parser("settings", help="the [estimator] settings with unit and default (Markdown)")
+    rounding = sub.add_parser(
+        "rounding",
+        help="measure which way the mice round (reversal_dead_band_counts) from drives "
+        "with turns and reversals",
+    )
+    rounding.add_argument("log", metavar="LOG", nargs="+",
+                          help="reports CSV or native recording of a drive (pooled)")
+    rounding.add_argument("--params", required=True, metavar="P.toml",
+                          help="the robot's parameters (geometry, resolutions, floor)")
+    rounding.add_argument("--out", metavar="P.toml",
+                          help="write the parameters with the measured setting (nothing "
+                          "when undecided)")
 
 
 def settings_markdown() -> str:
@@ -60,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if args.params_command == "settings":
         sys.stdout.write(settings_markdown())
         return 0
+    if args.params_command == "rounding":
+        return _run_rounding(args)
     params = load_params(args.file)
     view = to_thesis_view(params)
     print(
@@ -72,4 +91,25 @@ def run(args: argparse.Namespace) -> int:
             f"{t.radius_mm:8.3f} {math.degrees(t.delta_rad):9.4f} {t.res_x_mm:9.6f} "
             f"{t.res_y_mm:9.6f} {math.degrees(view.axis_remainder_rad[i - 1]):12.6f}"
         )
+    return 0
+
+
+def _run_rounding(args: argparse.Namespace) -> int:
+    check_outputs([("--out", args.out)], [("LOG", log) for log in args.log]
+                  + [("--params", args.params)])
+    params = load_params(args.params)
+    measured = measure_rounding([log_frames(log, params) for log in args.log], params)
+    print(measured.summary())
+    assumed = params.estimator.reversal_dead_band_counts
+    if measured.setting is not None and measured.setting != assumed:
+        print(f"{args.params} assumes reversal_dead_band_counts = {assumed:g}: set it to "
+              f"{measured.setting:g} under [estimator]", file=sys.stderr)
+    if args.out is None:
+        return 0
+    if measured.setting is None:
+        print(f"trimouse params rounding: undecided: {args.out} not written", file=sys.stderr)
+        return 0
+    estimator = replace(params.estimator, reversal_dead_band_counts=measured.setting)
+    save_params(args.out, replace(params, estimator=estimator),
+                comment=f"{args.params} with the {measured.summary()}")
     return 0

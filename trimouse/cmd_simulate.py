@@ -82,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       metavar="US", help="USB latency added to report times (default 0)")
     mice.add_argument("--count-limit", type=options.integer(1, 32767), default=None,
                       metavar="N", help="saturation per report (32767 16-bit, 127 8-bit HID)")
+    mice.add_argument("--round-down", action="store_true",
+                      help="the mice report their travel's integer part rounded down "
+                      "(default: toward zero, so that a reversal comes back through a "
+                      "dead band of one count)")
     faults = parser.add_argument_group("faults")
     faults.add_argument("--faults", type=options.number(*FAULT_RATE_HZ), default=0.0,
                         metavar="HZ",
@@ -150,6 +154,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         config = config.with_mice(usb_latency_s=args.latency_us * 1e-6)
     if args.count_limit is not None:
         config = config.with_mice(count_limit=args.count_limit)
+    if args.round_down:
+        config = config.with_mice(rounds_down=True)
     faults = FaultConfig(
         burst_rate_hz=args.faults, burst_mean_s=args.fault_duration_s,
         liftoff_rate_hz=args.liftoffs, sensors=args.fault_sensors,

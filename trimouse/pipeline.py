@@ -41,10 +41,21 @@ from trimouse.sidecars import (
 def make_framer(params: RobotParams, source: ReportSource) -> Framer:
     """The framer for ``source``. Report intervals: the parameters' ``report_interval_s`` if
     set, else what the source knows of its mice, else measured from the data."""
-    config = params.estimator
+    return Framer(params.estimator.frame_period_s, _known_intervals(params, source))
+
+
+def _known_intervals(params: RobotParams, source: ReportSource) -> list[float | None]:
     from_source = getattr(source, "report_interval_s", (None, None, None))
-    known = [config.report_interval_s or s or None for s in from_source]
-    return Framer(config.frame_period_s, known)
+    return [params.estimator.report_interval_s or s or None for s in from_source]
+
+
+def log_frames(log: str | Path, params: RobotParams) -> FrameBatch:
+    """A whole log's frames, as the replay frames them (for an analysis of all of them)."""
+    source = open_reports(log)
+    framer = ColumnarFramer(params.estimator.frame_period_s, _known_intervals(params, source))
+    with source:
+        chunks = list(frame_batches(source, params.estimator.frame_period_s, framer=framer))
+    return FrameBatch.concatenate(chunks)
 
 
 @dataclass
@@ -115,10 +126,7 @@ def replay_batches(
     """The columnar path: (frames, steps) chunk by chunk (the estimator starts at the
     origin at the first frame's start)."""
     config = params.estimator
-    from_source = getattr(source, "report_interval_s", (None, None, None))
-    framer = ColumnarFramer(
-        config.frame_period_s, [config.report_interval_s or s or None for s in from_source]
-    )
+    framer = ColumnarFramer(config.frame_period_s, _known_intervals(params, source))
     estimator = None
     with source:
         for frames in frame_batches(source, config.frame_period_s, framer=framer):
