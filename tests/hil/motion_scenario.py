@@ -96,13 +96,18 @@ def _write_inputs(work: Path, result: SimulationResult) -> list[Report]:
     return reports
 
 
+WARM_TIMEOUT_S = 1200
+
+
 def _warm_numba(guest: Guest, work: Path) -> float:
     """Compile the estimator's kernels into the workdir's numba cache; the seconds it took."""
     t_warm = time.monotonic()
     warm = [PY, "-c", WARM, str(work / "numba"), str(work / "warm.pkl")]
     guest.agent.call("spawn", name="warm", argv=warm)
-    rc = guest.agent.call("wait", timeout_s=400, name="warm", timeout=380)["rc"]
-    assert rc == 0, (work / "warm.err").read_text(errors="replace")[-2000:]
+    # every kernel compiled from nothing under software emulation: 6-10 minutes
+    rc = guest.agent.call("wait", timeout_s=WARM_TIMEOUT_S + 20, name="warm",
+                          timeout=WARM_TIMEOUT_S)["rc"]
+    assert rc == 0, (f"rc {rc}: " + (work / "warm.err").read_text(errors="replace")[-2000:])
     return time.monotonic() - t_warm
 
 
