@@ -35,7 +35,12 @@ def test_unplug_the_estimate_goes_on_with_two_mice_and_takes_the_mouse_back(moti
     assert len(run["gaps"]) == 1, run["gaps"]
     sensor, gap_from, gap_to = run["gaps"][0]
     assert sensor == GONE_SENSOR and gap_to is not None
-    assert 0.5 * (REPLUG_AT_S - UNPLUG_AT_S) < gap_to - gap_from < REPLUG_AT_S - UNPLUG_AT_S + 3
+    # at least half the planned absence, and at most 3 s (the guest's enumeration and the
+    # reader's reopening) past the rig's own device_del -> device_add (focus moved): the
+    # time the replug itself took is the host's, under software emulation up to seconds
+    absent_s = log.t_add - log.t_del
+    gap_s = gap_to - gap_from
+    assert 0.5 * (REPLUG_AT_S - UNPLUG_AT_S) < gap_s < absent_s + 3, (gap_s, absent_s, log)
     # the live status says lost (going on with two) and back
     assert f"sensor {GONE_SENSOR} lost" in run["err"] and "estimating on 2 mice" in run["err"]
     assert f"sensor {GONE_SENSOR} back" in run["err"]
