@@ -44,6 +44,9 @@ _END = object()
 # For sources without watermarks: how long a report may take from its kernel timestamp to
 # the framer (the reader's reordering, the queue) before its frame is closed without it.
 CLOCK_FLUSH_MARGIN_S = 0.05
+# After a stop, how long the reader may take to end (a select round, its last release)
+# before what it has queued is estimated without waiting for more.
+READER_END_S = 2.0
 
 
 def _twist(estimator: object) -> tuple[np.ndarray, np.ndarray] | None:
@@ -188,24 +191,51 @@ class LivePipeline:
                 if duration_s is not None and time.monotonic() - started >= duration_s:
                     break
                 frames, ended = self._next_frames(timeout)
-                for frame in frames:
-                    if estimator is None:
-                        estimator = make_estimator(
-                            self.method,
-                            self.params,
-                            gate=self.gate,
-                            self_calibration=self.self_calibration,
-                            start_time_s=frame.t_start_s,
-                        )
-                    step = estimator.update(frame)
-                    next_pose = self._publish(frame, step, estimator, tum, next_pose)
+                estimator, next_pose = self._estimate(frames, estimator, tum, next_pose)
                 next_status = self._write_status(next_status, cpu0, wall0)
+            if not ended:
+                estimator, next_pose = self._drain(reader, estimator, tum, next_pose)
             if self._reader_error is not None:
                 raise self._reader_error
         finally:
             self.stop()
             reader.join(timeout=2.0)
         return self.status
+
+    def _estimate(self, frames: list[Frame], estimator: object | None, tum: IO[str] | None,
+                  next_pose: float) -> tuple[object | None, float]:  # fmt: skip
+        """Each frame through the estimator (built on the first) and out; returns the
+        estimator and when the next pose line is due."""
+        for frame in frames:
+            if estimator is None:
+                estimator = make_estimator(
+                    self.method,
+                    self.params,
+                    gate=self.gate,
+                    self_calibration=self.self_calibration,
+                    start_time_s=frame.t_start_s,
+                )
+            step = estimator.update(frame)  # type: ignore[attr-defined]
+            next_pose = self._publish(frame, step, estimator, tum, next_pose)
+        return estimator, next_pose
+
+    def _drain(self, reader: threading.Thread, estimator: object | None, tum: IO[str] | None,
+               next_pose: float) -> tuple[object | None, float]:  # fmt: skip
+        """After a stop (a signal, the duration): what the reader has read, which the
+        recording holds, estimated to its end and the framer's last frames with it, as a
+        replay of the recording ends; the reader is given ``READER_END_S`` to end."""
+        self.stop()
+        reader.join(timeout=READER_END_S)
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:  # the reader did not end in time: what came, and the end
+                frames = list(self.framer.flush(self.framer.now_s, final=True))
+                return self._estimate(frames, estimator, tum, next_pose)
+            frames, ended = self._frames_of(item)
+            estimator, next_pose = self._estimate(frames, estimator, tum, next_pose)
+            if ended:
+                return estimator, next_pose
 
     def _next_frames(self, timeout: float) -> tuple[list[Frame], bool]:
         """The frames the next queued item closes, or that the clock closes when none
@@ -218,6 +248,11 @@ class LivePipeline:
             if self._watermarks:
                 return [], False
             return list(self.framer.flush(self._clock() - CLOCK_FLUSH_MARGIN_S)), False
+        return self._frames_of(item)
+
+    def _frames_of(self, item: object) -> tuple[list[Frame], bool]:
+        """The frames a queued item closes (all that are left, for the end), and whether it
+        was the end."""
         if item is _END:
             return list(self.framer.flush(self.framer.now_s, final=True)), True
         self._note(item)

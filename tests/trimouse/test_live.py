@@ -66,6 +66,35 @@ def test_live_equals_replay_when_the_estimator_falls_behind(tmp_path):
     assert stall["n"] == len(expected)
 
 
+def test_a_stopped_pipeline_estimates_what_it_has_read_before_it_ends(tmp_path):
+    # GIVEN a drive whose reports the reader has all queued (the recording holds them)
+    # while the estimator is still at its first frames
+    sim = simulate("arc", SimConfig.for_surface("flat").with_rates(125), seed=3)
+    items = [i for i in sim.reports if i.t_s < sim.reports[0].t_s + 1.5]
+    params = sim.true_params
+    replayed = [s.pose for s in replay_steps(PacedSource(items, speed=1e9), params, Method.EKF,
+                                             default_gate(Method.EKF))]
+    steps = {"n": 0}
+
+    def stop_early(step):  # a SIGTERM's handler, 20 frames in
+        steps["n"] += 1
+        if steps["n"] == 20:
+            pipeline.stop()
+
+    source = PacedSource(items, speed=1e9)
+    pipeline = LivePipeline(source, params, method=Method.EKF, gate=default_gate(Method.EKF),
+                            pose_out=io.StringIO(), pose_rate_hz=0, on_step=stop_early)
+    pipeline.warm_up()  # the reader queues every report while nothing is estimated yet
+    # WHEN it is stopped
+    pipeline.run(out_tum=tmp_path / "live.tum")
+    # THEN its trajectory goes on to the end of what was read, every frame the replay's
+    live = read_tum(tmp_path / "live.tum")
+    expected = np.array([[p.t_s, p.x_mm, p.y_mm, p.phi_rad] for p in replayed])
+    assert steps["n"] == len(expected) > 100
+    assert live.shape == expected.shape
+    assert np.allclose(live[:, 1:3], expected[:, 1:3], atol=2e-6)  # TUM's 9 decimals of metres
+
+
 def test_paced_source_sends_watermarks_while_the_mice_are_silent():
     gap = [Report(0.0, 1, 1, 0), Report(0.3, 1, 1, 0)]
     seen = list(PacedSource(gap, speed=3.0, tick_s=0.03))
