@@ -183,6 +183,10 @@ class LivePipeline:
         cpu0, wall0 = time.process_time(), time.monotonic()
         started = time.monotonic()
         timeout = self.params.estimator.frame_period_s
+        # the recording stays open until the last drained frame is estimated (see _drain)
+        holding = [r for r in self.recorders if hasattr(r, "hold")]
+        for recorder in holding:
+            recorder.hold()  # type: ignore[attr-defined]
         reader.start()
         try:
             self.warm_up()  # if the caller did not, while the reader already queues
@@ -199,7 +203,9 @@ class LivePipeline:
                 raise self._reader_error
         finally:
             self.stop()
-            reader.join(timeout=2.0)
+            reader.join(timeout=READER_END_S)
+            for recorder in holding:
+                recorder.release()  # type: ignore[attr-defined]
         return self.status
 
     def _estimate(self, frames: list[Frame], estimator: object | None, tum: IO[str] | None,

@@ -72,6 +72,9 @@ class RecordingWriter:
         self._channels: dict[int, int] = {}
         self._status_channel = -1
         self._finished = False
+        self._holds = 0  # estimators still recording into the file (hold / release)
+        self._source_done = False
+        self._stats: Mapping[int, SensorStats] | None = None
         self.messages = 0
         self._sync_stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
@@ -225,12 +228,34 @@ class RecordingWriter:
         if self._dirty and now_s - self._last_flush >= self.flush_interval_s:
             self.flush()
 
+    def hold(self) -> None:
+        """Keep the file open past the source's :meth:`finish` until :meth:`release`: a
+        live pipeline that is stopped estimates what the source had read after the source
+        has ended, and those estimates belong in the recording."""
+        self._holds += 1
+
+    def release(self) -> None:
+        """The end of a :meth:`hold`; the file is finished once the source's is too."""
+        self._holds -= 1
+        if self._holds <= 0 and self._source_done:
+            self._close()
+
     def finish(self, stats: Mapping[int, SensorStats] | None = None) -> None:
+        """The source's end, with its statistics: the file is finished (its estimates
+        still pending written first), or at the last :meth:`release` if held."""
+        if stats:
+            self._stats = stats
+        self._source_done = True
+        if self._holds <= 0:
+            self._close()
+
+    def _close(self) -> None:
         if self._finished:
             return
         self._finished = True
         if self._writer is None:
             return  # never started: no file
+        stats = self._stats
         try:
             self._write_estimates()
             if stats:
