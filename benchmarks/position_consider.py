@@ -37,7 +37,8 @@ from multiprocessing import Pool  # noqa: E402
 
 import numpy as np  # noqa: E402
 from common import parse_settings, table  # noqa: E402
-from families import FAMILIES, drive_config, nees_bounds, simulate_drive  # noqa: E402
+from families import FAMILIES, nees_bounds, simulate_drive  # noqa: E402
+from trimouse.devices.simulator import MOUNT_TYPICAL  # noqa: E402
 from trimouse.estimator.factory import default_gate, make_estimator  # noqa: E402
 from trimouse.estimator.method_types import Method  # noqa: E402
 from trimouse.estimator.params import RobotParams  # noqa: E402
@@ -81,11 +82,9 @@ def drive_nees(args: tuple[str, int, dict]) -> list[float]:
     family_name, seed, settings = args
     family = FAMILIES[family_name]
     result, params, frames = simulate_drive(family, seed, settings)
-    mount = drive_config(family).mount
-    # the tolerance a builder would state: the typical mount's, also where the drive's
-    # sensors sit exactly (the filter is not told that)
-    radius_std = mount.radius_std_mm or 0.5
-    angle_std = mount.delta_std_rad or 0.001
+    # the tolerance a builder would state: the typical mount's (the simulated drives'),
+    # also where the drive's sensors sit exactly (the filter is not told that)
+    radius_std, angle_std = MOUNT_TYPICAL.radius_std_mm, MOUNT_TYPICAL.delta_std_rad
     pose0, cov = final_pose(params, frames)
     assert cov is not None
     columns, variances = [], []
@@ -102,14 +101,17 @@ def drive_nees(args: tuple[str, int, dict]) -> list[float]:
     plain = float(err @ np.linalg.solve(cov, err))
     with_positions = float(err @ np.linalg.solve(cov + consider, err))
     share = float(consider[2, 2] / (cov[2, 2] + consider[2, 2]))
-    sensitivity = [math.degrees(float(np.max(np.abs(jac[2, 0::2])))) * radius_std]
-    for _, method, calibrating in SENSITIVITY_OF[:1] + SENSITIVITY_OF[2:]:
+
+    def heading_change_deg(method: Method, calibrating: bool) -> float:
+        if method is Method.EKF and calibrating:  # J's radius columns: replayed above
+            return math.degrees(float(np.max(np.abs(jac[2, 0::2])))) * radius_std
         base, _ = final_pose(params, frames, method, calibrating)
         heading = [final_pose(moved(params, k, radius_std, 0.0), frames, method, calibrating)[0][2]
                    for k in (1, 2, 3)]
-        sensitivity.append(math.degrees(float(np.max(np.abs(np.array(heading) - base[2])))))
-    thesis, ekf, uncalibrated = sensitivity[1], sensitivity[0], sensitivity[2]
-    return [plain, with_positions, share, thesis, ekf, uncalibrated]
+        return math.degrees(float(np.max(np.abs(np.array(heading) - base[2]))))
+
+    sensitivity = [heading_change_deg(method, calib) for _, method, calib in SENSITIVITY_OF]
+    return [plain, with_positions, share, *sensitivity]
 
 
 def main() -> None:

@@ -236,8 +236,7 @@ class LivePipeline:
             try:
                 item = self._queue.get_nowait()
             except queue.Empty:  # the reader did not end in time: what came, and the end
-                frames = list(self.framer.flush(self.framer.now_s, final=True))
-                return self._estimate(frames, estimator, tum, next_pose)
+                item = _END
             frames, ended = self._frames_of(item)
             estimator, next_pose = self._estimate(frames, estimator, tum, next_pose)
             if ended:
