@@ -34,6 +34,7 @@ from trimouse.estimator.factory import default_gate
 from trimouse.estimator.method_types import Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams, nominal
 from trimouse.estimator.params_toml import load_params
+from trimouse.heap_freeze import freeze_startup_heap
 from trimouse.live import LivePipeline
 from trimouse.live_simulated import PacedSource, SimulatedMice
 from trimouse.output import check_outputs
@@ -237,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
     # before the mice are opened: from then on the kernel queues their reports, and none
     # should wait for the estimator's first-call costs (imports, numba kernels)
     pipeline.warm_up()
+    freeze_startup_heap()  # no collection walks the warm heap while the mice are read
     if isinstance(source, EvdevReader):
         source.open()
     old = _stop_on_signals(pipeline)

@@ -21,6 +21,7 @@ from trimouse.devices.evdev_reader import EvdevReader
 from trimouse.devices.recording import RecordingWriter
 from trimouse.estimator.errors import InputError
 from trimouse.estimator.records import Report, SensorStatus
+from trimouse.heap_freeze import freeze_startup_heap
 from trimouse.output import check_outputs
 
 NAME = "record"
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         require_all=not args.allow_missing,
         duration_s=args.duration,
     )
+    freeze_startup_heap()  # no collection walks the start-up heap while the mice are read
     old = _stop_on_signals(reader)
     try:
         with reader:  # opens and grabs every mouse before the file is created

@@ -215,3 +215,26 @@ def test_the_warm_up_reaches_the_gate_s_alarm_path(gate: str) -> None:
                           timeout=600, check=False)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert int(done.stdout.split()[-1]) >= 1
+
+
+def test_the_live_command_reads_the_mice_with_the_warm_heap_frozen(tmp_path) -> None:
+    # GIVEN a fresh process running `trimouse live` on the simulated robot WHEN the run
+    # is over THEN what start-up built (the modules, the estimator's warm kernels) is out
+    # of the collector's reach: a full collection, which holds the interpreter lock while
+    # the reader waits to read, walks only what the run allocated
+    script = (
+        "import gc, sys\n"
+        "from trimouse import cli\n"
+        "rc = cli.main(['live', '--simulate', 'straight', '--duration', '1',\n"
+        "               '--pose-rate', '0', '--out', sys.argv[1]])\n"
+        "from trimouse.estimator import _ekf_kernels as k\n"
+        "walked = {id(o) for o in gc.get_objects()}\n"
+        "print(rc, gc.get_freeze_count(), id(k.frame_step) in walked, len(walked))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "live.tum")],
+                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rc, frozen, kernel_walked, walked = done.stdout.split()[-4:]
+    assert rc == "0" and kernel_walked == "False"
+    # the warm heap is most of the objects: several times what a collection still walks
+    assert int(frozen) > 3 * int(walked), (frozen, walked)
