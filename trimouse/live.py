@@ -47,6 +47,9 @@ CLOCK_FLUSH_MARGIN_S = 0.05
 # After a stop, how long the reader may take to end (a select round, its last release)
 # before what it has queued is estimated without waiting for more.
 READER_END_S = 2.0
+# the pose line's covariance entries, upper triangle row by row (an index built once: numpy
+# builds it afresh per call at several times the cost of the EKF's update)
+_COV_UPPER = np.triu_indices(3)
 
 
 def _twist(estimator: object) -> tuple[np.ndarray, np.ndarray] | None:
@@ -81,7 +84,7 @@ def pose_json(step: StepResult) -> str:
     }
     if pose.covariance is not None:
         cov = np.asarray(pose.covariance)
-        row["cov"] = [float(f"{v:.6g}") for v in cov[np.triu_indices(3)]]
+        row["cov"] = [float(f"{v:.6g}") for v in cov[_COV_UPPER]]
     if step.gate is not None:
         row["gate"] = step.gate.decision.value
         if step.gate.sensor:
