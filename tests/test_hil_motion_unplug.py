@@ -22,6 +22,12 @@ from trimouse.estimator.records import Report
 
 pytestmark = pytest.mark.hil
 
+# the reader looks for a lost mouse every 0.2 s; the rest is its open, grab and clock set
+# in a guest whose CPU the live run keeps busy
+REATTACH_S = 1.0
+# the agent looks every 50 ms, so the reader may see the node first; by up to this much
+AGENT_LOOK_S = 0.5
+
 
 def test_unplug_the_estimate_goes_on_with_two_mice_and_takes_the_mouse_back(motion_run):
     # GIVEN the same motion with one mouse unplugged in the middle of the straight and
@@ -35,12 +41,15 @@ def test_unplug_the_estimate_goes_on_with_two_mice_and_takes_the_mouse_back(moti
     assert len(run["gaps"]) == 1, run["gaps"]
     sensor, gap_from, gap_to = run["gaps"][0]
     assert sensor == GONE_SENSOR and gap_to is not None
-    # at least half the planned absence, and at most 3 s (the guest's enumeration and the
-    # reader's reopening) past the rig's own device_del -> device_add (focus moved): the
-    # time the replug itself took is the host's, under software emulation up to seconds
-    absent_s = log.t_add - log.t_del
+    # at least half the planned absence; closed by trimouse within REATTACH_S of the
+    # mouse's node appearing in the guest (the agent's own look at sysfs, every 50 ms): the
+    # replug and the guest's enumeration before it take seconds under software emulation,
+    # the reader then looks every 0.2 s
     gap_s = gap_to - gap_from
-    assert 0.5 * (REPLUG_AT_S - UNPLUG_AT_S) < gap_s < absent_s + 3, (gap_s, absent_s, log)
+    assert 0.5 * (REPLUG_AT_S - UNPLUG_AT_S) < gap_s, (gap_s, log)
+    appeared = run["appeared"]["t_mono"]
+    assert appeared is not None and gap_from < appeared, (run["appeared"], gap_from)
+    assert -AGENT_LOOK_S < gap_to - appeared < REATTACH_S, (gap_to - appeared, run["appeared"])
     # the live status says lost (going on with two) and back
     assert f"sensor {GONE_SENSOR} lost" in run["err"] and "estimating on 2 mice" in run["err"]
     assert f"sensor {GONE_SENSOR} back" in run["err"]
@@ -69,11 +78,12 @@ def test_unplug_run_recording_holds_every_count_sent(motion_run):
     assert log.focus_s > 0.0 and log.t_back is not None, log
     # the replug fell in the rest: no report was due before the focus had moved
     assert log.replug_pause_s == 0.0, log
-    assert totals(motion_run["unplug"]["items"]) == sent(motion_run, "unplug")
+    # nothing dropped by the guest's kernel (the reader kept up) or discarded by the reader
     stats = motion_run["unplug"]["stats"]
     assert all(
         st.syn_dropped == 0 and st.discarded_dx == st.discarded_dy == 0 for st in stats.values()
-    )
+    ), stats
+    assert totals(motion_run["unplug"]["items"]) == sent(motion_run, "unplug")
 
 
 def test_unplug_pose_error_stays_within_twice_the_uninterrupted_run(motion_run):

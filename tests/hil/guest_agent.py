@@ -17,6 +17,9 @@ threads, so a slow one (``wait``, ``probe``) does not block the others. Ops:
 - ``grabcheck``: try to grab every mouse, ``{node: "ok" | errno}``
 - ``probe_arm`` / ``probe_wait {timeout}``: open every mouse (no grab), then report which
   one (uniq) sees the next relative motion (to map QEMU's mouse indexes to devices)
+- ``await_mouse {uniq, timeout}``: wait until a mouse of that uniq is listed (sysfs, as
+  trimouse lists them), ``{"t_mono", "node"}`` (guest monotonic time it was first seen;
+  ``t_mono`` None on timeout): the guest's side of a replug
 - ``shutdown``: stop the agent (the guest powers off)
 """
 
@@ -176,6 +179,16 @@ def op_probe_wait(req: dict) -> dict:
         for fd in fds:
             os.close(fd)
     return {"hit": hit}
+
+
+def op_await_mouse(req: dict) -> dict:
+    deadline = time.monotonic() + req.get("timeout", 30)
+    while time.monotonic() < deadline:
+        hits = [d for d in list_mice() if d.uniq == req["uniq"]]
+        if hits:
+            return {"t_mono": time.monotonic(), "node": hits[0].node}
+        time.sleep(0.05)  # a coarse poll: the guest's CPU is the live run's
+    return {"t_mono": None, "node": None}
 
 
 OPS = {k[3:]: v for k, v in globals().items() if k.startswith("op_")}

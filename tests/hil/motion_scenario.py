@@ -129,14 +129,28 @@ def _live_run(
     argv += ["--pose-rate", "1000"]
     guest.agent.call("spawn", name=name, argv=argv, stamp=True)
     wait_for_text(err, "] mice ", 120)
-    word = f"sensor {GONE_SENSOR} back"
-    log = play(
-        mice,
-        played,
-        unplug=unplug,
-        back=lambda m: word in err.read_text(errors="replace"),
-    )
+    back = _Back(guest, err)
+    log = play(mice, played, unplug=unplug, back=back)
     time.sleep(1.0)
     guest.agent.call("signal", name=name, sig="SIGTERM")
     rc = guest.agent.call("wait", name=name, timeout=60)["rc"]
-    return {"log": log, "rc": rc, "err": err.read_text(errors="replace")}
+    run = {"log": log, "rc": rc, "err": err.read_text(errors="replace")}
+    if back.request is not None:
+        run["appeared"] = guest.agent.wait_reply(back.request, 60)
+    return run
+
+
+class _Back:
+    """Whether the guest's ``trimouse live`` has the replugged mouse back (its status line
+    says so). Asked first right after the replug: the guest agent is then asked too to
+    note when the mouse's node appears in the guest (``await_mouse``), so that trimouse's
+    own re-attach time can be told from the guest's enumeration."""
+
+    def __init__(self, guest: Guest, err: Path) -> None:
+        self.guest, self.err = guest, err
+        self.request: int | None = None
+
+    def __call__(self, mouse: str) -> bool:
+        if self.request is None:
+            self.request = self.guest.agent.send("await_mouse", uniq=f"M{mouse[-1]}", timeout=60)
+        return f"sensor {GONE_SENSOR} back" in self.err.read_text(errors="replace")
