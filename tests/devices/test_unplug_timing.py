@@ -1,8 +1,8 @@
 """The HIL rig's unplugged run, emulated on the host with the rig's timing: every report
 reaches the guest at its next 8 ms xHCI poll (after an injection lateness of up to 4 ms),
 against a 32 ms report interval. With one mouse gone, the heading rests on the two left
-(104 mm apart), whose reports are then mis-timed against each other by up to a poll: 1.6 mm
-of travel at the slowed 200 mm/s, 25 counts. That, not a few counts, sets the floor of the
+(104 mm apart), whose reports are then mis-timed against each other by up to a poll: 1.3 mm
+of travel at the slowed 160 mm/s, 20 counts. That, not a few counts, sets the floor of the
 rig's unplug check (tests/hil/motion_tolerances.py, UNPLUG_PHI_FLOOR_DEG); this test measures it
 on every run, also where QEMU is missing."""
 
@@ -12,7 +12,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from hil.motion_plan import METHOD, motion, slowed_params, slowed_reports
+from hil.motion_plan import METHOD, SLOW, motion, slowed_params, slowed_reports
 from hil.motion_tolerances import UNPLUG_PHI_FLOOR_DEG, UNPLUG_POS_FLOOR_MM
 from hil.pose_errors import pose_errors
 from trimouse.devices.source import ListSource
@@ -22,7 +22,8 @@ from trimouse.estimator.records import Report, SensorStatus
 from trimouse.pipeline import replay_steps
 
 POLL_S = 0.008
-GONE, GONE_FROM_S, GONE_TO_S = 3, 4.0, 7.75  # play seconds, as on the rig (with its focus move)
+# play seconds, as on the rig (with its focus move)
+GONE, GONE_FROM_S, GONE_TO_S = 3, 1.0 * SLOW, 1.9375 * SLOW
 
 
 def _rig_timed(reports: list[Report], rng: np.random.Generator) -> list[Report]:

@@ -9,7 +9,7 @@ slower: every report time is multiplied by ``SLOW`` (so each mouse reports every
 period and report interval are multiplied alike. The estimator then runs the same frames as
 on the host replay of the same time-scaled reports, up to the rig's timing: each report
 reaches the guest at the next 8 ms poll after its injection (jitter up to 8 ms against a
-32 ms report interval) instead of at its exact time.
+40 ms report interval) instead of at its exact time.
 
 The unplug: one mouse ``device_del``-ed in the middle of the straight and plugged back
 (``device_add``) in the rest after it; what it would have seen meanwhile is not injected
@@ -44,14 +44,19 @@ from trimouse.estimator.records import Report
 from .guest_files import MOUSE_OF_SENSOR
 from .timeline import PlayReport
 
-SLOW = 4.0  # slow motion: report times x SLOW
+# slow motion: report times x SLOW. At 5 the guest's live run (about 29 ms of CPU a frame
+# under software emulation) keeps up with its 40 ms frames with room to spare; at 4 its
+# 32 ms frames kept it at 90-107 % CPU, the host's two cores oversubscribed by QEMU's
+# threads and the injector, and the rig's timing noisier than its tolerances assume
+SLOW = 5.0
 METHOD = Method.EKF
 GONE_SENSOR = 3
 GONE_MOUSE = MOUSE_OF_SENSOR[GONE_SENSOR]
-# play seconds: the unplug halfway through the 1 m straight (its reports span 0-6.98 s), the
-# replug 0.3 s into the rest after it (6.98-9.02 s), which leaves 1.7 s for QEMU's focus
-# move and the guest's re-attach before the spin
-UNPLUG_AT_S, REPLUG_AT_S = 4.0, 7.3
+# play seconds: the unplug halfway through the 1 m straight (its reports span 0-1.745 s of
+# the simulated time), the replug 0.08 s (simulated) into the rest after it (1.745-2.255 s),
+# which leaves 0.43 s simulated, 2.1 s of play, for QEMU's focus move and the guest's
+# re-attach before the spin
+UNPLUG_AT_S, REPLUG_AT_S = 1.0 * SLOW, 1.825 * SLOW
 # the rig's report timestamps are quantised to the guest's 8 ms xHCI polls: an rms
 # jitter of 8 ms / sqrt(12), stated in the parameters as any mouse's jitter would be
 RIG_JITTER_S = 0.008 / math.sqrt(12.0)
