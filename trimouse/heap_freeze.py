@@ -2,12 +2,13 @@
 
 CPython's full (oldest-generation) collection walks every tracked object, and it holds the
 interpreter lock while it does: the modules, numba's compiled kernels and scipy make a heap
-of ~110 000 objects by the time the estimator is warm, a 56-76 ms walk on the development
-machine and seconds on the QEMU rig's emulated CPU. The reader thread cannot read for that
-long, and the kernel keeps only 128 events per mouse (evdev's per-client buffer for a
+of ~110 000 objects by the time the estimator is warm, a walk of tens of ms on the
+development machine (``benchmarks/live_pauses.py``) and far longer on a slow CPU (the QEMU
+rig's emulated one runs the live loop about 100 times slower). The reader thread cannot read
+for that long, and the kernel keeps only 128 events per mouse (evdev's per-client buffer for a
 USB mouse: about 42 reports of one that moves both axes, 42 ms at 1 kHz): a collection in
-motion overflows it (``SYN_DROPPED``) and its counts are lost. Frozen objects are never walked again, so what a
-collection walks is only what the run itself allocates.
+motion overflows it (``SYN_DROPPED``) and its counts are lost. Frozen objects are never
+walked again, so what a collection walks is only what the run itself allocates.
 """
 
 from __future__ import annotations
