@@ -23,8 +23,10 @@ from trimouse.estimator.records import Report
 pytestmark = pytest.mark.hil
 
 # the reader looks for a lost mouse every 0.2 s; the rest is its open, grab and clock set
-# in a guest whose CPU the live run keeps busy
-REATTACH_S = 1.0
+# in a guest whose CPU the live run keeps busy. Measured: 1.45 s on a fresh-clone CI run
+# of this project's machine, whose reader loop took 0.82 s over the round that re-attached
+# (its watermark against the attach time, both in the recording); under 1 s in others
+REATTACH_S = 3.0
 # the agent looks every 50 ms, so the reader may see the node first; by up to this much
 AGENT_LOOK_S = 0.5
 
