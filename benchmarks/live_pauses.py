@@ -7,6 +7,11 @@ collector's full collection, which holds the interpreter lock (so the reader) th
   :func:`trimouse.heap_freeze.freeze_startup_heap`, which ``live`` and ``record`` call; the
   ratio of the two. The kernel keeps 128 events per mouse (about 42 reports of a mouse
   that moves both axes, 42 ms at 1 kHz): a longer pause loses counts.
+- **The estimator per frame with a mouse absent**: ``update`` on a straight run's frames
+  with all three mice, then with sensor 3 absent (unplugged), best of 3 blocks of 200 frames;
+  its ratio to the frames with all three. With a mouse absent the EKF takes its numpy
+  path, not its compiled kernel, and the live loop's main thread, holding the interpreter
+  lock meanwhile, is that much harder on the reader.
 - **The live loop per frame**: ``LivePipeline`` on a simulated drive (three 125 Hz mice,
   8 ms frames) handed over at once, writing its TUM file and its pose lines at
   ``--pose-rate`` 10 and 1000 Hz; the wall time per frame, best of 3, and its ratio to the
@@ -28,11 +33,14 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 from trimouse.devices.simulator import SimConfig, simulate
 from trimouse.devices.source import ListSource
-from trimouse.estimator.factory import default_gate
+from trimouse.estimator.factory import default_gate, make_estimator
+from trimouse.estimator.kinematics import Geometry, predicted_counts
 from trimouse.estimator.method_types import Method
 from trimouse.estimator.params import RobotParams
+from trimouse.estimator.records import N_SENSORS, Frame
 
 from trimouse.heap_freeze import freeze_startup_heap
 from trimouse.live import LivePipeline, warm_up_estimator
@@ -68,6 +76,26 @@ def heap_figures(method: Method) -> str:
     return f"{walked} {before} {frozen} {len(gc.get_objects())} {after}"
 
 
+def update_s(method: Method, params: RobotParams, present: np.ndarray) -> float:
+    """The estimator's ``update`` per frame on a straight run at 200 mm/s (best of 3 blocks
+    of 200 frames), the sensors ``present``."""
+    period = params.estimator.frame_period_s
+    estimator = make_estimator(method, params, gate=default_gate(method))
+    counts = predicted_counts(Geometry.from_params(params), np.array([200.0, 0.0, 0.0]),
+                              period).reshape(N_SENSORS, 2) * present[:, None]  # fmt: skip
+    everyone = np.ones(N_SENSORS, bool)
+    for k in range(100):  # moving, every mouse there
+        estimator.update(Frame(k * period, (k + 1) * period, counts, everyone))
+    best, k = float("inf"), 100
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(200):
+            estimator.update(Frame(k * period, (k + 1) * period, counts, present))
+            k += 1
+        best = min(best, (time.perf_counter() - t) / 200)
+    return best
+
+
 def per_frame_s(items: list, params: RobotParams, method: Method, pose_rate_hz: float) -> float:
     best = float("inf")
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,6 +129,12 @@ def main() -> None:
         print(f"  {method.value:7s} {walked:>8s} {1e3 * float(before):13.2f} {frozen:>7s} "
               f"{left:>6s} {1e3 * float(after):15.3f} {ratio:7.4f}")  # fmt: skip
     items, params = drive(args.seconds)
+    warm_up_estimator(params, Method.EKF, default_gate(Method.EKF))
+    print("the estimator's update per frame, straight run (best of 3 x 200 frames)")
+    for method in METHODS:
+        both = [update_s(method, params, np.array(p)) for p in ((1, 1, 1), (1, 1, 0))]
+        print(f"  {method.value:7s} all three {1e6 * both[0]:7.1f} us, sensor 3 absent "
+              f"{1e6 * both[1]:7.1f} us: x {both[1] / both[0]:5.2f}")  # fmt: skip
     print(f"live loop per frame ({args.seconds:g} s drive, 3 x 125 Hz, 8 ms frames; "
           "best of 3; x base: against the thesis method at 10 Hz)")  # fmt: skip
     base = None
