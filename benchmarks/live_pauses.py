@@ -30,11 +30,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from trimouse.devices.simulator import SimConfig, simulate
+from latency import simulated  # the same simulated stream as the latency benchmark
 from trimouse.devices.source import ListSource
 from trimouse.estimator.factory import default_gate, make_estimator
 from trimouse.estimator.kinematics import Geometry, predicted_counts
@@ -50,10 +49,8 @@ POSE_RATES_HZ = (10.0, 1000.0)
 
 
 def drive(seconds: float) -> tuple[list, RobotParams]:
-    result = simulate("arc", SimConfig.for_surface("flat").with_rates(125.0), seed=7)
-    p = result.true_params
-    params = replace(p, estimator=replace(p.estimator, frame_period_s=0.008))
-    return [i for i in result.reports if i.t_s <= seconds], params
+    """benchmarks/latency.py's simulated stream: three 125 Hz mice, 8 ms frames."""
+    return simulated(125.0, 0.008, seconds)
 
 
 def full_collection_s(repeat: int = 5) -> float:

@@ -106,6 +106,11 @@ class PoseSample(NamedTuple):
     covariance: np.ndarray | None = None  # (3, 3) over (x_mm, y_mm, phi_rad) when known
 
 
+# A pose covariance's upper triangle, row by row, as the outputs write it (``cov[...]``):
+# built once, numpy builds it afresh per call at more than the EKF update's cost
+POSE_COV_UPPER = np.triu_indices(3)
+
+
 @dataclass(frozen=True, slots=True)
 class FrameBatch:
     """Consecutive frames as columns (the replay's batch path): what a list of

@@ -36,7 +36,14 @@ from trimouse.estimator.factory import make_estimator
 from trimouse.estimator.kinematics import Geometry, predicted_counts
 from trimouse.estimator.method_types import Decision, Gate, Method, StepResult
 from trimouse.estimator.params import RobotParams
-from trimouse.estimator.records import N_SENSORS, Frame, Report, SensorStatus, SourceItem
+from trimouse.estimator.records import (
+    N_SENSORS,
+    POSE_COV_UPPER,
+    Frame,
+    Report,
+    SensorStatus,
+    SourceItem,
+)
 from trimouse.estimator.state import S
 from trimouse.pipeline import make_framer
 
@@ -47,9 +54,6 @@ CLOCK_FLUSH_MARGIN_S = 0.05
 # After a stop, how long the reader may take to end (a select round, its last release)
 # before what it has queued is estimated without waiting for more.
 READER_END_S = 2.0
-# the pose line's covariance entries, upper triangle row by row (an index built once: numpy
-# builds it afresh per call at several times the cost of the EKF's update)
-_COV_UPPER = np.triu_indices(3)
 
 
 def _twist(estimator: object) -> tuple[np.ndarray, np.ndarray] | None:
@@ -84,7 +88,7 @@ def pose_json(step: StepResult) -> str:
     }
     if pose.covariance is not None:
         cov = np.asarray(pose.covariance)
-        row["cov"] = [float(f"{v:.6g}") for v in cov[_COV_UPPER]]
+        row["cov"] = [float(f"{v:.6g}") for v in cov[POSE_COV_UPPER]]
     if step.gate is not None:
         row["gate"] = step.gate.decision.value
         if step.gate.sensor:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 from trimouse.estimator.method_types import StepResult
-from trimouse.estimator.records import Frame
+from trimouse.estimator.records import POSE_COV_UPPER, Frame
 
 POSE_TOPIC, TF_TOPIC = "/trimouse/pose", "/tf"
 COUNTS_TOPIC, GATE_TOPIC = "/trimouse/counts", "/trimouse/gate"
@@ -119,7 +119,6 @@ _COUNTS = (_STAMP + '"period_s": %r, "dx": [%r, %r, %r], "dy": [%r, %r, %r], '
            '"present": [%s, %s, %s], "reports": [%d, %d, %d]}')
 _GATE = (_STAMP + '"gate": %s, "decision": %s, "statistic": %s, "threshold": %s, '
          '"sensor": %s, "covariance": %s}')
-_UPPER = np.triu_indices(3)
 
 
 def _json_number(value: float) -> str:
@@ -147,7 +146,7 @@ def estimate_messages(frame: Frame, step: StepResult) -> tuple[int, dict[str, by
                        "null" if gate.sensor is None else str(int(gate.sensor)))
     else:
         gate_fields = ("null",) * 5
-    upper = None if cov is None else np.asarray(cov, dtype=float)[_UPPER]
+    upper = None if cov is None else np.asarray(cov, dtype=float)[POSE_COV_UPPER]
     finite = upper is not None and bool(np.all(np.isfinite(upper)))
     covariance = json.dumps(upper.tolist()) if finite else "null"  # type: ignore[union-attr]
     messages = {

@@ -12,7 +12,14 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from hil.motion_plan import METHOD, SLOW, motion, slowed_params, slowed_reports
+from hil.motion_plan import (
+    METHOD,
+    REPLUG_AT_S,
+    UNPLUG_AT_S,
+    motion,
+    slowed_params,
+    slowed_reports,
+)
 from hil.motion_tolerances import UNPLUG_PHI_FLOOR_DEG, UNPLUG_POS_FLOOR_MM
 from hil.pose_errors import pose_errors
 from trimouse.devices.source import ListSource
@@ -22,8 +29,9 @@ from trimouse.estimator.records import Report, SensorStatus
 from trimouse.pipeline import replay_steps
 
 POLL_S = 0.008
-# play seconds, as on the rig (with its focus move)
-GONE, GONE_FROM_S, GONE_TO_S = 3, 1.0 * SLOW, 1.9375 * SLOW
+FOCUS_S = 0.45  # the rig's replug until QEMU's input focus moved (measured 0.43-0.45 s)
+# play seconds, as on the rig: from the unplug to the replug and its focus move
+GONE, GONE_FROM_S, GONE_TO_S = 3, UNPLUG_AT_S, REPLUG_AT_S + FOCUS_S
 
 
 def _rig_timed(reports: list[Report], rng: np.random.Generator) -> list[Report]:

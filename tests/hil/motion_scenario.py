@@ -15,7 +15,7 @@ from trimouse.devices.simulator import SimulationResult
 from trimouse.estimator.params_toml import save_params
 from trimouse.estimator.records import Report
 
-from .guest import Guest
+from .guest import Guest, mouse_properties
 from .guest_files import wait_for_text, write_mapping
 from .injection import Mice
 from .motion_plan import (
@@ -152,5 +152,6 @@ class _Back:
 
     def __call__(self, mouse: str) -> bool:
         if self.request is None:
-            self.request = self.guest.agent.send("await_mouse", uniq=f"M{mouse[-1]}", timeout=60)
+            uniq = mouse_properties(mouse)["serial"]  # as the rig plugs it back
+            self.request = self.guest.agent.send("await_mouse", uniq=uniq, timeout=60)
         return f"sensor {GONE_SENSOR} back" in self.err.read_text(errors="replace")
